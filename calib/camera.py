@@ -1,0 +1,88 @@
+"""Camera models: pinhole + Cal3DS2-compatible distortion (k1, k2, p1, p2; no k3), image size,
+and the camera's pose in the tool (TCP) frame. Camera frames are OpenCV optical frames."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from insertkit.transforms import Mat4, inv, make_T, rot_y, rot_z
+
+CAMERA_NAMES = ("left", "center", "right")
+# Basler wrist cameras of the cell: 1152 x 1024, VFOV 44.98 deg (fx = fy ~ 1236.6 px).
+FULL_WIDTH, FULL_HEIGHT = 1152, 1024
+FOVY_DEG = 44.982
+# Optical centres in the TCP frame (reference: computed from the xacro), and the mount yaw per camera.
+TCP_P_CAM = {"left": (-0.1005, -0.058, -0.205), "center": (0.0, -0.116, -0.205), "right": (0.1005, -0.058, -0.205)}
+MOUNT_YAW_DEG = {"left": 30.0, "center": 90.0, "right": 150.0}
+MOUNT_PITCH_DEG = -75.0
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    name: str
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # k1, k2, p1, p2
+    tool_T_cam: Mat4 = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def K(self) -> NDArray[np.float64]:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def project(self, cam_points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Pixels (N, 2) of points (N, 3) in this camera's optical frame (OpenCV model, no k3)."""
+        p = np.asarray(cam_points, dtype=float).reshape(-1, 3)
+        x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
+        k1, k2, p1, p2 = self.dist
+        r2 = x * x + y * y
+        radial = 1 + k1 * r2 + k2 * r2 * r2
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return np.column_stack([self.fx * xd + self.cx, self.fy * yd + self.cy])
+
+    def project_world(self, world_T_tool: Mat4, world_points: NDArray[np.float64]) -> NDArray[np.float64]:
+        cam_T_world = inv(world_T_tool @ self.tool_T_cam)
+        p = np.asarray(world_points, dtype=float).reshape(-1, 3) @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
+        return self.project(p)
+
+    def scaled(self, scale: float) -> CameraModel:
+        """The same camera at another resolution (intrinsics scale with the pixel grid)."""
+        w, h = round(self.width * scale), round(self.height * scale)
+        sx, sy = w / self.width, h / self.height
+        return replace(self, width=w, height=h, fx=self.fx * sx, fy=self.fy * sy,
+                       cx=(self.cx + 0.5) * sx - 0.5, cy=(self.cy + 0.5) * sy - 0.5)
+
+
+def nominal_tool_T_cam(name: str) -> Mat4:
+    """Optical frame of a wrist camera in the TCP frame, from the mount's rpy (0, -75 deg, yaw).
+
+    The Gazebo camera link looks along its +x; the optical frame has z = link x, x = -link y, y = -link z.
+    TCP axes are parallel to tool0 and to the camera mount.
+    """
+    mount_R_link = rot_z(np.deg2rad(MOUNT_YAW_DEG[name])) @ rot_y(np.deg2rad(MOUNT_PITCH_DEG))
+    link_R_opt = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    return make_T(mount_R_link @ link_R_opt, TCP_P_CAM[name])
+
+
+def nominal_camera(name: str, scale: float = 1.0) -> CameraModel:
+    """The ideal pinhole camera the workcell renders (principal point at the image centre).
+
+    Pixel centres are at integer coordinates (OpenCV), so the centre of a W-wide image is (W - 1) / 2.
+    """
+    if name not in CAMERA_NAMES:
+        raise ValueError(f"camera {name!r} is not known; use one of {CAMERA_NAMES}")
+    f = (FULL_HEIGHT / 2) / np.tan(np.deg2rad(FOVY_DEG) / 2)
+    cam = CameraModel(name, FULL_WIDTH, FULL_HEIGHT, f, f, (FULL_WIDTH - 1) / 2, (FULL_HEIGHT - 1) / 2,
+                      tool_T_cam=nominal_tool_T_cam(name))
+    return cam if scale == 1.0 else cam.scaled(scale)
+
+
+def nominal_rig(scale: float = 1.0) -> dict[str, CameraModel]:
+    return {name: nominal_camera(name, scale) for name in CAMERA_NAMES}

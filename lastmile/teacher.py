@@ -1,0 +1,90 @@
+"""The privileged teacher: solves a trial from ground truth, as the challenge's CheatCode policy does.
+
+It reads the true port pose and the true plug-in-hand pose (never available to a deployed policy),
+turns the wrist so the plug axis matches the port axis, moves on a minimum-jerk path to a point on the
+port axis above the mouth, then descends compliantly along the axis with a small lateral integrator on
+the true tip error, presses gently past the port bottom and waits for the insertion event.
+It exists to prove the world can be solved and to record demonstrations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from insertkit.geometry_ctrl.impedance import ImpedanceGains
+from insertkit.sim.workcell import Workcell
+from insertkit.transforms import Mat4, inv, so3_exp, so3_log, translation
+
+
+@dataclass(frozen=True)
+class TeacherConfig:
+    approach_height: float = 0.03  # m above the mouth, on the port axis
+    travel_speed: float = 0.10  # m/s, average over the minimum-jerk move
+    min_travel_time: float = 1.2  # s
+    descent_speed: float = 0.015  # m/s until just above the mouth
+    insert_speed: float = 0.010  # m/s inside the port
+    press_depth: float = 0.003  # m past the port bottom: presses with about K * press_depth
+    policy_dt: float = 0.05  # s, 20 Hz like the cell's observations
+    lateral_gain: float = 0.15  # integrator gain on the true lateral tip error (CheatCode uses 0.15)
+    lateral_windup: float = 0.005  # m
+    hold_timeout: float = 3.0  # s waiting at the bottom for the 1 s touch event
+    free_gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 40.0, 110.0, 3.0)
+    insert_gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 12.0, 110.0, 1.0)
+
+
+def min_jerk(s: float) -> float:
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def interpolate_pose(a: Mat4, b: Mat4, s: float) -> Mat4:
+    T = np.eye(4)
+    T[:3, 3] = (1 - s) * a[:3, 3] + s * b[:3, 3]
+    T[:3, :3] = so3_exp(s * so3_log(b[:3, :3] @ a[:3, :3].T)) @ a[:3, :3]
+    return T
+
+
+class PrivilegedTeacher:
+    """Full-episode policy: `insert(cell)` drives the cell and returns True like `insert_cable`."""
+
+    name = "teacher"
+
+    def __init__(self, config: TeacherConfig | None = None) -> None:
+        self.config = config or TeacherConfig()
+
+    def tcp_goal(self, cell: Workcell, depth_past_mouth: float, lateral: np.ndarray | None = None) -> Mat4:
+        """TCP pose that puts the true tip on the port axis, `depth_past_mouth` beyond the mouth."""
+        port = cell.port().world_T_port
+        offset = np.zeros(3) if lateral is None else np.array([lateral[0], lateral[1], 0.0])
+        world_T_tip = port @ translation(*(offset + [0.0, 0.0, depth_past_mouth - cell.entrance_depth()]))
+        return world_T_tip @ inv(cell.tcp_T_tip_true)
+
+    def insert(self, cell: Workcell) -> bool:
+        c = self.config
+        start = cell.world_T_tcp()
+        above = self.tcp_goal(cell, -c.approach_height)
+        dist = np.linalg.norm(above[:3, 3] - start[:3, 3])
+        angle = np.linalg.norm(so3_log(above[:3, :3] @ start[:3, :3].T))
+        duration = max(c.min_travel_time, dist / c.travel_speed, angle / 0.8)
+        steps = max(1, int(np.ceil(duration / c.policy_dt)))
+        for k in range(1, steps + 1):
+            cell.move(interpolate_pose(start, above, min_jerk(k / steps)), c.free_gains, c.policy_dt)
+        self._descend(cell)
+        return True
+
+    def _descend(self, cell: Workcell) -> None:
+        c = self.config
+        E = cell.entrance_depth()
+        depth, correction = -c.approach_height, np.zeros(2)
+        final_depth = E + c.press_depth
+        while depth < final_depth and cell.event is None:
+            speed = c.descent_speed if depth < -0.003 else c.insert_speed
+            depth = min(final_depth, depth + speed * c.policy_dt)
+            err = cell.tip_in_port()[:2, 3]  # true lateral tip error in the port frame
+            correction = np.clip(correction - c.lateral_gain * err, -c.lateral_windup, c.lateral_windup)
+            cell.move(self.tcp_goal(cell, depth, correction), c.insert_gains, c.policy_dt)
+        waited = 0.0
+        while cell.event is None and waited < c.hold_timeout:
+            cell.move(self.tcp_goal(cell, final_depth, correction), c.insert_gains, c.policy_dt)
+            waited += c.policy_dt
