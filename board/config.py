@@ -501,8 +501,12 @@ class TrialSet:
 # ----------------------------------------------------------------------------------------------------
 # Parsing
 # ----------------------------------------------------------------------------------------------------
-class _Loader(yaml.SafeLoader):
-    """SafeLoader that refuses duplicate mapping keys (PyYAML silently keeps the last one)."""
+_SafeLoaderBase: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when available (faster)
+_SafeDumperBase: Any = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+class _Loader(_SafeLoaderBase):
+    """Safe loader that refuses duplicate mapping keys (PyYAML silently keeps the last one)."""
 
 
 def _construct_mapping(loader: _Loader, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
@@ -661,13 +665,6 @@ class _Parser:
             *(self.number(pnode, k, ppath, "rad" if k in ("roll", "pitch", "yaw") else "m") for k in keys)
         )
 
-        check = file_limits if self.strict_limits else accepted_limits(file_limits)
-        rails: dict[str, RailEntity] = {}
-        for rail in [k for k in node if k != "pose"] + [r for r in MOUNT_RAILS if r not in node]:
-            if rail not in node:  # mount rails are optional for the engine: absent
-                rails[rail] = RailEntity.absent()
-                continue
-            rails[rail] = self.rail(node[rail], _join(path, rail), rail, file_limits, check)
         missing = [r for r in (*NIC_RAILS, *SC_RAILS) if r not in node]
         if missing:
             raise MissingFieldError(
@@ -675,7 +672,12 @@ class _Parser:
                 "entity_present (the engine needs every NIC and SC rail)",
                 source=self.source,
             )
-        # Canonical order for rails the file lacks, file order otherwise.
+        check = file_limits if self.strict_limits else accepted_limits(file_limits)
+        rails: dict[str, RailEntity] = {}
+        for rail in (k for k in node if k != "pose"):  # file order
+            rails[rail] = self.rail(node[rail], _join(path, rail), rail, file_limits, check)
+        for rail in MOUNT_RAILS:  # optional for the engine: a missing mount rail is absent
+            rails.setdefault(rail, RailEntity.absent())
         return BoardConfig(pose=pose, rails=rails)
 
     def rail(
@@ -731,7 +733,7 @@ class _Parser:
             opath = _join(ppath, "gripper_offset")
             onode = self.mapping(self.get(pnode, "gripper_offset", ppath, "x, y, z in m"), opath, "x, y, z")
             self.keys(onode, ("x", "y", "z"), opath)
-            xyz = tuple(self.number(onode, k, opath, "m") for k in ("x", "y", "z"))
+            ox, oy, oz = (self.number(onode, k, opath, "m") for k in ("x", "y", "z"))
             roll, pitch, yaw = (self.number(pnode, k, ppath, "rad") for k in ("roll", "pitch", "yaw"))
             attach = self.boolean(cnode, "attach_cable_to_gripper", cpath)
             ctype = self.name(cnode, "cable_type", cpath, CABLE_TYPES)
@@ -744,7 +746,7 @@ class _Parser:
                 )
             if attach:
                 attached = cname
-            out[cname] = CableConfig(cname, xyz, roll, pitch, yaw, attach, ctype)  # type: ignore[arg-type]
+            out[cname] = CableConfig(cname, (ox, oy, oz), roll, pitch, yaw, attach, ctype)
         return out
 
     def tasks(
@@ -893,10 +895,10 @@ def parse_trials(text: str, source: str = "<string>", *, strict_limits: bool = F
     loads unmodified.
     """
     try:
-        root = yaml.load(text, Loader=_Loader)  # _Loader is a SafeLoader subclass
+        root = yaml.load(text, Loader=_Loader)  # _Loader is a safe loader
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
-        problem = " ".join(p for p in (exc.context, exc.problem) if p) or str(exc)
+        problem = ": ".join(p for p in (exc.context, exc.problem) if p) or str(exc)
         raise ConfigSyntaxError(
             problem,
             line=mark.line + 1 if mark else None,
@@ -917,7 +919,7 @@ def load_trials(path: str | os.PathLike[str], *, strict_limits: bool = False) ->
 # ----------------------------------------------------------------------------------------------------
 # Writing
 # ----------------------------------------------------------------------------------------------------
-class _Dumper(yaml.SafeDumper):
+class _Dumper(_SafeDumperBase):
     """Writes booleans as ``True``/``False`` like the engine's file; never emits aliases."""
 
     def ignore_aliases(self, data: Any) -> bool:

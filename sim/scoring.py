@@ -12,8 +12,7 @@ Documented choices where the reference leaves room (each marked ``CHOICE`` below
 * No task end (the policy did not return success=True) scores Tier 3 = 0 whatever the insertion event
   was, as upstream does (section 0: "Tier 3 plus every Tier-2 bonus scores 0").
 * Smoothness with zero counted windows (never moved faster than 0.01 m/s, or fewer than 15 velocity
-  samples) scores :data:`SMOOTHNESS_NO_WINDOW_SCORE` = 6.0 when the bonuses are due. Upstream returns 0.0
-  there; flip that one constant to match it.
+  samples) scores :data:`SMOOTHNESS_NO_WINDOW_SCORE` = 0.0, as upstream does.
 * Entrance depth is the per-plug constant (45.8 / 15.64 mm), not the entrance-minus-port z of the frames
   (upstream uses the frames; the two agree on a level board).
 

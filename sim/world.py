@@ -40,6 +40,7 @@ FLANGE_T_TCP = translation(0.0, 0.0, 0.1965)  # tool0 + 24.5 mm F/T + 172 mm Han
 GRIPPER_MASS = 1.0
 FT_MASS = 0.3
 PLUG_MASS = {"sfp": 0.02, "sc": 0.04}
+GRASP_HALF_WIDTH = {"sfp": 0.004, "sc": 0.0125}  # half width of the plug part the fingers hold
 
 # Collision filtering: robot geoms never collide with each other, everything else collides with all.
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
@@ -122,13 +123,15 @@ def _gripper(flange: ET.Element, plug_type: str, tcp_T_tip: Mat4, meshes: ET.Ele
     ET.SubElement(grip, "inertial", pos="0 0 0.07", mass=f"{GRIPPER_MASS}", diaginertia="2.5e-3 2.5e-3 1.2e-3")
     ET.SubElement(grip, "geom", name="gripper/body", type="box", size="0.0425 0.03 0.0475", pos="0 0 0.0475",
                   rgba="0.12 0.12 0.13 1", **robot)
-    # Fingers close along the TCP x axis on the plug's boot; their tips end at the TCP.
+    # Fingers close along the TCP x axis on the part of the plug at the TCP (the SFP boot, the SC rear
+    # body); their pads stop 2 mm short of the TCP so the tilted grasp keeps them off the port at depth.
     tcp_z = FLANGE_T_TCP[2, 3] - FT_THICKNESS
+    pad_x = GRASP_HALF_WIDTH[plug_type] + 0.004
     for side, sx in (("left", 1.0), ("right", -1.0)):
-        ET.SubElement(grip, "geom", name=f"gripper/finger_{side}", type="box", size="0.004 0.011 0.0225",
-                      pos=f"{sx * 0.0085} 0 {tcp_z - 0.0225}", rgba="0.55 0.55 0.58 1", **robot)
+        ET.SubElement(grip, "geom", name=f"gripper/finger_{side}", type="box", size="0.004 0.006 0.0215",
+                      pos=f"{sx * pad_x} 0 {tcp_z - 0.002 - 0.0215}", rgba="0.55 0.55 0.58 1", **robot)
         ET.SubElement(grip, "geom", name=f"gripper/finger_root_{side}", type="box", size="0.006 0.011 0.0125",
-                      pos=f"{sx * 0.0125} 0 {tcp_z - 0.045 - 0.0125}", rgba="0.4 0.4 0.42 1", **robot)
+                      pos=f"{sx * (pad_x + 0.002)} 0 {tcp_z - 0.045 - 0.0125}", rgba="0.4 0.4 0.42 1", **robot)
     ET.SubElement(grip, "site", name="tcp", pos=f"0 0 {tcp_z}", size="0.002", group="4")
     comp = cad.plug(plug_type)
     grip_T_tip = translation(0, 0, tcp_z) @ tcp_T_tip

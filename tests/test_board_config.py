@@ -1,4 +1,4 @@
-"""Tests for insertkit.board.config: the engine's sample trial config, validation errors, writing, generator."""
+"""Tests for insertkit.board.config: the engine's sample config, validation errors, writing, generator."""
 
 from __future__ import annotations
 
@@ -40,12 +40,17 @@ def sample(sample_text: str) -> cfg.TrialSet:
     return cfg.parse_trials(sample_text, source=str(SAMPLE))
 
 
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_YAML_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
 def _doc(text: str) -> dict[str, Any]:
-    return yaml.safe_load(text)
+    return yaml.load(text, Loader=_YAML_LOADER)
 
 
 def _parse_doc(doc: dict[str, Any]) -> cfg.TrialSet:
-    return cfg.parse_trials(yaml.safe_dump(doc, sort_keys=False), source="mutated.yaml")
+    text = yaml.dump(doc, Dumper=_YAML_DUMPER, sort_keys=False)
+    return cfg.parse_trials(text, source="mutated.yaml")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -90,7 +95,12 @@ def test_sample_loads_unmodified(sample: cfg.TrialSet) -> None:
     ]:
         assert len(trial.tasks) == 1
         task = trial.task
-        assert (task.target_module_name, task.port_name, task.plug_type, task.port_type) == (module, port, plug, plug)
+        assert (task.target_module_name, task.port_name, task.plug_type, task.port_type) == (
+            module,
+            port,
+            plug,
+            plug,
+        )
         assert task.plug_name == cfg.PLUG_NAMES[plug]
         assert task.cable_type == "sfp_sc"
         assert task.time_limit == 180.0
@@ -154,7 +164,9 @@ def test_pose6_matrix_is_ros_rpy() -> None:
     np.testing.assert_allclose(T[:3, 3], [0.1, -0.2, 1.14])
     np.testing.assert_allclose(T[3], [0, 0, 0, 1])
     # yaw pi/2 maps x to y
-    np.testing.assert_allclose(cfg.Pose6(0, 0, 0, 0, 0, math.pi / 2).to_matrix()[:3, 0], [0, 1, 0], atol=1e-15)
+    np.testing.assert_allclose(
+        cfg.Pose6(0, 0, 0, 0, 0, math.pi / 2).to_matrix()[:3, 0], [0, 1, 0], atol=1e-15
+    )
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -220,7 +232,13 @@ BAD_CASES: list[tuple[str, Callable[[dict[str, Any]], None], type[InsertkitConfi
         "unknown rail",
         _set(*TB1, "nic_rail_5", value={"entity_present": False}),
         UnknownNameError,
-        ["trials.trial_1.scene.task_board.nic_rail_5", "'nic_rail_5'", "nic_rail_0", "sc_mount_rail_1", "pose"],
+        [
+            "trials.trial_1.scene.task_board.nic_rail_5",
+            "'nic_rail_5'",
+            "nic_rail_0",
+            "sc_mount_rail_1",
+            "pose",
+        ],
     ),
     (
         "unknown port",
@@ -232,7 +250,12 @@ BAD_CASES: list[tuple[str, Callable[[dict[str, Any]], None], type[InsertkitConfi
         "unknown module",
         _set(*TASK1, "target_module_name", value="nic_card_mount_7"),
         UnknownNameError,
-        ["trials.trial_1.tasks.task_1.target_module_name", "'nic_card_mount_7'", "nic_card_mount_4", "sc_port_1"],
+        [
+            "trials.trial_1.tasks.task_1.target_module_name",
+            "'nic_card_mount_7'",
+            "nic_card_mount_4",
+            "sc_port_1",
+        ],
     ),
     (
         "unknown plug type",
@@ -260,7 +283,9 @@ BAD_CASES: list[tuple[str, Callable[[dict[str, Any]], None], type[InsertkitConfi
     ),
     (
         "NIC translation out of range",
-        _set("trials", "trial_2", "scene", "task_board", "nic_rail_1", "entity_pose", "translation", value=0.05),
+        _set(
+            "trials", "trial_2", "scene", "task_board", "nic_rail_1", "entity_pose", "translation", value=0.05
+        ),
         OutOfRangeError,
         ["trials.trial_2.scene.task_board.nic_rail_1.entity_pose.translation", "0.05", "[-0.048, 0.036] m"],
     ),
@@ -280,7 +305,12 @@ BAD_CASES: list[tuple[str, Callable[[dict[str, Any]], None], type[InsertkitConfi
         "NIC yaw out of range",
         _set(*TB1, "nic_rail_0", "entity_pose", "yaw", value=0.2),
         OutOfRangeError,
-        ["trials.trial_1.scene.task_board.nic_rail_0.entity_pose.yaw", "0.2", "[-0.174533, 0.174533] rad", "10 deg"],
+        [
+            "trials.trial_1.scene.task_board.nic_rail_0.entity_pose.yaw",
+            "0.2",
+            "[-0.174533, 0.174533] rad",
+            "10 deg",
+        ],
     ),
     (
         "grasp offset out of range",
@@ -316,7 +346,12 @@ BAD_CASES: list[tuple[str, Callable[[dict[str, Any]], None], type[InsertkitConfi
         "target not present",
         _set(*TASK1, "target_module_name", value="nic_card_mount_2"),
         InconsistentTaskError,
-        ["trials.trial_1.tasks.task_1.target_module_name", "'nic_card_mount_2'", "nic_rail_2", "nic_card_mount_0"],
+        [
+            "trials.trial_1.tasks.task_1.target_module_name",
+            "'nic_card_mount_2'",
+            "nic_rail_2",
+            "nic_card_mount_0",
+        ],
     ),
     (
         "port type != plug type",
@@ -360,7 +395,12 @@ BAD_CASES: list[tuple[str, Callable[[dict[str, Any]], None], type[InsertkitConfi
         MissingFieldError,
         ["trials.trial_1.scene.task_board.sc_rail_0.entity_pose.translation", "number in m"],
     ),
-    ("missing NIC rail", _delete(*TB1, "nic_rail_3"), MissingFieldError, ["trials.trial_1.scene.task_board.nic_rail_3"]),
+    (
+        "missing NIC rail",
+        _delete(*TB1, "nic_rail_3"),
+        MissingFieldError,
+        ["trials.trial_1.scene.task_board.nic_rail_3"],
+    ),
     ("missing limits", _delete("task_board_limits"), MissingFieldError, ["task_board_limits"]),
     (
         "missing home joint",
@@ -383,7 +423,9 @@ BAD_CASES: list[tuple[str, Callable[[dict[str, Any]], None], type[InsertkitConfi
 ]
 
 
-@pytest.mark.parametrize(("mutate", "exc", "needles"), [c[1:] for c in BAD_CASES], ids=[c[0] for c in BAD_CASES])
+@pytest.mark.parametrize(
+    ("mutate", "exc", "needles"), [c[1:] for c in BAD_CASES], ids=[c[0] for c in BAD_CASES]
+)
 def test_bad_input_raises_specific_error(
     sample_text: str,
     mutate: Callable[[dict[str, Any]], None],
@@ -488,7 +530,7 @@ def test_save_trials_refuses_an_invalid_trial_set(tmp_path: Path, sample: cfg.Tr
         sample.home_joint_positions,
         sample.extra,
     )
-    with pytest.raises(OutOfRangeError, match="nic_rail_0.entity_pose.translation"):
+    with pytest.raises(OutOfRangeError, match=r"nic_rail_0\.entity_pose\.translation"):
         cfg.save_trials(bad, target)
     assert target.read_text(encoding="utf-8") == "original: true\n"
     assert sorted(os.listdir(tmp_path)) == ["trials.yaml"]
@@ -559,7 +601,9 @@ def test_generator_honours_plug_type_and_limits(plug: str) -> None:
         cfg.random_trial(np.random.default_rng(0), "lc")
 
 
-@pytest.mark.parametrize("limits", [cfg.ENGINE_SAMPLE_LIMITS, cfg.ENGINE_FALLBACK_LIMITS, cfg.DOCUMENTED_LIMITS])
+@pytest.mark.parametrize(
+    "limits", [cfg.ENGINE_SAMPLE_LIMITS, cfg.ENGINE_FALLBACK_LIMITS, cfg.DOCUMENTED_LIMITS]
+)
 def test_generated_sets_round_trip(limits: cfg.BoardLimits) -> None:
     ts = cfg.random_trial_set(seed=11, n=25, limits=limits)
     assert [t.name for t in ts.trials] == [f"trial_{i}" for i in range(1, 26)]

@@ -263,14 +263,14 @@ def test_time_weighting_matches_reference_loop():
     assert sc.smoothness_jerk(t, v) == pytest.approx(num / den, rel=1e-8)
 
 
-def test_no_counted_window_documented_choice():
+def test_no_counted_window_scores_zero_like_upstream():
     t, v = _const_vel(v=(0.005, 0.0, 0.0))  # 5 mm/s: below the 0.01 m/s gate everywhere
     assert sc.jerk_windows(t, v)[0].size == 0
     assert sc.smoothness_jerk(t, v) == 0.0
     assert sc.jerk_windows(t[:14], v[:14])[0].size == 0  # fewer than 15 samples: no window at all
     b = sc.score_trial(make_trace(t_vel=t, tcp_vel=v))
     assert (b.jerk_windows_counted, b.smoothness) == (0, sc.SMOOTHNESS_NO_WINDOW_SCORE)
-    assert sc.SMOOTHNESS_NO_WINDOW_SCORE == 6.0
+    assert sc.SMOOTHNESS_NO_WINDOW_SCORE == 0.0
 
 
 @pytest.mark.parametrize(("jerk", "expected"), [(0.0, 6.0), (12.5, 4.5), (50.0, 0.0), (80.0, 0.0)])

@@ -1,0 +1,148 @@
+"""Run scored insertion episodes on the embedded workcell, one trial at a time or a batch in parallel.
+
+An episode policy has `name` and `insert(cell) -> bool` (the challenge's `insert_cable`: return True
+when done). The runner builds the cell from the trial and a seed, lets the policy drive it until it
+returns, the insertion event fires, or the task's time limit passes, then scores it like the challenge.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+import yaml
+
+from insertkit.board.config import ENGINE_SAMPLE_LIMITS, Trial, TrialSet, dump_trials
+from insertkit.episodes.record import EpisodeRecord
+from insertkit.sim.scoring import InsertionOutcome, TrialTrace, score_trial
+from insertkit.sim.workcell import SimulationUnstable, Workcell
+from insertkit.sim.world import WorldOptions
+from insertkit.transforms import inv, pose_to_dict, translation
+
+
+class EpisodePolicy(Protocol):
+    name: str
+
+    def insert(self, cell: Workcell) -> bool: ...
+
+
+class EpisodeTimeout(RuntimeError):
+    pass
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    grasp_noise: bool = True
+    world: WorldOptions = WorldOptions()
+
+
+def _trace_for_scoring(cell: Workcell, success: bool, policy_ok: bool, duration: float) -> TrialTrace:
+    a = cell.trace.arrays()
+    port = cell.port().world_T_port
+    entrance = port @ translation(0, 0, -cell.entrance_depth())
+    if cell.event is None:
+        outcome = InsertionOutcome.NONE
+    elif (cell.event.module, cell.event.port) == (cell.task.target_module_name, cell.task.port_name):
+        outcome = InsertionOutcome.CORRECT
+    else:
+        outcome = InsertionOutcome.WRONG
+    return TrialTrace(
+        plug_type=cell.plug_type,
+        policy_ok=policy_ok,
+        success_returned=success,
+        duration_s=duration,
+        d0_m=float(np.linalg.norm(cell.world_T_tip_start[:3, 3] - port[:3, 3])),
+        world_p_tip_end=cell.world_T_tip()[:3, 3],
+        world_p_port_end=port[:3, 3],
+        world_p_entrance_end=entrance[:3, 3],
+        insertion=outcome,
+        t_vel=a["t"],
+        tcp_vel=a["tcp_vel"],
+        tcp_pos=a["tcp_pos"],
+        t_force=a["t"],
+        force=a["force"],
+        off_limit_contact=bool(cell.offlimit_contacts),
+    )
+
+
+def trial_document(trial: Trial) -> dict:
+    """The trial in the engine's own YAML shape (scene + tasks), for the episode record."""
+    doc = yaml.safe_load(dump_trials(TrialSet(ENGINE_SAMPLE_LIMITS, (trial,))))
+    return doc["trials"][trial.name]
+
+
+def run_episode(trial: Trial, policy_factory: Callable[[], EpisodePolicy], seed: int,
+                options: RunOptions | None = None) -> EpisodeRecord:
+    """One scored episode. Same trial, policy and seed give the same trajectory."""
+    options = options or RunOptions()
+    wall0 = time.perf_counter()
+    policy = policy_factory()
+    task = trial.task
+    record = EpisodeRecord(
+        trial=trial.name, seed=seed, policy=policy.name, plug_type=task.plug_type,
+        target=f"{task.target_module_name}/{task.port_name}", task=dict(task.__dict__),
+        board=trial_document(trial)["scene"],
+        status="ok",
+    )
+    cell = Workcell(trial, seed=seed, options=options.world, grasp_noise=options.grasp_noise)
+    cell.time_limit = float(task.time_limit)
+    policy_ok, success = True, False
+    try:
+        success = bool(policy.insert(cell))
+    except SimulationUnstable as exc:
+        record.status, record.abort_reason = "aborted", str(exc)
+    except EpisodeTimeout:
+        success = False
+    except Exception as exc:  # a crashing policy loses Tier 1, the trial is still scored
+        policy_ok, record.abort_reason = False, f"policy raised {type(exc).__name__}: {exc}"
+    duration = cell.time
+    record.duration_s = duration
+    record.stage_times_s = dict(getattr(cell, "stage_times", {}))
+    port = cell.port().world_T_port
+    record.world_T_port = pose_to_dict(port)
+    record.world_T_tip_final = pose_to_dict(cell.world_T_tip())
+    record.tip_in_port_final = pose_to_dict(inv(port) @ cell.world_T_tip())
+    record.grasp_tcp_T_tip = pose_to_dict(cell.tcp_T_tip_true)
+    record.offlimit_contacts = [[t, a, b] for t, a, b in cell.offlimit_contacts[:20]]
+    if cell.event is not None:
+        record.insertion_event = f"{cell.event.module}/{cell.event.port}"
+        record.insertion_correct = record.insertion_event == record.target
+    if record.status == "ok":
+        trace = _trace_for_scoring(cell, success, policy_ok, duration)
+        record.d0_m = trace.d0_m
+        record.score = score_trial(trace).to_dict()
+        record.arrays = cell.trace.arrays()
+    cell.close()
+    record.wall_time_s = time.perf_counter() - wall0
+    return record
+
+
+def _run_one(args: tuple) -> EpisodeRecord:
+    trial, factory, seed, options = args
+    return run_episode(trial, factory, seed, options)
+
+
+def run_batch(trials: Sequence[Trial], policy_factory: Callable[[], EpisodePolicy], seed: int,
+              workers: int = 1, options: RunOptions | None = None,
+              progress: Callable[[EpisodeRecord], None] | None = None) -> list[EpisodeRecord]:
+    """Trial i runs with seed `seed + i`, so a parallel run gives the same records as a serial one."""
+    jobs = [(trial, policy_factory, seed + i, options) for i, trial in enumerate(trials)]
+    records: list[EpisodeRecord] = []
+    if workers <= 1:
+        for job in jobs:
+            rec = _run_one(job)
+            records.append(rec)
+            if progress:
+                progress(rec)
+        return records
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for rec in pool.map(_run_one, jobs):
+            records.append(rec)
+            if progress:
+                progress(rec)
+    return records
