@@ -21,6 +21,7 @@ from insertkit.transforms import Mat4, inv, so3_exp, so3_log, translation
 @dataclass(frozen=True)
 class TeacherConfig:
     approach_height: float = 0.03  # m above the mouth, on the port axis
+    clearance: float = 0.04  # m the tip keeps above the board's tallest part while it travels sideways
     travel_speed: float = 0.10  # m/s, average over the minimum-jerk move
     min_travel_time: float = 1.2  # s
     descent_speed: float = 0.015  # m/s until just above the mouth
@@ -62,16 +63,27 @@ class PrivilegedTeacher:
 
     def insert(self, cell: Workcell) -> bool:
         c = self.config
+        cell.mark_stage("approach")
         start = cell.world_T_tcp()
-        above = self.tcp_goal(cell, -c.approach_height)
-        dist = np.linalg.norm(above[:3, 3] - start[:3, 3])
-        angle = np.linalg.norm(so3_log(above[:3, :3] @ start[:3, :3].T))
+        # Travel sideways with the tip above the tallest part of the board, then come down the port axis.
+        mouth_z = (cell.port().world_T_port @ translation(0, 0, -cell.entrance_depth()))[2, 3]
+        safe_height = max(c.approach_height, cell.board_top_z() + c.clearance - mouth_z)
+        high = self.tcp_goal(cell, -safe_height)
+        self._min_jerk_move(cell, start, high)
+        if safe_height > c.approach_height:
+            self._min_jerk_move(cell, high, self.tcp_goal(cell, -c.approach_height))
+        cell.mark_stage("descend")
+        self._descend(cell)
+        return True
+
+    def _min_jerk_move(self, cell: Workcell, a: Mat4, b: Mat4) -> None:
+        c = self.config
+        dist = np.linalg.norm(b[:3, 3] - a[:3, 3])
+        angle = np.linalg.norm(so3_log(b[:3, :3] @ a[:3, :3].T))
         duration = max(c.min_travel_time, dist / c.travel_speed, angle / 0.8)
         steps = max(1, int(np.ceil(duration / c.policy_dt)))
         for k in range(1, steps + 1):
-            cell.move(interpolate_pose(start, above, min_jerk(k / steps)), c.free_gains, c.policy_dt)
-        self._descend(cell)
-        return True
+            cell.move(interpolate_pose(a, b, min_jerk(k / steps)), c.free_gains, c.policy_dt)
 
     def _descend(self, cell: Workcell) -> None:
         c = self.config

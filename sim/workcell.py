@@ -168,6 +168,7 @@ class Workcell:
         self.touch_port: int | None = None
         self.event: InsertionEvent | None = None
         self.offlimit_contacts: list[tuple[float, str, str]] = []
+        self.stage_times: dict[str, float] = {}
         self._next_offlimit_check = 0.0
         self._ft_tare_world = np.zeros(6)
         self.recording = False
@@ -323,6 +324,21 @@ class Workcell:
         for r in self._renderer.values():
             r.close()
         self._renderer.clear()
+
+    def mark_stage(self, name: str) -> None:
+        """A policy names the stage it enters; the record keeps each stage's start (sim seconds)."""
+        self.stage_times[name] = self.time
+
+    def board_top_z(self) -> float:
+        """World z of the highest point of the task board and its parts (privileged geometry)."""
+        m, d = self.model, self.data
+        board = m.body("task_board").id
+        top = -np.inf
+        for g in range(m.ngeom):
+            if _is_descendant(m, m.geom_bodyid[g], board) and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+                R = d.geom_xmat[g].reshape(3, 3)
+                top = max(top, d.geom_xpos[g][2] + np.abs(R[2]) @ m.geom_size[g])
+        return float(top)
 
     # --- ground-truth summaries -----------------------------------------------------------------
     def tip_in_port(self, module: str | None = None, port: str | None = None) -> Mat4:

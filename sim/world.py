@@ -121,7 +121,7 @@ def _gripper(flange: ET.Element, plug_type: str, tcp_T_tip: Mat4, meshes: ET.Ele
                   pos=f"0 0 {FT_THICKNESS / 2}", rgba="0.25 0.25 0.27 1", **robot)
     grip = ET.SubElement(ft, "body", name="gripper", pos=f"0 0 {FT_THICKNESS}")
     ET.SubElement(grip, "inertial", pos="0 0 0.07", mass=f"{GRIPPER_MASS}", diaginertia="2.5e-3 2.5e-3 1.2e-3")
-    ET.SubElement(grip, "geom", name="gripper/body", type="box", size="0.0425 0.03 0.0475", pos="0 0 0.0475",
+    ET.SubElement(grip, "geom", name="gripper/body", type="box", size="0.036 0.03 0.0475", pos="0 0 0.0475",
                   rgba="0.12 0.12 0.13 1", **robot)
     # Fingers close along the TCP x axis on the part of the plug at the TCP (the SFP boot, the SC rear
     # body); their pads stop 2 mm short of the TCP so the tilted grasp keeps them off the port at depth.

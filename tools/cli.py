@@ -1,0 +1,153 @@
+"""The `insertkit` command line: thin verbs over the library.
+
+Bad input (a malformed config, an unknown policy or port) prints one line on stderr and exits 2.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Annotated
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # must be set before mujoco is imported
+
+import typer  # noqa: E402
+from rich.console import Console  # noqa: E402
+
+from insertkit.board.exceptions import InsertkitConfigError  # noqa: E402
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="Staged connector insertion toolkit.")
+sim_app = typer.Typer(no_args_is_help=True, help="The embedded MuJoCo workcell.")
+app.add_typer(sim_app, name="sim")
+console = Console(stderr=False)
+
+
+class UsageError(Exception):
+    """Bad input the user can fix; the message says how."""
+
+
+def _trials(config: Path | None, n: int, seed: int, plug: str):
+    from insertkit.board.config import load_trials, random_trial_set
+
+    if config is not None:
+        if not config.is_file():
+            raise UsageError(f"--config {config}: no such file; pass a trial YAML like datasets/aic_sample_config.yaml")
+        return load_trials(config).trials
+    if plug not in ("sfp", "sc", "mixed"):
+        raise UsageError(f"--plug {plug!r} is not known; use sfp, sc or mixed")
+    if n < 1:
+        raise UsageError(f"--trials {n}: need at least 1 trial")
+    return random_trial_set(seed, n, None if plug == "mixed" else plug).trials
+
+
+@app.command()
+def episode(
+    policy: Annotated[str, typer.Option(help="Episode policy name (see `insertkit policies`).")] = "teacher",
+    config: Annotated[Path | None, typer.Option(help="Run the trials of this AIC trial YAML.")] = None,
+    trials: Annotated[int, typer.Option(help="Number of random trials (without --config).")] = 3,
+    seed: Annotated[int, typer.Option(help="Seed of the random trials and of trial i's noise (seed + i).")] = 0,
+    plug: Annotated[str, typer.Option(help="Random trials' plug type: sfp, sc or mixed.")] = "mixed",
+    workers: Annotated[int, typer.Option(help="Parallel worker processes (results equal a serial run).")] = 1,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write per-trial records and the summary.")] = None,
+    arrays: Annotated[Path | None, typer.Option(help="Folder for per-trial .npz arrays (TCP, F/T).")] = None,
+    no_grasp_noise: Annotated[bool, typer.Option(help="Hold the plug at the exact configured grasp.")] = False,
+) -> None:
+    """Run scored insertion episodes on the embedded workcell and print a summary table."""
+    import numpy as np
+    from tqdm import tqdm
+
+    from insertkit.atomic import atomic_write, atomic_write_json
+    from insertkit.episodes.policies import factory
+    from insertkit.episodes.runner import RunOptions, run_batch
+    from insertkit.episodes.summary import summarize, summary_table
+
+    make_policy = factory(policy)
+    trial_list = _trials(config, trials, seed, plug)
+    bar = tqdm(total=len(trial_list), desc="episodes", unit="trial", disable=None)
+
+    def tick(rec):
+        bar.update(1)
+        bar.set_postfix_str(f"{rec.trial}: {rec.score['tier3_kind'] if rec.score else rec.status}")
+
+    records = run_batch(trial_list, make_policy, seed, workers, RunOptions(grasp_noise=not no_grasp_noise), tick)
+    bar.close()
+    summary = summarize(records)
+    console.print(summary_table(summary, f"policy {policy}"))
+    for rec in records:
+        kind = rec.score["tier3_kind"] if rec.score else rec.status
+        total = f"{rec.total:6.2f}" if rec.score else "  void"
+        console.print(f"  {rec.trial:>10}  {rec.target:<32} {kind:<10} total {total}")
+    if arrays is not None:
+        for rec in records:
+            atomic_write(arrays / f"{rec.trial}.npz", lambda f, r=rec: np.savez_compressed(f, **r.arrays))
+    if json_path is not None:
+        atomic_write_json(json_path, {"policy": policy, "seed": seed, "summary": summary,
+                                      "records": [r.to_json() for r in records]})
+        console.print(f"wrote {json_path}")
+
+
+@sim_app.command("render")
+def sim_render(
+    out: Annotated[Path, typer.Option(help="Folder for the PNG images.")] = Path("renders"),
+    config: Annotated[Path | None, typer.Option(help="Trial YAML (default: one random trial).")] = None,
+    trial: Annotated[str | None, typer.Option(help="Trial name in --config (default: the first).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the random trial and the grasp noise.")] = 0,
+    scale: Annotated[float, typer.Option(help="Wrist camera resolution scale (1.0 = 1152 x 1024).")] = 0.25,
+    depth: Annotated[bool, typer.Option(help="Also write depth images (16-bit PNG, millimetres).")] = False,
+) -> None:
+    """Render the three wrist views and an overview of a trial's workcell at the home pose."""
+    import cv2
+    import numpy as np
+
+    from insertkit.sim.workcell import Workcell
+    from insertkit.sim.world import WorldOptions
+
+    if not 0.05 <= scale <= 1.0:
+        raise UsageError(f"--scale {scale}: use a value in [0.05, 1.0]")
+    trial_list = _trials(config, 1, seed, "mixed")
+    chosen = trial_list[0] if trial is None else next((t for t in trial_list if t.name == trial), None)
+    if chosen is None:
+        raise UsageError(f"--trial {trial!r} is not in {config}; trials: {', '.join(t.name for t in trial_list)}")
+    cell = Workcell(chosen, seed=seed, options=WorldOptions(camera_scale=scale, arm_meshes=True))
+    out.mkdir(parents=True, exist_ok=True)
+    for cam in ("left", "center", "right", "overview"):
+        img = cell.render(cam)
+        cv2.imwrite(str(out / f"{cam}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        if depth and cam != "overview":
+            d = cell.render(cam, depth=True)
+            cv2.imwrite(str(out / f"{cam}_depth.png"), np.clip(d * 1000.0, 0, 65535).astype(np.uint16))
+    cell.close()
+    console.print(f"wrote {out}/{{left,center,right,overview}}.png for {chosen.name}")
+
+
+@app.command()
+def policies() -> None:
+    """List the installed episode policies."""
+    from insertkit.episodes.policies import available
+
+    for name in sorted(available()):
+        console.print(name)
+
+
+def main(argv: list[str] | None = None) -> None:
+    from insertkit.episodes.policies import UnknownPolicyError
+
+    try:
+        app(args=argv, standalone_mode=False)
+    except (InsertkitConfigError, UsageError, UnknownPolicyError) as exc:
+        print(f"insertkit: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except typer.Abort:
+        raise SystemExit(130) from None
+    except Exception as exc:
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            raise SystemExit(2) from None
+        raise
+
+
+if __name__ == "__main__":
+    main()
