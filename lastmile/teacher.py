@@ -31,6 +31,7 @@ class TeacherConfig:
     lateral_gain: float = 0.15  # integrator gain on the true lateral tip error (CheatCode uses 0.15)
     lateral_windup: float = 0.005  # m
     hold_timeout: float = 3.0  # s waiting at the bottom for the 1 s touch event
+    lateral_offset: tuple[float, float] = (0.0, 0.0)  # m, a deliberate descent error (jam studies)
     free_gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 40.0, 110.0, 3.0)
     insert_gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 12.0, 110.0, 1.0)
 
@@ -51,12 +52,17 @@ class PrivilegedTeacher:
 
     name = "teacher"
 
-    def __init__(self, config: TeacherConfig | None = None) -> None:
+    def __init__(self, config: TeacherConfig | None = None, target: tuple[str, str] | None = None) -> None:
         self.config = config or TeacherConfig()
+        self.target = target  # (module, port) to insert into instead of the task's (tests, wrong-port studies)
+
+    @property
+    def _target(self) -> tuple[str | None, str | None]:
+        return self.target or (None, None)
 
     def tcp_goal(self, cell: Workcell, depth_past_mouth: float, lateral: np.ndarray | None = None) -> Mat4:
         """TCP pose that puts the true tip on the port axis, `depth_past_mouth` beyond the mouth."""
-        port = cell.port().world_T_port
+        port = cell.port(*self._target).world_T_port
         offset = np.zeros(3) if lateral is None else np.array([lateral[0], lateral[1], 0.0])
         world_T_tip = port @ translation(*(offset + [0.0, 0.0, depth_past_mouth - cell.entrance_depth()]))
         return world_T_tip @ inv(cell.tcp_T_tip_true)
@@ -66,7 +72,7 @@ class PrivilegedTeacher:
         cell.mark_stage("approach")
         start = cell.world_T_tcp()
         # Travel sideways with the tip above the tallest part of the board, then come down the port axis.
-        mouth_z = (cell.port().world_T_port @ translation(0, 0, -cell.entrance_depth()))[2, 3]
+        mouth_z = (cell.port(*self._target).world_T_port @ translation(0, 0, -cell.entrance_depth()))[2, 3]
         safe_height = max(c.approach_height, cell.board_top_z() + c.clearance - mouth_z)
         high = self.tcp_goal(cell, -safe_height)
         self._min_jerk_move(cell, start, high)
@@ -89,14 +95,15 @@ class PrivilegedTeacher:
         c = self.config
         E = cell.entrance_depth()
         depth, correction = -c.approach_height, np.zeros(2)
+        offset = np.asarray(c.lateral_offset, dtype=float)
         final_depth = E + c.press_depth
         while depth < final_depth and cell.event is None:
             speed = c.descent_speed if depth < -0.003 else c.insert_speed
             depth = min(final_depth, depth + speed * c.policy_dt)
-            err = cell.tip_in_port()[:2, 3]  # true lateral tip error in the port frame
+            err = cell.tip_in_port(*self._target)[:2, 3] - offset  # true lateral tip error, port frame
             correction = np.clip(correction - c.lateral_gain * err, -c.lateral_windup, c.lateral_windup)
-            cell.move(self.tcp_goal(cell, depth, correction), c.insert_gains, c.policy_dt)
+            cell.move(self.tcp_goal(cell, depth, correction + offset), c.insert_gains, c.policy_dt)
         waited = 0.0
         while cell.event is None and waited < c.hold_timeout:
-            cell.move(self.tcp_goal(cell, final_depth, correction), c.insert_gains, c.policy_dt)
+            cell.move(self.tcp_goal(cell, final_depth, correction + offset), c.insert_gains, c.policy_dt)
             waited += c.policy_dt

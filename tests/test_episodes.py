@@ -1,0 +1,95 @@
+"""Scored episodes end to end on the real workcell: the teacher seats, a 2 mm straight descent jams,
+a wrong port scores -12, parallel runs equal serial ones, and the CLI writes what it promises."""
+
+import json
+
+import numpy as np
+import pytest
+
+from insertkit.episodes.runner import RunOptions, run_batch, run_episode
+from insertkit.lastmile.teacher import PrivilegedTeacher, TeacherConfig
+from insertkit.tools.cli import main
+
+
+@pytest.mark.parametrize("index", [0, 2])  # an SFP and the SC trial of the engine's sample
+def test_teacher_seats_sample_trials(sample_trials, index):
+    rec = run_episode(sample_trials.trials[index], PrivilegedTeacher, seed=3)
+    assert rec.status == "ok"
+    assert rec.insertion_correct and rec.score["tier3_kind"] == "full"
+    assert rec.score["tier3"] == 75.0
+    assert not rec.offlimit_contacts and rec.score["contact_penalty"] == 0.0
+    assert rec.score["total"] > 95.0
+    tip = np.array(rec.tip_in_port_final["xyz"])
+    assert np.linalg.norm(tip) < 3e-4  # the tip sits on the port frame
+
+
+def test_straight_descent_with_2mm_lateral_error_jams(sample_trials):
+    """No chamfer on the SFP cage: a 2 mm offset lands on the rim and never seats."""
+    teacher = lambda: PrivilegedTeacher(TeacherConfig(lateral_gain=0.0, lateral_offset=(0.002, 0.0)))  # noqa: E731
+    rec = run_episode(sample_trials.trials[0], teacher, seed=3, options=RunOptions(grasp_noise=False))
+    assert rec.insertion_event is None
+    assert rec.score["tier3_kind"] != "full"
+    depth_left = -rec.tip_in_port_final["xyz"][2]
+    assert depth_left > 0.04  # stuck at the mouth, 45.8 mm from the bottom
+
+
+def test_wrong_port_scores_minus_12(sample_trials):
+    wrong = lambda: PrivilegedTeacher(target=("nic_card_mount_0", "sfp_port_1"))  # noqa: E731
+    rec = run_episode(sample_trials.trials[0], wrong, seed=3)
+    assert rec.insertion_event == "nic_card_mount_0/sfp_port_1" and not rec.insertion_correct
+    assert rec.score["tier3"] == -12.0 and rec.score["tier3_kind"] == "wrong_port"
+    assert rec.score["duration"] == rec.score["smoothness"] == rec.score["efficiency"] == 0.0
+
+
+def test_parallel_equals_serial(sample_trials):
+    trials = sample_trials.trials[:2]
+    serial = run_batch(trials, PrivilegedTeacher, seed=11, workers=1)
+    parallel = run_batch(trials, PrivilegedTeacher, seed=11, workers=2)
+    for a, b in zip(serial, parallel, strict=True):
+        assert a.score == b.score
+        assert a.tip_in_port_final == b.tip_in_port_final
+        for key in a.arrays:
+            assert np.array_equal(a.arrays[key], b.arrays[key])
+
+
+def test_cli_episode_writes_records(tmp_path, sample_trials):
+    from tests.conftest import SAMPLE_CONFIG
+
+    out = tmp_path / "run.json"
+    main(["episode", "--config", str(SAMPLE_CONFIG), "--policy", "teacher", "--json", str(out),
+          "--arrays", str(tmp_path / "arrays")])
+    doc = json.loads(out.read_text())
+    assert doc["summary"]["all"]["full"] == 3
+    rec = doc["records"][0]
+    for key in ("tip_in_port_final", "score", "board", "task", "seed", "stage_times_s", "world_T_port"):
+        assert key in rec
+    assert set(rec["tip_in_port_final"]) == {"xyz", "quat_wxyz"}
+    assert {"tier1", "tier2", "tier3", "total"} <= set(rec["score"])
+    arrays = np.load(tmp_path / "arrays" / "trial_1.npz")
+    assert arrays["tcp_vel"].shape[1] == 3 and len(arrays["t"]) == len(arrays["force"])
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("trials: [unclosed\n", "line"),
+        ("task_board_limits: {}\n", "task_board_limits"),
+    ],
+)
+def test_cli_bad_config_exits_2_and_writes_nothing(tmp_path, capsys, text, needle):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    out = tmp_path / "run.json"
+    with pytest.raises(SystemExit) as exc:
+        main(["episode", "--config", str(bad), "--json", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("insertkit: error:") and needle in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_cli_unknown_policy_exits_2(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["episode", "--policy", "nope", "--trials", "1"])
+    assert exc.value.code == 2
+    assert "available: teacher" in capsys.readouterr().err
