@@ -13,7 +13,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
-from insertkit.transforms import Mat4, make_T, rot_x, rot_z, transform_points, translation
+from insertkit.transforms import Mat4, make_T, rot_z, transform_points, translation
 
 # --- board base and rails (board frame = task_board_base_link) ---------------------------------
 BASE_SIZE = (0.300, 0.425, 0.012)  # collision box, top at z = +0.012
@@ -128,15 +128,24 @@ def sfp_cage_parts(prefix: str) -> list[Box]:
     t = SFP_CAGE_WALL
     z0, z1 = -SFP_ENGAGEMENT, SFP_BACK_WALL
     parts = [
-        _box_between(f"{prefix}_wall_px", (w / 2, -h / 2 - t, z0), (w / 2 + t, h / 2 + t, z1), rgba=CAGE_RGBA),
-        _box_between(f"{prefix}_wall_nx", (-w / 2 - t, -h / 2 - t, z0), (-w / 2, h / 2 + t, z1), rgba=CAGE_RGBA),
+        _box_between(
+            f"{prefix}_wall_px", (w / 2, -h / 2 - t, z0), (w / 2 + t, h / 2 + t, z1), rgba=CAGE_RGBA
+        ),
+        _box_between(
+            f"{prefix}_wall_nx", (-w / 2 - t, -h / 2 - t, z0), (-w / 2, h / 2 + t, z1), rgba=CAGE_RGBA
+        ),
         _box_between(f"{prefix}_wall_py", (-w / 2, h / 2, z0), (w / 2, h / 2 + t, z1), rgba=CAGE_RGBA),
         _box_between(f"{prefix}_wall_ny", (-w / 2, -h / 2 - t, z0), (w / 2, -h / 2, z1), rgba=CAGE_RGBA),
         _box_between(f"{prefix}_back", (-w / 2, -h / 2, 0.00025), (w / 2, h / 2, z1), rgba=CAGE_RGBA),
         # The touch target covers the +x half of the floor, the non-sensing holder the -x half, so
         # only a plug whose contact half faces +x fires the event (the orientation key of the cell).
-        _box_between(f"{prefix}_contact", (0.0, -h / 2, 0.0), (w / 2, h / 2, 0.00025), role="contact_plate",
-                     rgba=PLATE_RGBA),
+        _box_between(
+            f"{prefix}_contact",
+            (0.0, -h / 2, 0.0),
+            (w / 2, h / 2, 0.00025),
+            role="contact_plate",
+            rgba=PLATE_RGBA,
+        ),
         _box_between(f"{prefix}_holder", (-w / 2, -h / 2, 0.0), (0.0, h / 2, 0.00025), rgba=CAGE_RGBA),
     ]
     return parts
@@ -160,8 +169,12 @@ def nic_card() -> Component:
     pcb_y = SFP_PORT_IN_MOUNT[0][1] - SFP_OPENING[1] / 2 - SFP_CAGE_WALL - NIC_PCB_THICKNESS / 2
     cage_bottom = SFP_PORT_IN_MOUNT[0][2] - SFP_BACK_WALL - 0.0005
     parts.append(
-        _box_between("pcb", (-0.0345, pcb_y - NIC_PCB_THICKNESS / 2, 0.012),
-                     (0.0345, pcb_y + NIC_PCB_THICKNESS / 2, cage_bottom), rgba=PCB_RGBA)
+        _box_between(
+            "pcb",
+            (-0.0345, pcb_y - NIC_PCB_THICKNESS / 2, 0.012),
+            (0.0345, pcb_y + NIC_PCB_THICKNESS / 2, cage_bottom),
+            rgba=PCB_RGBA,
+        )
     )
     for i in (0, 1):
         m_T_p = mount_T_sfp_port(i)
@@ -170,12 +183,16 @@ def nic_card() -> Component:
         frames[f"sfp_port_{i}_mouth"] = m_T_p @ translation(0, 0, -SFP_ENGAGEMENT)
         w, h = SFP_OPENING
         mouth = [(sx * w / 2, sy * h / 2, -SFP_ENGAGEMENT) for sx in (1, -1) for sy in (1, -1)]
-        outer = [(sx * (w / 2 + SFP_CAGE_WALL), sy * (h / 2 + SFP_CAGE_WALL), -SFP_ENGAGEMENT)
-                 for sx in (1, -1) for sy in (1, -1)]
+        outer = [
+            (sx * (w / 2 + SFP_CAGE_WALL), sy * (h / 2 + SFP_CAGE_WALL), -SFP_ENGAGEMENT)
+            for sx in (1, -1)
+            for sy in (1, -1)
+        ]
         keypoints[f"sfp_port_{i}_mouth"] = transform_points(m_T_p, mouth)
         keypoints[f"sfp_port_{i}_cage"] = transform_points(m_T_p, outer)
     keypoints["card_edge"] = np.array(
-        [[sx * 0.0345, pcb_y, cage_bottom] for sx in (1, -1)] + [[sx * 0.0345, pcb_y, 0.012] for sx in (1, -1)]
+        [[sx * 0.0345, pcb_y, cage_bottom] for sx in (1, -1)]
+        + [[sx * 0.0345, pcb_y, 0.012] for sx in (1, -1)]
     )
     return Component("nic_card", tuple(parts), frames, keypoints)
 
@@ -194,8 +211,13 @@ def sc_port() -> Component:
         _box_between("wall_py", (-outer_x, ch / 2, z0), (outer_x, ch / 2 + t, 0.0), rgba=rgba),
         _box_between("wall_ny", (-outer_x, -ch / 2 - t, z0), (outer_x, -ch / 2, 0.0), rgba=rgba),
         _box_between("divider", (-SC_DIVIDER / 2, -ch / 2, z0), (SC_DIVIDER / 2, ch / 2, 0.0), rgba=rgba),
-        _box_between("contact", (-outer_x + t, -ch / 2, 0.0), (outer_x - t, ch / 2, 0.0029), role="contact_plate",
-                     rgba=PLATE_RGBA),
+        _box_between(
+            "contact",
+            (-outer_x + t, -ch / 2, 0.0),
+            (outer_x - t, ch / 2, 0.0029),
+            role="contact_plate",
+            rgba=PLATE_RGBA,
+        ),
         _box_between("body", (-outer_x, -ch / 2 - t, 0.0029), (outer_x, ch / 2 + t, z_bottom), rgba=rgba),
         # Flange ears along the pitch direction, flush with the top face.
         _box_between("ear_p", (outer_x, -0.004, z0), (0.018, 0.004, z0 + 0.0015), rgba=rgba),
@@ -214,24 +236,45 @@ def board_base() -> Component:
     sx, sy, sz = BASE_SIZE
     parts = [_box_between("base", (-sx / 2, -sy / 2, 0.0), (sx / 2, sy / 2, sz), rgba=(0.30, 0.31, 0.33, 1))]
     for i, y in enumerate(NIC_RAIL_Y):
-        parts.append(_box_between(f"nic_rail_{i}", (-0.135, y - 0.004, sz), (-0.02, y + 0.004, sz + 0.0005),
-                                  role="visual", rgba=(0.6, 0.6, 0.62, 1)))
+        parts.append(
+            _box_between(
+                f"nic_rail_{i}",
+                (-0.135, y - 0.004, sz),
+                (-0.02, y + 0.004, sz + 0.0005),
+                role="visual",
+                rgba=(0.6, 0.6, 0.62, 1),
+            )
+        )
     for i, y in enumerate(SC_RAIL_Y):
-        parts.append(_box_between(f"sc_rail_{i}", (-0.14, y - 0.004, sz), (-0.01, y + 0.004, sz + 0.0005),
-                                  role="visual", rgba=(0.6, 0.6, 0.62, 1)))
+        parts.append(
+            _box_between(
+                f"sc_rail_{i}",
+                (-0.14, y - 0.004, sz),
+                (-0.01, y + 0.004, sz + 0.0005),
+                role="visual",
+                rgba=(0.6, 0.6, 0.62, 1),
+            )
+        )
     corners = np.array([[cx * sx / 2, cy * sy / 2, sz] for cx in (1, -1) for cy in (1, -1)])
     return Component("board_base", tuple(parts), {}, {"board_corners": corners})
 
 
 def mount_fixture(rail: str) -> Component:
     """A pick-zone fixture (not a target): a small block so the board looks cluttered as in eval."""
-    size = {"lc": (0.02, 0.012, 0.015), "sfp": (0.025, 0.016, 0.02), "sc": (0.03, 0.016, 0.018)}[rail.split("_")[0]]
-    part = _box_between("block", (-size[0] / 2, -size[1] / 2, 0.0), (size[0] / 2, size[1] / 2, size[2]),
-                        rgba=(0.55, 0.5, 0.45, 1))
+    size = {"lc": (0.02, 0.012, 0.015), "sfp": (0.025, 0.016, 0.02), "sc": (0.03, 0.016, 0.018)}[
+        rail.split("_")[0]
+    ]
+    part = _box_between(
+        "block",
+        (-size[0] / 2, -size[1] / 2, 0.0),
+        (size[0] / 2, size[1] / 2, size[2]),
+        rgba=(0.55, 0.5, 0.45, 1),
+    )
     return Component("mount_fixture", (part,))
 
 
 # --- placements on the board -------------------------------------------------------------------
+
 
 def board_T_nic_mount(rail_index: int, translation_m: float, yaw: float) -> Mat4:
     return make_T(rot_z(yaw), (NIC_RAIL_X0 + translation_m, NIC_RAIL_Y[rail_index], BASE_TOP_Z))
@@ -250,6 +293,7 @@ def board_T_mount_fixture(rail: str, translation_m: float, yaw: float) -> Mat4:
 
 # --- plugs: tip frame at the front face, z forward ---------------------------------------------
 
+
 def _chamfered_box(size: tuple[float, float, float], chamfer: float, front_z: float) -> NDArray[np.float64]:
     """Vertices of a box whose front (+z) edges carry a 45 deg chamfer; front face at `front_z`."""
     w, h, length = size
@@ -266,14 +310,20 @@ def sfp_module() -> Component:
     body = (0.62, 0.63, 0.66, 1.0)
     parts: list[Part] = [
         # Only the +x half of the front slab senses, as in the cell (commit #227 keys the orientation).
-        _box_between("tip_contact", (0.0, -h / 2, -s), (w / 2, h / 2, 0.0), role="plug_contact", rgba=PLATE_RGBA),
+        _box_between(
+            "tip_contact", (0.0, -h / 2, -s), (w / 2, h / 2, 0.0), role="plug_contact", rgba=PLATE_RGBA
+        ),
         _box_between("tip_noncontact", (-w / 2, -h / 2, -s), (0.0, h / 2, 0.0), rgba=body),
         _box_between("body", (-w / 2, -h / 2, -s - length), (w / 2, h / 2, -s), rgba=body),
-        _box_between("boot", (-0.004, -0.003, -s - length - 0.02), (0.004, 0.003, -s - length), rgba=(0.1, 0.1, 0.1, 1)),
+        _box_between(
+            "boot", (-0.004, -0.003, -s - length - 0.02), (0.004, 0.003, -s - length), rgba=(0.1, 0.1, 0.1, 1)
+        ),
     ]
     frames = {"tip": np.eye(4)}
-    kp = np.array([[sx * w / 2, sy * h / 2, 0.0] for sx in (1, -1) for sy in (1, -1)]
-                  + [[sx * w / 2, sy * h / 2, -0.02] for sx in (1, -1) for sy in (1, -1)])
+    kp = np.array(
+        [[sx * w / 2, sy * h / 2, 0.0] for sx in (1, -1) for sy in (1, -1)]
+        + [[sx * w / 2, sy * h / 2, -0.02] for sx in (1, -1) for sy in (1, -1)]
+    )
     return Component("sfp_module", tuple(parts), frames, {"plug_corners": kp})
 
 
@@ -287,10 +337,16 @@ def sc_plug() -> Component:
         parts.append(ConvexMesh(f"housing_{i}", verts, role="plug_contact", rgba=rgba))
     rw, rh, rl = SC_REAR_BODY
     z_rear = -SC_REAR_START_MODEL
-    parts.append(_box_between("rear_body", (-rw / 2, -rh / 2, z_rear - rl), (rw / 2, rh / 2, z_rear),
-                              rgba=(0.15, 0.3, 0.7, 1)))
-    parts.append(_box_between("boot", (-0.004, -0.003, z_rear - rl - 0.02), (0.004, 0.003, z_rear - rl),
-                              rgba=(0.1, 0.1, 0.1, 1)))
+    parts.append(
+        _box_between(
+            "rear_body", (-rw / 2, -rh / 2, z_rear - rl), (rw / 2, rh / 2, z_rear), rgba=(0.15, 0.3, 0.7, 1)
+        )
+    )
+    parts.append(
+        _box_between(
+            "boot", (-0.004, -0.003, z_rear - rl - 0.02), (0.004, 0.003, z_rear - rl), rgba=(0.1, 0.1, 0.1, 1)
+        )
+    )
     w, h, _ = SC_HOUSING
     kp = []
     for cx in (SC_HOUSING_X, -SC_HOUSING_X):

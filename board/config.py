@@ -288,6 +288,16 @@ DOCUMENTED_LIMITS: Final[BoardLimits] = BoardLimits(
 )
 
 
+#: The random-trial generator's default: the overlap of the sample config's set and the engine's fallback
+#: (nic [-0.0215, 0.0234], sc +-0.055, mount +-0.09425 m). Every generated translation is one the sample
+#: declares and one the engine's clamp leaves alone, whichever set the engine ends up applying.
+GENERATOR_LIMITS: Final[BoardLimits] = BoardLimits(
+    nic_rail=RailLimits(-0.0215, 0.0234),
+    sc_rail=RailLimits(-0.055, 0.055),
+    mount_rail=RailLimits(-0.09425, 0.09425),
+)
+
+
 def accepted_limits(file_limits: BoardLimits) -> BoardLimits:
     """Translation ranges the (non-strict) parser accepts: the hull of the file's own ``task_board_limits``
     and :data:`ENGINE_FALLBACK_LIMITS` (what the engine really clamps to, see the module docstring)."""
@@ -1082,10 +1092,10 @@ def _uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
 def random_trial(
     rng: np.random.Generator,
     plug_type: str | None = None,
-    limits: BoardLimits = ENGINE_SAMPLE_LIMITS,
+    limits: BoardLimits = GENERATOR_LIMITS,
     name: str = "trial_1",
 ) -> Trial:
-    """A random trial within ``limits`` (default :data:`ENGINE_SAMPLE_LIMITS`, see there for why).
+    """A random trial within ``limits`` (default :data:`GENERATOR_LIMITS`, see there for why).
 
     Board x, y, yaw uniform in :data:`BOARD_X_RANGE`, :data:`BOARD_Y_RANGE`, :data:`BOARD_YAW_RANGE`
     (z, roll, pitch fixed); 1-5 NIC cards on distinct random rails (translation uniform in
@@ -1137,7 +1147,7 @@ def random_trial_set(
     seed: int,
     n: int,
     plug_type: str | None = None,
-    limits: BoardLimits = ENGINE_SAMPLE_LIMITS,
+    limits: BoardLimits = GENERATOR_LIMITS,
 ) -> TrialSet:
     """``n`` random trials ``trial_1..trial_n`` from ``np.random.default_rng(seed)``, with the sample's
     home joints, ``task_board_limits = limits`` and the sample's ``scoring`` block, ready for

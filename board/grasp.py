@@ -46,8 +46,9 @@ def configured_tcp_T_tip(
     return out
 
 
-def noisy_tcp_T_tip(tcp_T_tip: Mat4, rng: np.random.Generator, pos_sigma: float = 0.002,
-                    rot_sigma: float = 0.04) -> Mat4:
+def noisy_tcp_T_tip(
+    tcp_T_tip: Mat4, rng: np.random.Generator, pos_sigma: float = 0.002, rot_sigma: float = 0.04
+) -> Mat4:
     """Eval-style grasp noise: about 2 mm and 0.04 rad, drawn per axis from a seeded generator.
 
     Noise is bounded to 2 sigma so a draw never pushes the plug into the fingers.

@@ -15,7 +15,11 @@ CAMERA_NAMES = ("left", "center", "right")
 FULL_WIDTH, FULL_HEIGHT = 1152, 1024
 FOVY_DEG = 44.982
 # Optical centres in the TCP frame (reference: computed from the xacro), and the mount yaw per camera.
-TCP_P_CAM = {"left": (-0.1005, -0.058, -0.205), "center": (0.0, -0.116, -0.205), "right": (0.1005, -0.058, -0.205)}
+TCP_P_CAM = {
+    "left": (-0.1005, -0.058, -0.205),
+    "center": (0.0, -0.116, -0.205),
+    "right": (0.1005, -0.058, -0.205),
+}
 MOUNT_YAW_DEG = {"left": 30.0, "center": 90.0, "right": 150.0}
 MOUNT_PITCH_DEG = -75.0
 
@@ -56,8 +60,15 @@ class CameraModel:
         """The same camera at another resolution (intrinsics scale with the pixel grid)."""
         w, h = round(self.width * scale), round(self.height * scale)
         sx, sy = w / self.width, h / self.height
-        return replace(self, width=w, height=h, fx=self.fx * sx, fy=self.fy * sy,
-                       cx=(self.cx + 0.5) * sx - 0.5, cy=(self.cy + 0.5) * sy - 0.5)
+        return replace(
+            self,
+            width=w,
+            height=h,
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=(self.cx + 0.5) * sx - 0.5,
+            cy=(self.cy + 0.5) * sy - 0.5,
+        )
 
 
 def nominal_tool_T_cam(name: str) -> Mat4:
@@ -79,8 +90,16 @@ def nominal_camera(name: str, scale: float = 1.0) -> CameraModel:
     if name not in CAMERA_NAMES:
         raise ValueError(f"camera {name!r} is not known; use one of {CAMERA_NAMES}")
     f = (FULL_HEIGHT / 2) / np.tan(np.deg2rad(FOVY_DEG) / 2)
-    cam = CameraModel(name, FULL_WIDTH, FULL_HEIGHT, f, f, (FULL_WIDTH - 1) / 2, (FULL_HEIGHT - 1) / 2,
-                      tool_T_cam=nominal_tool_T_cam(name))
+    cam = CameraModel(
+        name,
+        FULL_WIDTH,
+        FULL_HEIGHT,
+        f,
+        f,
+        (FULL_WIDTH - 1) / 2,
+        (FULL_HEIGHT - 1) / 2,
+        tool_T_cam=nominal_tool_T_cam(name),
+    )
     return cam if scale == 1.0 else cam.scaled(scale)
 
 

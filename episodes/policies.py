@@ -27,6 +27,8 @@ def available() -> dict[str, Callable]:
 def factory(name: str) -> Callable:
     policies = available()
     if name not in policies:
-        raise UnknownPolicyError(f"policy {name!r} is not installed; available: {', '.join(sorted(policies))}")
+        raise UnknownPolicyError(
+            f"policy {name!r} is not installed; available: {', '.join(sorted(policies))}"
+        )
     entry = policies[name]
     return entry if name in BUILTIN else entry()

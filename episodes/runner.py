@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-
 import yaml
 
 from insertkit.board.config import ENGINE_SAMPLE_LIMITS, Trial, TrialSet, dump_trials
@@ -76,16 +75,21 @@ def trial_document(trial: Trial) -> dict:
     return doc["trials"][trial.name]
 
 
-def run_episode(trial: Trial, policy_factory: Callable[[], EpisodePolicy], seed: int,
-                options: RunOptions | None = None) -> EpisodeRecord:
+def run_episode(
+    trial: Trial, policy_factory: Callable[[], EpisodePolicy], seed: int, options: RunOptions | None = None
+) -> EpisodeRecord:
     """One scored episode. Same trial, policy and seed give the same trajectory."""
     options = options or RunOptions()
     wall0 = time.perf_counter()
     policy = policy_factory()
     task = trial.task
     record = EpisodeRecord(
-        trial=trial.name, seed=seed, policy=policy.name, plug_type=task.plug_type,
-        target=f"{task.target_module_name}/{task.port_name}", task=dict(task.__dict__),
+        trial=trial.name,
+        seed=seed,
+        policy=policy.name,
+        plug_type=task.plug_type,
+        target=f"{task.target_module_name}/{task.port_name}",
+        task=dict(task.__dict__),
         board=trial_document(trial)["scene"],
         status="ok",
     )
@@ -127,9 +131,14 @@ def _run_one(args: tuple) -> EpisodeRecord:
     return run_episode(trial, factory, seed, options)
 
 
-def run_batch(trials: Sequence[Trial], policy_factory: Callable[[], EpisodePolicy], seed: int,
-              workers: int = 1, options: RunOptions | None = None,
-              progress: Callable[[EpisodeRecord], None] | None = None) -> list[EpisodeRecord]:
+def run_batch(
+    trials: Sequence[Trial],
+    policy_factory: Callable[[], EpisodePolicy],
+    seed: int,
+    workers: int = 1,
+    options: RunOptions | None = None,
+    progress: Callable[[EpisodeRecord], None] | None = None,
+) -> list[EpisodeRecord]:
     """Trial i runs with seed `seed + i`, so a parallel run gives the same records as a serial one."""
     jobs = [(trial, policy_factory, seed + i, options) for i, trial in enumerate(trials)]
     records: list[EpisodeRecord] = []

@@ -43,8 +43,18 @@ def _summary(rs: Sequence[EpisodeRecord]) -> dict[str, Any]:
 
 def summary_table(summary: dict[str, dict[str, Any]], title: str = "insertion episodes") -> Table:
     table = Table(title=title)
-    cols = ("trials", "full", "partial", "wrong_port", "offlimit", "force_penalties", "aborted", "mean_tier3",
-            "mean_total", "mean_duration_s")
+    cols = (
+        "trials",
+        "full",
+        "partial",
+        "wrong_port",
+        "offlimit",
+        "force_penalties",
+        "aborted",
+        "mean_tier3",
+        "mean_total",
+        "mean_duration_s",
+    )
     table.add_column("plug")
     for c in cols:
         table.add_column(c.replace("_", " "), justify="right")

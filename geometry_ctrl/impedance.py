@@ -34,11 +34,14 @@ class ImpedanceGains:
         for name in ("stiffness", "damping", "max_wrench"):
             v = np.asarray(getattr(self, name), dtype=float)
             if v.shape != (6,) or not np.all(np.isfinite(v)) or np.any(v < 0):
-                raise ValueError(f"ImpedanceGains.{name} must be 6 finite non-negative values, got {v.tolist()}")
+                raise ValueError(
+                    f"ImpedanceGains.{name} must be 6 finite non-negative values, got {v.tolist()}"
+                )
 
     @staticmethod
-    def uniform(k_lin: float, k_rot: float, d_lin: float, d_rot: float,
-                max_wrench: tuple[float, ...] = MAX_WRENCH) -> ImpedanceGains:
+    def uniform(
+        k_lin: float, k_rot: float, d_lin: float, d_rot: float, max_wrench: tuple[float, ...] = MAX_WRENCH
+    ) -> ImpedanceGains:
         return ImpedanceGains((k_lin,) * 3 + (k_rot,) * 3, (d_lin,) * 3 + (d_rot,) * 3, max_wrench)
 
 
@@ -68,8 +71,14 @@ class CartesianImpedance:
         self._prev_err = None
         self._K = self._D = None
 
-    def torque(self, q: NDArray[np.float64], dq: NDArray[np.float64], base_T_target: Mat4,
-               gains: ImpedanceGains, wrench_ff: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    def torque(
+        self,
+        q: NDArray[np.float64],
+        dq: NDArray[np.float64],
+        base_T_target: Mat4,
+        gains: ImpedanceGains,
+        wrench_ff: NDArray[np.float64] | None = None,
+    ) -> NDArray[np.float64]:
         K_cmd, D_cmd = np.asarray(gains.stiffness, float), np.asarray(gains.damping, float)
         if self._K is None:
             self._K, self._D = K_cmd.copy(), D_cmd.copy()

@@ -29,8 +29,9 @@ class Payload:
 
 
 class ArmKinematics:
-    def __init__(self, mjcf_path: Path | str, base_link_T_root: Mat4, last_T_tcp: Mat4,
-                 payload: Payload | None = None) -> None:
+    def __init__(
+        self, mjcf_path: Path | str, base_link_T_root: Mat4, last_T_tcp: Mat4, payload: Payload | None = None
+    ) -> None:
         self.model = pin.buildModelFromMJCF(str(mjcf_path))
         if self.model.nq != N_JOINTS:
             raise ValueError(f"{mjcf_path} has {self.model.nq} joints; the arm model needs {N_JOINTS}")
@@ -61,13 +62,21 @@ class ArmKinematics:
     def gravity(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
 
-    def ik(self, base_T_target: Mat4, q0: NDArray[np.float64], iters: int = 200, tol: float = 1e-9,
-           damping: float = 1e-6) -> NDArray[np.float64]:
+    def ik(
+        self,
+        base_T_target: Mat4,
+        q0: NDArray[np.float64],
+        iters: int = 200,
+        tol: float = 1e-9,
+        damping: float = 1e-6,
+    ) -> NDArray[np.float64]:
         """Damped least-squares IK from q0; raises if it does not converge (unreachable target)."""
         q = np.array(q0, dtype=float)
         for _ in range(iters):
             T, J = self.fk_and_jacobian(q)
-            err = np.concatenate([base_T_target[:3, 3] - T[:3, 3], so3_log(base_T_target[:3, :3] @ T[:3, :3].T)])
+            err = np.concatenate(
+                [base_T_target[:3, 3] - T[:3, 3], so3_log(base_T_target[:3, :3] @ T[:3, :3].T)]
+            )
             if np.linalg.norm(err) < tol:
                 return q
             dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)

@@ -87,8 +87,13 @@ def _pose_attrs(T: Mat4) -> dict[str, str]:
 def _add_part(body: ET.Element, part: cad.Part, prefix: str, robot: bool, meshes: ET.Element) -> None:
     collide = part.role != "visual"
     contype, conaff = (ROBOT_CONTYPE, ROBOT_CONAFFINITY) if robot else (WORLD_CONTYPE, WORLD_CONAFFINITY)
-    attrs = {"name": f"{prefix}/{part.name}", "rgba": _fmt(part.rgba), "group": "1" if robot else "0",
-             "contype": str(contype if collide else 0), "conaffinity": str(conaff if collide else 0)}
+    attrs = {
+        "name": f"{prefix}/{part.name}",
+        "rgba": _fmt(part.rgba),
+        "group": "1" if robot else "0",
+        "contype": str(contype if collide else 0),
+        "conaffinity": str(conaff if collide else 0),
+    }
     if isinstance(part, cad.Box):
         attrs.update(type="box", size=_fmt(np.asarray(part.size) / 2), **_pose_attrs(part.c_T_box))
     else:
@@ -98,8 +103,15 @@ def _add_part(body: ET.Element, part: cad.Part, prefix: str, robot: bool, meshes
     ET.SubElement(body, "geom", attrs)
 
 
-def _add_component(parent: ET.Element, name: str, comp: cad.Component, parent_T_comp: Mat4,
-                   meshes: ET.Element, robot: bool = False, mass: float | None = None) -> ET.Element:
+def _add_component(
+    parent: ET.Element,
+    name: str,
+    comp: cad.Component,
+    parent_T_comp: Mat4,
+    meshes: ET.Element,
+    robot: bool = False,
+    mass: float | None = None,
+) -> ET.Element:
     body = ET.SubElement(parent, "body", name=name, **_pose_attrs(parent_T_comp))
     if mass is not None:
         ET.SubElement(body, "inertial", pos="0 0 -0.02", mass=f"{mass}", diaginertia="2e-6 2e-6 1e-6")
@@ -113,25 +125,60 @@ def _add_component(parent: ET.Element, name: str, comp: cad.Component, parent_T_
 def _gripper(flange: ET.Element, plug_type: str, tcp_T_tip: Mat4, meshes: ET.Element) -> None:
     """F/T sensor body (measured load: gripper + plug), Hand-E-like body and colliding fingers, plug."""
     ft = ET.SubElement(flange, "body", name="ft_sensor", pos="0 0 0")
-    ET.SubElement(ft, "inertial", pos=f"0 0 {FT_THICKNESS / 2}", mass=f"{FT_MASS}",
-                  diaginertia="1.5e-4 1.5e-4 2.5e-4")
+    ET.SubElement(
+        ft, "inertial", pos=f"0 0 {FT_THICKNESS / 2}", mass=f"{FT_MASS}", diaginertia="1.5e-4 1.5e-4 2.5e-4"
+    )
     ET.SubElement(ft, "site", name="ft_site", pos="0 0 0", size="0.002", group="4")
     robot = {"contype": str(ROBOT_CONTYPE), "conaffinity": str(ROBOT_CONAFFINITY), "group": "1"}
-    ET.SubElement(ft, "geom", name="ft/body", type="cylinder", size=f"0.0375 {FT_THICKNESS / 2}",
-                  pos=f"0 0 {FT_THICKNESS / 2}", rgba="0.25 0.25 0.27 1", **robot)
+    ET.SubElement(
+        ft,
+        "geom",
+        name="ft/body",
+        type="cylinder",
+        size=f"0.0375 {FT_THICKNESS / 2}",
+        pos=f"0 0 {FT_THICKNESS / 2}",
+        rgba="0.25 0.25 0.27 1",
+        **robot,
+    )
     grip = ET.SubElement(ft, "body", name="gripper", pos=f"0 0 {FT_THICKNESS}")
-    ET.SubElement(grip, "inertial", pos="0 0 0.07", mass=f"{GRIPPER_MASS}", diaginertia="2.5e-3 2.5e-3 1.2e-3")
-    ET.SubElement(grip, "geom", name="gripper/body", type="box", size="0.036 0.03 0.0475", pos="0 0 0.0475",
-                  rgba="0.12 0.12 0.13 1", **robot)
+    ET.SubElement(
+        grip, "inertial", pos="0 0 0.07", mass=f"{GRIPPER_MASS}", diaginertia="2.5e-3 2.5e-3 1.2e-3"
+    )
+    ET.SubElement(
+        grip,
+        "geom",
+        name="gripper/body",
+        type="box",
+        size="0.036 0.03 0.0475",
+        pos="0 0 0.0475",
+        rgba="0.12 0.12 0.13 1",
+        **robot,
+    )
     # Fingers close along the TCP x axis on the part of the plug at the TCP (the SFP boot, the SC rear
     # body); their pads stop 2 mm short of the TCP so the tilted grasp keeps them off the port at depth.
     tcp_z = FLANGE_T_TCP[2, 3] - FT_THICKNESS
     pad_x = GRASP_HALF_WIDTH[plug_type] + 0.004
     for side, sx in (("left", 1.0), ("right", -1.0)):
-        ET.SubElement(grip, "geom", name=f"gripper/finger_{side}", type="box", size="0.004 0.006 0.0215",
-                      pos=f"{sx * pad_x} 0 {tcp_z - 0.002 - 0.0215}", rgba="0.55 0.55 0.58 1", **robot)
-        ET.SubElement(grip, "geom", name=f"gripper/finger_root_{side}", type="box", size="0.006 0.011 0.0125",
-                      pos=f"{sx * (pad_x + 0.002)} 0 {tcp_z - 0.045 - 0.0125}", rgba="0.4 0.4 0.42 1", **robot)
+        ET.SubElement(
+            grip,
+            "geom",
+            name=f"gripper/finger_{side}",
+            type="box",
+            size="0.004 0.006 0.0215",
+            pos=f"{sx * pad_x} 0 {tcp_z - 0.002 - 0.0215}",
+            rgba="0.55 0.55 0.58 1",
+            **robot,
+        )
+        ET.SubElement(
+            grip,
+            "geom",
+            name=f"gripper/finger_root_{side}",
+            type="box",
+            size="0.006 0.011 0.0125",
+            pos=f"{sx * (pad_x + 0.002)} 0 {tcp_z - 0.045 - 0.0125}",
+            rgba="0.4 0.4 0.42 1",
+            **robot,
+        )
     ET.SubElement(grip, "site", name="tcp", pos=f"0 0 {tcp_z}", size="0.002", group="4")
     comp = cad.plug(plug_type)
     grip_T_tip = translation(0, 0, tcp_z) @ tcp_T_tip
@@ -148,8 +195,18 @@ def _cameras(wrist3: ET.Element, cameras: dict[str, CameraModel]) -> None:
         ET.SubElement(wrist3, "camera", name=name, fovy=f"{FOVY_DEG}", **_pose_attrs(T))
         # A camera housing, visual only, so the views look like a camera mount from outside.
         house = T @ translation(0, 0, 0.02)
-        ET.SubElement(wrist3, "geom", name=f"camera/{name}", type="box", size="0.015 0.015 0.02",
-                      contype="0", conaffinity="0", group="2", rgba="0.15 0.15 0.15 1", **_pose_attrs(house))
+        ET.SubElement(
+            wrist3,
+            "geom",
+            name=f"camera/{name}",
+            type="box",
+            size="0.015 0.015 0.02",
+            contype="0",
+            conaffinity="0",
+            group="2",
+            rgba="0.15 0.15 0.15 1",
+            **_pose_attrs(house),
+        )
 
 
 def _board(world: ET.Element, trial: Trial, meshes: ET.Element) -> dict[tuple[str, str], PortInfo]:
@@ -166,15 +223,17 @@ def _board(world: ET.Element, trial: Trial, meshes: ET.Element) -> dict[tuple[st
             b_T_m = cad.board_T_nic_mount(i, ent.translation, ent.yaw)
             _add_component(board, module, nic, b_T_m, meshes)
             for p in ("sfp_port_0", "sfp_port_1"):
-                ports[(module, p)] = PortInfo(module, p, "sfp", world_T_board @ b_T_m @ nic.frames[p],
-                                              f"{module}/{p}_contact")
+                ports[(module, p)] = PortInfo(
+                    module, p, "sfp", world_T_board @ b_T_m @ nic.frames[p], f"{module}/{p}_contact"
+                )
         elif rail_name in SC_RAILS:
             i = SC_RAILS.index(rail_name)
             module = f"sc_port_{i}"
             b_T_p = cad.board_T_sc_port(i, ent.translation, ent.yaw)
             _add_component(board, module, sc, b_T_p, meshes)
-            ports[(module, "sc_port_base")] = PortInfo(module, "sc_port_base", "sc", world_T_board @ b_T_p,
-                                                       f"{module}/contact")
+            ports[(module, "sc_port_base")] = PortInfo(
+                module, "sc_port_base", "sc", world_T_board @ b_T_p, f"{module}/contact"
+            )
         else:
             b_T_f = cad.board_T_mount_fixture(rail_name, ent.translation, ent.yaw)
             _add_component(board, rail_name.replace("_rail", ""), cad.mount_fixture(rail_name), b_T_f, meshes)
@@ -183,12 +242,32 @@ def _board(world: ET.Element, trial: Trial, meshes: ET.Element) -> dict[tuple[st
 
 def _enclosure(world: ET.Element) -> None:
     attrs = {"contype": str(WORLD_CONTYPE), "conaffinity": str(WORLD_CONAFFINITY), "group": "0"}
-    ET.SubElement(world, "geom", name="enclosure/floor", type="box", size="0.75 0.75 0.02",
-                  pos=f"0 0 {TABLE_TOP_Z - 0.02}", material="floor", **attrs)
-    for name, pos, size in (("px", (0.73, 0, 0.3), (0.02, 0.75, 0.3)), ("nx", (-0.73, 0, 0.3), (0.02, 0.75, 0.3)),
-                            ("py", (0, 0.73, 0.3), (0.75, 0.02, 0.3)), ("ny", (0, -0.73, 0.3), (0.75, 0.02, 0.3))):
-        ET.SubElement(world, "geom", name=f"enclosure/wall_{name}", type="box", size=_fmt(size),
-                      pos=_fmt(np.add(pos, (0, 0, TABLE_TOP_Z))), rgba="0.8 0.82 0.85 0.3", **attrs)
+    ET.SubElement(
+        world,
+        "geom",
+        name="enclosure/floor",
+        type="box",
+        size="0.75 0.75 0.02",
+        pos=f"0 0 {TABLE_TOP_Z - 0.02}",
+        material="floor",
+        **attrs,
+    )
+    for name, pos, size in (
+        ("px", (0.73, 0, 0.3), (0.02, 0.75, 0.3)),
+        ("nx", (-0.73, 0, 0.3), (0.02, 0.75, 0.3)),
+        ("py", (0, 0.73, 0.3), (0.75, 0.02, 0.3)),
+        ("ny", (0, -0.73, 0.3), (0.75, 0.02, 0.3)),
+    ):
+        ET.SubElement(
+            world,
+            "geom",
+            name=f"enclosure/wall_{name}",
+            type="box",
+            size=_fmt(size),
+            pos=_fmt(np.add(pos, (0, 0, TABLE_TOP_Z))),
+            rgba="0.8 0.82 0.85 0.3",
+            **attrs,
+        )
 
 
 def _drop_arm_meshes(root: ET.Element, asset: ET.Element) -> None:
@@ -214,18 +293,36 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
     for tag in ("actuator", "keyframe", "option"):
         for el in root.findall(tag):
             root.remove(el)
-    ET.SubElement(root, "option", timestep=f"{options.timestep}", integrator="implicitfast", solver="Newton",
-                  cone="elliptic", impratio="10")
+    ET.SubElement(
+        root,
+        "option",
+        timestep=f"{options.timestep}",
+        integrator="implicitfast",
+        solver="Newton",
+        cone="elliptic",
+        impratio="10",
+    )
     visual = ET.SubElement(root, "visual")
-    w, h = nominal_rig(options.camera_scale)["center"].width, nominal_rig(options.camera_scale)["center"].height
+    w, h = (
+        nominal_rig(options.camera_scale)["center"].width,
+        nominal_rig(options.camera_scale)["center"].height,
+    )
     ow, oh = options.overview_size
     ET.SubElement(visual, "global", offwidth=str(max(w, ow)), offheight=str(max(h, oh)))
     ET.SubElement(visual, "quality", shadowsize="0", offsamples="0")
-    ET.SubElement(visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.5 0.5 0.5", specular="0.1 0.1 0.1")
+    ET.SubElement(
+        visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.5 0.5 0.5", specular="0.1 0.1 0.1"
+    )
 
     default = root.find("default")
-    ET.SubElement(default, "geom", solref="0.004 1", solimp="0.95 0.99 0.0001 0.5 2", friction="0.3 0.005 0.0001",
-                  margin="0")
+    ET.SubElement(
+        default,
+        "geom",
+        solref="0.004 1",
+        solimp="0.95 0.99 0.0001 0.5 2",
+        friction="0.3 0.005 0.0001",
+        margin="0",
+    )
     ur_default = default.find("default")
     ur_default.find("joint").set("damping", f"{options.joint_damping}")
     # Arm collision capsules belong to the robot for contact filtering and off-limit checks.
@@ -239,19 +336,50 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
     asset = root.find("asset")
     if not options.arm_meshes:
         _drop_arm_meshes(root, asset)
-    ET.SubElement(asset, "texture", name="floor_tex", type="2d", builtin="checker", rgb1="0.42 0.43 0.45",
-                  rgb2="0.36 0.37 0.39", width="256", height="256")
+    ET.SubElement(
+        asset,
+        "texture",
+        name="floor_tex",
+        type="2d",
+        builtin="checker",
+        rgb1="0.42 0.43 0.45",
+        rgb2="0.36 0.37 0.39",
+        width="256",
+        height="256",
+    )
     ET.SubElement(asset, "material", name="floor", texture="floor_tex", texrepeat="8 8")
 
     world = root.find("worldbody")
     for light in world.findall("light"):
         world.remove(light)
-    ET.SubElement(world, "light", name="key", pos="0.3 -0.3 2.4", dir="-0.2 0.2 -1", directional="true",
-                  castshadow="false", diffuse="0.55 0.55 0.55")
-    ET.SubElement(world, "light", name="fill", pos="-0.5 0.5 2.2", dir="0.3 -0.3 -1", directional="true",
-                  castshadow="false", diffuse="0.3 0.3 0.3")
-    ET.SubElement(world, "camera", name="overview", pos="0.75 -0.55 1.75", xyaxes="0.6 0.8 0 -0.38 0.285 0.88",
-                  fovy="45")
+    ET.SubElement(
+        world,
+        "light",
+        name="key",
+        pos="0.3 -0.3 2.4",
+        dir="-0.2 0.2 -1",
+        directional="true",
+        castshadow="false",
+        diffuse="0.55 0.55 0.55",
+    )
+    ET.SubElement(
+        world,
+        "light",
+        name="fill",
+        pos="-0.5 0.5 2.2",
+        dir="0.3 -0.3 -1",
+        directional="true",
+        castshadow="false",
+        diffuse="0.3 0.3 0.3",
+    )
+    ET.SubElement(
+        world,
+        "camera",
+        name="overview",
+        pos="0.75 -0.55 1.75",
+        xyaxes="0.6 0.8 0 -0.38 0.285 0.88",
+        fovy="45",
+    )
     base = world.find("body")
     world.remove(base)
     base.set("quat", "1 0 0 0")
@@ -268,8 +396,9 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
 
     actuator = ET.SubElement(root, "actuator")
     for joint, limit in zip(JOINT_NAMES, TORQUE_LIMITS, strict=True):
-        ET.SubElement(actuator, "motor", name=joint.replace("_joint", ""), joint=joint,
-                      ctrlrange=f"{-limit} {limit}")
+        ET.SubElement(
+            actuator, "motor", name=joint.replace("_joint", ""), joint=joint, ctrlrange=f"{-limit} {limit}"
+        )
     sensor = ET.SubElement(root, "sensor")
     ET.SubElement(sensor, "force", name="ft_force", site="ft_site")
     ET.SubElement(sensor, "torque", name="ft_torque", site="ft_site")

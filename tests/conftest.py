@@ -2,9 +2,9 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before any test imports mujoco
 
-from pathlib import Path  # noqa: E402
+from pathlib import Path
 
-import pytest  # noqa: E402
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_CONFIG = REPO / "datasets" / "aic_sample_config.yaml"

@@ -25,7 +25,7 @@ def test_teacher_seats_sample_trials(sample_trials, index):
 
 def test_straight_descent_with_2mm_lateral_error_jams(sample_trials):
     """No chamfer on the SFP cage: a 2 mm offset lands on the rim and never seats."""
-    teacher = lambda: PrivilegedTeacher(TeacherConfig(lateral_gain=0.0, lateral_offset=(0.002, 0.0)))  # noqa: E731
+    teacher = lambda: PrivilegedTeacher(TeacherConfig(lateral_gain=0.0, lateral_offset=(0.002, 0.0)))
     rec = run_episode(sample_trials.trials[0], teacher, seed=3, options=RunOptions(grasp_noise=False))
     assert rec.insertion_event is None
     assert rec.score["tier3_kind"] != "full"
@@ -34,7 +34,7 @@ def test_straight_descent_with_2mm_lateral_error_jams(sample_trials):
 
 
 def test_wrong_port_scores_minus_12(sample_trials):
-    wrong = lambda: PrivilegedTeacher(target=("nic_card_mount_0", "sfp_port_1"))  # noqa: E731
+    wrong = lambda: PrivilegedTeacher(target=("nic_card_mount_0", "sfp_port_1"))
     rec = run_episode(sample_trials.trials[0], wrong, seed=3)
     assert rec.insertion_event == "nic_card_mount_0/sfp_port_1" and not rec.insertion_correct
     assert rec.score["tier3"] == -12.0 and rec.score["tier3_kind"] == "wrong_port"
@@ -56,8 +56,19 @@ def test_cli_episode_writes_records(tmp_path, sample_trials):
     from tests.conftest import SAMPLE_CONFIG
 
     out = tmp_path / "run.json"
-    main(["episode", "--config", str(SAMPLE_CONFIG), "--policy", "teacher", "--json", str(out),
-          "--arrays", str(tmp_path / "arrays")])
+    main(
+        [
+            "episode",
+            "--config",
+            str(SAMPLE_CONFIG),
+            "--policy",
+            "teacher",
+            "--json",
+            str(out),
+            "--arrays",
+            str(tmp_path / "arrays"),
+        ]
+    )
     doc = json.loads(out.read_text())
     assert doc["summary"]["all"]["full"] == 3
     rec = doc["records"][0]

@@ -12,10 +12,10 @@ from typing import Annotated
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # must be set before mujoco is imported
 
-import typer  # noqa: E402
-from rich.console import Console  # noqa: E402
+import typer
+from rich.console import Console
 
-from insertkit.board.exceptions import InsertkitConfigError  # noqa: E402
+from insertkit.board.exceptions import InsertkitConfigError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Staged connector insertion toolkit.")
 sim_app = typer.Typer(no_args_is_help=True, help="The embedded MuJoCo workcell.")
@@ -32,7 +32,9 @@ def _trials(config: Path | None, n: int, seed: int, plug: str):
 
     if config is not None:
         if not config.is_file():
-            raise UsageError(f"--config {config}: no such file; pass a trial YAML like datasets/aic_sample_config.yaml")
+            raise UsageError(
+                f"--config {config}: no such file; pass a trial YAML like datasets/aic_sample_config.yaml"
+            )
         return load_trials(config).trials
     if plug not in ("sfp", "sc", "mixed"):
         raise UsageError(f"--plug {plug!r} is not known; use sfp, sc or mixed")
@@ -46,12 +48,18 @@ def episode(
     policy: Annotated[str, typer.Option(help="Episode policy name (see `insertkit policies`).")] = "teacher",
     config: Annotated[Path | None, typer.Option(help="Run the trials of this AIC trial YAML.")] = None,
     trials: Annotated[int, typer.Option(help="Number of random trials (without --config).")] = 3,
-    seed: Annotated[int, typer.Option(help="Seed of the random trials and of trial i's noise (seed + i).")] = 0,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the random trials and of trial i's noise (seed + i).")
+    ] = 0,
     plug: Annotated[str, typer.Option(help="Random trials' plug type: sfp, sc or mixed.")] = "mixed",
     workers: Annotated[int, typer.Option(help="Parallel worker processes (results equal a serial run).")] = 1,
-    json_path: Annotated[Path | None, typer.Option("--json", help="Write per-trial records and the summary.")] = None,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="Write per-trial records and the summary.")
+    ] = None,
     arrays: Annotated[Path | None, typer.Option(help="Folder for per-trial .npz arrays (TCP, F/T).")] = None,
-    no_grasp_noise: Annotated[bool, typer.Option(help="Hold the plug at the exact configured grasp.")] = False,
+    no_grasp_noise: Annotated[
+        bool, typer.Option(help="Hold the plug at the exact configured grasp.")
+    ] = False,
 ) -> None:
     """Run scored insertion episodes on the embedded workcell and print a summary table."""
     import numpy as np
@@ -70,7 +78,9 @@ def episode(
         bar.update(1)
         bar.set_postfix_str(f"{rec.trial}: {rec.score['tier3_kind'] if rec.score else rec.status}")
 
-    records = run_batch(trial_list, make_policy, seed, workers, RunOptions(grasp_noise=not no_grasp_noise), tick)
+    records = run_batch(
+        trial_list, make_policy, seed, workers, RunOptions(grasp_noise=not no_grasp_noise), tick
+    )
     bar.close()
     summary = summarize(records)
     console.print(summary_table(summary, f"policy {policy}"))
@@ -82,8 +92,10 @@ def episode(
         for rec in records:
             atomic_write(arrays / f"{rec.trial}.npz", lambda f, r=rec: np.savez_compressed(f, **r.arrays))
     if json_path is not None:
-        atomic_write_json(json_path, {"policy": policy, "seed": seed, "summary": summary,
-                                      "records": [r.to_json() for r in records]})
+        atomic_write_json(
+            json_path,
+            {"policy": policy, "seed": seed, "summary": summary, "records": [r.to_json() for r in records]},
+        )
         console.print(f"wrote {json_path}")
 
 
@@ -108,7 +120,9 @@ def sim_render(
     trial_list = _trials(config, 1, seed, "mixed")
     chosen = trial_list[0] if trial is None else next((t for t in trial_list if t.name == trial), None)
     if chosen is None:
-        raise UsageError(f"--trial {trial!r} is not in {config}; trials: {', '.join(t.name for t in trial_list)}")
+        raise UsageError(
+            f"--trial {trial!r} is not in {config}; trials: {', '.join(t.name for t in trial_list)}"
+        )
     cell = Workcell(chosen, seed=seed, options=WorldOptions(camera_scale=scale, arm_meshes=True))
     out.mkdir(parents=True, exist_ok=True)
     for cam in ("left", "center", "right", "overview"):

@@ -1,0 +1,349 @@
+"""Gymnasium environment for the last-mile phase: from a mouth-relative handoff to the insertion event.
+
+Each reset draws a trial (or takes `options["trial"]`), builds a fresh `Workcell`, and places the arm at
+the handoff directly (IK, no approach motion): the true plug tip on the port axis `handoff` metres before
+the mouth, plus a small lateral error in the port frame. The policy then sends bounded 6-DoF Cartesian
+deltas of the TCP target, expressed in the TCP frame and accumulated on the commanded target, which the
+cell executes compliantly over `policy_dt`.
+
+The observation holds what a deployed policy has: three wrist images, the tared F/T wrench, the measured
+TCP pose and twist, and the plug type. Everything privileged (tip pose in the port frame, lateral error,
+depth, insertion result, off-limit contacts) goes to `info` and into the reward only.
+
+Reward: potential-based shaping `Phi(s') - Phi(s) - c` with the funnel potential of `funnel_potential`,
+plus a terminal bonus on the insertion event (+75 in the target port, -12 in another port).
+"""
+
+# ruff: noqa: E402  (MUJOCO_GL must be set before mujoco is first imported)
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from insertkit.board.config import PLUG_TYPES, Trial, random_trial
+from insertkit.geometry_ctrl.impedance import ImpedanceGains
+from insertkit.sim.workcell import SimulationUnstable, Workcell
+from insertkit.sim.world import WORLD_T_ROBOT_BASE, WorldOptions
+from insertkit.transforms import Mat4, inv, make_T, rot_to_quat_wxyz, so3_exp, translation
+
+ENV_ID = "insertkit/LastMile-v0"
+CAMERAS = ("left", "center", "right")
+PLUG_INDEX = {"sfp": 0, "sc": 1}
+HANDOFF_ATTEMPTS = 20  # trials redrawn when the handoff pose is out of reach
+RESET_OPTIONS = ("trial", "inject_ft_nan")
+# Observation bounds (values are clipped to them so an observation is always inside its space).
+FT_LIMIT = (500.0,) * 3 + (50.0,) * 3  # N, N m
+POSITION_LIMIT = 3.0  # m from the world origin
+VELOCITY_LIMIT = (5.0,) * 3 + (20.0,) * 3  # m/s, rad/s
+
+
+class HandoffUnreachable(ValueError):
+    """The handoff TCP pose of a trial has no IK solution within the joint limits."""
+
+
+# --- reward ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FunnelParams:
+    """Shape of the funnel potential (SI units; potential values are reward units)."""
+
+    lateral_weight: float = 10.0  # potential lost far off the axis
+    lateral_scale: float = 0.005  # m: tanh scale of the lateral term (slope 2 per mm near the axis)
+    axial_weight: float = 20.0  # potential gained on the axis from `axial_range` above the mouth to seated
+    axial_range: float = 0.06  # m before the mouth where axial progress starts to count
+    mouth_radius: float = 0.0015  # m: funnel radius at and past the mouth
+    free_radius: float = 0.010  # m: funnel radius `funnel_height` before the mouth and further out
+    funnel_height: float = 0.020  # m over which the funnel narrows from free_radius to mouth_radius
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"FunnelParams.{f.name} must be a finite positive number, got {v!r}")
+
+
+def funnel_potential(tip_in_port: Mat4, entrance_depth: float, params: FunnelParams | None = None) -> float:
+    """Phi of the plug tip pose in the port frame (privileged): always-on lateral alignment plus axial
+    progress gated by a smooth funnel of the lateral error.
+
+    With r the lateral distance of the tip from the port axis and d its depth past the mouth
+    (d = z + entrance_depth; d < 0 before the mouth), Phi = -w_lat tanh(r / s_lat) + w_ax g(r, d) p(d),
+    p(d) = clip((d + axial_range) / (axial_range + entrance_depth), 0, 1) and
+    g(r, d) = exp(-(r / R(d))^2), where R(d) narrows smoothly from free_radius (d <= -funnel_height) to
+    mouth_radius (d >= 0). On the axis g = 1, so descending always pays; far off the axis g -> 0, so
+    pushing past the mouth pays nothing, and moving deeper while off-axis lowers Phi.
+    """
+    p = params or FunnelParams()
+    T = np.asarray(tip_in_port, dtype=float)
+    r = float(np.hypot(T[0, 3], T[1, 3]))
+    d = float(T[2, 3]) + float(entrance_depth)
+    lateral = -p.lateral_weight * np.tanh(r / p.lateral_scale)
+    s = float(np.clip(-d / p.funnel_height, 0.0, 1.0))
+    s = s * s * (3.0 - 2.0 * s)  # smoothstep: C1 where the funnel meets its rim and its throat
+    radius = p.mouth_radius + (p.free_radius - p.mouth_radius) * s
+    gate = np.exp(-((r / radius) ** 2))
+    progress = float(np.clip((d + p.axial_range) / (p.axial_range + entrance_depth), 0.0, 1.0))
+    return float(lateral + p.axial_weight * gate * progress)
+
+
+# --- configuration --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LastMileConfig:
+    image_size: int = 64  # px, square, per wrist camera
+    handoff: float = 0.04  # m: plug tip standoff from the port mouth along the port axis at reset
+    plug_type: str | None = None  # "sfp", "sc" or None (either, with equal odds)
+    policy_dt: float = 0.05  # s per env step
+    max_steps: int = 200
+    action_scale: tuple[float, float] = (0.002, 0.02)  # m, rad per step at |action| = 1
+    grasp_noise: bool = True
+    handoff_noise: float = 0.0005  # m: sigma of the lateral handoff error, per port-frame axis
+    gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 12.0, 110.0, 1.0)
+    settle_s: float = 0.2  # s held at the handoff before the F/T tare
+    step_cost: float = 0.05  # c in Phi(s') - Phi(s) - c
+    success_bonus: float = 75.0  # insertion event in the target port
+    wrong_port_bonus: float = -12.0  # insertion event in another port of the same type
+    funnel: FunnelParams = FunnelParams()
+
+    def __post_init__(self) -> None:
+        if int(self.image_size) != self.image_size or self.image_size < 8:
+            raise ValueError(f"LastMileConfig.image_size must be an integer >= 8 px, got {self.image_size!r}")
+        if self.plug_type is not None and self.plug_type not in PLUG_TYPES:
+            raise ValueError(f"LastMileConfig.plug_type must be one of {PLUG_TYPES} or None, got {self.plug_type!r}")
+        for name in ("handoff", "handoff_noise", "settle_s", "step_cost"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"LastMileConfig.{name} must be finite and >= 0, got {v!r}")
+        if not np.isfinite(self.policy_dt) or self.policy_dt < 0.002:
+            raise ValueError(f"LastMileConfig.policy_dt must be >= 0.002 s (one control cycle), got {self.policy_dt!r}")
+        if int(self.max_steps) != self.max_steps or self.max_steps < 1:
+            raise ValueError(f"LastMileConfig.max_steps must be an integer >= 1, got {self.max_steps!r}")
+        scale = np.asarray(self.action_scale, dtype=float)
+        if scale.shape != (2,) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+            raise ValueError(
+                f"LastMileConfig.action_scale must be (metres, radians) per step, both > 0, got {self.action_scale!r}"
+            )
+
+
+def handoff_tcp_target(cell: Workcell, handoff: float, lateral: NDArray[np.float64] | None = None) -> Mat4:
+    """World TCP pose that puts the true plug tip on the port axis `handoff` before the mouth, offset by
+    `lateral` (x, y in the port frame). Same pose as `PrivilegedTeacher.tcp_goal(cell, -handoff, lateral)`;
+    written out here because sim must not import lastmile."""
+    dx, dy = (0.0, 0.0) if lateral is None else (float(lateral[0]), float(lateral[1]))
+    world_T_tip = cell.port().world_T_port @ translation(dx, dy, -handoff - cell.entrance_depth())
+    return world_T_tip @ inv(cell.tcp_T_tip_true)
+
+
+# --- environment ----------------------------------------------------------------------------------
+class LastMileEnv(gym.Env):
+    """Last-mile insertion from a mouth-relative handoff. See the module docstring."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}  # noqa: RUF012  (gymnasium's convention)
+
+    def __init__(self, config: LastMileConfig | None = None, render_mode: str | None = None,
+                 **overrides: Any) -> None:
+        cfg = config or LastMileConfig()
+        if overrides:
+            known = {f.name for f in dataclasses.fields(LastMileConfig)}
+            unknown = sorted(set(overrides) - known)
+            if unknown:
+                raise TypeError(f"unknown LastMileConfig field(s) {unknown}; known: {sorted(known)}")
+            cfg = dataclasses.replace(cfg, **overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r} is not supported; use one of {self.metadata['render_modes']}")
+        self.config = cfg
+        self.render_mode = render_mode
+        self.metadata = {**type(self).metadata, "render_fps": round(1.0 / cfg.policy_dt)}
+        n = int(cfg.image_size)
+        ft, vel = np.asarray(FT_LIMIT, np.float32), np.asarray(VELOCITY_LIMIT, np.float32)
+        pose_hi = np.array([POSITION_LIMIT] * 3 + [1.0] * 4, np.float32)
+        self.observation_space = spaces.Dict({
+            "images": spaces.Box(0, 255, (len(CAMERAS), n, n, 3), np.uint8),
+            "ft": spaces.Box(-ft, ft, (6,), np.float32),
+            "tcp_pose": spaces.Box(-pose_hi, pose_hi, (7,), np.float32),
+            "tcp_vel": spaces.Box(-vel, vel, (6,), np.float32),
+            "plug_type": spaces.Discrete(len(PLUG_INDEX)),
+        })
+        self.action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
+        self._world_options = WorldOptions(camera_scale=n / 1024, overview_size=(n, n))
+        self._cell: Workcell | None = None
+        self._target: Mat4 | None = None
+        self._phi = 0.0
+        self._steps = 0
+        self._inject_ft_nan = False
+        self._aborted: str | None = None
+        self._last_obs: dict[str, Any] | None = None
+        self._last_info: dict[str, Any] = {}
+        self._handoff_lateral = np.zeros(2)
+
+    # --- gymnasium API ----------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; known: {list(RESET_OPTIONS)}")
+        given: Trial | None = options.get("trial")
+        if given is not None and not isinstance(given, Trial):
+            raise TypeError(f"options['trial'] must be an insertkit.board.config.Trial, got {type(given).__name__}")
+        self._inject_ft_nan = bool(options.get("inject_ft_nan", False))
+        self._close_cell()
+        cfg, rng = self.config, self.np_random
+        last_error: Exception | None = None
+        for _ in range(1 if given is not None else HANDOFF_ATTEMPTS):
+            trial = given if given is not None else random_trial(rng, cfg.plug_type)
+            cell_seed = int(rng.integers(2**31))
+            lateral = rng.normal(0.0, cfg.handoff_noise, 2) if cfg.handoff_noise > 0 else np.zeros(2)
+            cell = Workcell(trial, cell_seed, self._world_options, grasp_noise=cfg.grasp_noise)
+            try:
+                self._place_at_handoff(cell, lateral)
+            except HandoffUnreachable as e:
+                cell.close()
+                last_error = e
+                continue
+            self._cell, self._handoff_lateral = cell, lateral
+            break
+        else:
+            raise HandoffUnreachable(
+                f"no reachable handoff pose after {1 if given is not None else HANDOFF_ATTEMPTS} trial(s): {last_error}"
+            )
+        self._target = WORLD_T_ROBOT_BASE @ self._cell.interp.current
+        self._steps = 0
+        self._aborted = None
+        obs, info = self._observe()
+        self._phi = info["potential"]
+        self._last_obs, self._last_info = obs, info
+        return obs, info
+
+    def step(self, action):
+        cell, cfg = self._cell, self.config
+        if cell is None or self._target is None:
+            raise RuntimeError("call reset() before step()")
+        if self._aborted is not None:
+            raise RuntimeError(f"the episode was aborted ({self._aborted}); call reset()")
+        a = np.asarray(action, dtype=float).reshape(6)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be 6 finite values in [-1, 1], got {a.tolist()}")
+        a = np.clip(a, -1.0, 1.0)
+        lin, rot = cfg.action_scale
+        self._target = self._target @ make_T(so3_exp(rot * a[3:]), lin * a[:3])
+        try:
+            cell.move(self._target, cfg.gains, cfg.policy_dt)
+        except SimulationUnstable as e:
+            self._aborted = str(e)
+            info = {**self._last_info, "aborted": self._aborted}
+            return self._copy_obs(self._last_obs), -cfg.step_cost, False, True, info
+        self._steps += 1
+        obs, info = self._observe()
+        phi = info["potential"]
+        reward = phi - self._phi - cfg.step_cost
+        self._phi = phi
+        terminated = cell.event is not None
+        if info["insertion"] == "correct":
+            reward += cfg.success_bonus
+        elif info["insertion"] == "wrong":
+            reward += cfg.wrong_port_bonus
+        truncated = not terminated and self._steps >= cfg.max_steps
+        self._last_obs, self._last_info = obs, info
+        return obs, float(reward), terminated, truncated, info
+
+    def render(self) -> NDArray[np.uint8] | None:
+        if self.render_mode != "rgb_array":
+            return None
+        if self._last_obs is not None:
+            return self._last_obs["images"][CAMERAS.index("center")].copy()
+        if self._cell is None:
+            raise RuntimeError("call reset() before render()")
+        n = self.config.image_size
+        return self._cell.render("center", n, n)
+
+    def close(self) -> None:
+        self._close_cell()
+        super().close()
+
+    # --- internals --------------------------------------------------------------------------------
+    def _close_cell(self) -> None:
+        if self._cell is not None:
+            self._cell.close()
+        self._cell, self._target, self._last_obs = None, None, None
+
+    def _place_at_handoff(self, cell: Workcell, lateral: NDArray[np.float64]) -> None:
+        """Teleport the arm to the handoff joints and hold them there: `Workcell.reset()` puts the arm at
+        `home_q`, resets the controller, the interpolator (holding that pose), events and trace, settles
+        and tares, so the handoff joints become this cell's home."""
+        target = handoff_tcp_target(cell, self.config.handoff, lateral)
+        try:
+            q = cell.kin.ik(inv(WORLD_T_ROBOT_BASE) @ target, cell.home_q)
+        except ValueError as e:
+            raise HandoffUnreachable(str(e)) from e
+        lo, hi = cell.model.jnt_range[:6, 0], cell.model.jnt_range[:6, 1]
+        limited = cell.model.jnt_limited[:6].astype(bool)
+        if np.any(limited & ((q < lo) | (q > hi))):
+            raise HandoffUnreachable(f"IK solution {np.round(q, 3).tolist()} is outside the joint limits")
+        cell.home_q = q
+        cell.reset(settle_s=self.config.settle_s)
+
+    def _insertion(self) -> str:
+        event = self._cell.event
+        if event is None:
+            return "none"
+        task = self._cell.task
+        return "correct" if (event.module, event.port) == (task.target_module_name, task.port_name) else "wrong"
+
+    def _observe(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        cell, n = self._cell, self.config.image_size
+        images = np.stack([cell.render(c, n, n) for c in CAMERAS]).astype(np.uint8)
+        ft = cell.ft_tared()
+        if self._inject_ft_nan:
+            ft = np.full(6, np.nan)
+        fault = not np.all(np.isfinite(ft))
+        if fault:
+            ft = np.zeros(6)
+        T = cell.world_T_tcp()
+        pose = np.concatenate([np.clip(T[:3, 3], -POSITION_LIMIT, POSITION_LIMIT), rot_to_quat_wxyz(T[:3, :3])])
+        obs = {
+            "images": images,
+            "ft": np.clip(ft, -np.asarray(FT_LIMIT), FT_LIMIT).astype(np.float32),
+            "tcp_pose": pose.astype(np.float32),
+            "tcp_vel": np.clip(cell.tcp_twist_world(), -np.asarray(VELOCITY_LIMIT), VELOCITY_LIMIT).astype(np.float32),
+            "plug_type": np.int64(PLUG_INDEX[cell.plug_type]),
+        }
+        tip_in_port = cell.tip_in_port()
+        E = cell.entrance_depth()
+        info: dict[str, Any] = {
+            "tip_in_port": tip_in_port,
+            "lateral_error_m": float(np.hypot(tip_in_port[0, 3], tip_in_port[1, 3])),
+            "depth_m": float(tip_in_port[2, 3] + E),
+            "insertion": self._insertion(),
+            "offlimit_contacts": len(cell.offlimit_contacts),
+            "potential": funnel_potential(tip_in_port, E, self.config.funnel),
+            "plug_type": cell.plug_type,
+            "handoff_lateral_m": self._handoff_lateral.copy(),
+            "step": self._steps,
+            "time_s": cell.time,
+        }
+        if fault:
+            info["sensor_fault"] = "ft_nan"
+        return obs, info
+
+    @staticmethod
+    def _copy_obs(obs: dict[str, Any] | None) -> dict[str, Any] | None:
+        return None if obs is None else {k: np.copy(v) for k, v in obs.items()}
+
+
+def register_envs() -> None:
+    """Register `insertkit/LastMile-v0` with gymnasium (idempotent). Keyword arguments of
+    `gymnasium.make` go to `LastMileEnv`: `config=LastMileConfig(...)` and/or single config fields."""
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="insertkit.sim.env:LastMileEnv")
+
+
+register_envs()
