@@ -376,8 +376,8 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
         world,
         "camera",
         name="overview",
-        pos="0.75 -0.55 1.75",
-        xyaxes="0.6 0.8 0 -0.38 0.285 0.88",
+        pos="0.6 -0.55 1.75",
+        xyaxes="0.673 0.740 0 -0.440 0.400 0.804",
         fovy="45",
     )
     base = world.find("body")
