@@ -14,12 +14,11 @@ Reward: potential-based shaping `Phi(s') - Phi(s) - c` with the funnel potential
 plus a terminal bonus on the insertion event (+75 in the target port, -12 in another port).
 """
 
-# ruff: noqa: E402  (MUJOCO_GL must be set before mujoco is first imported)
 from __future__ import annotations
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede the first mujoco import
 
 import dataclasses
 from dataclasses import dataclass
@@ -47,7 +46,7 @@ POSITION_LIMIT = 3.0  # m from the world origin
 VELOCITY_LIMIT = (5.0,) * 3 + (20.0,) * 3  # m/s, rad/s
 
 
-class HandoffUnreachable(ValueError):
+class HandoffUnreachableError(ValueError):
     """The handoff TCP pose of a trial has no IK solution within the joint limits."""
 
 
@@ -79,8 +78,9 @@ def funnel_potential(tip_in_port: Mat4, entrance_depth: float, params: FunnelPar
     (d = z + entrance_depth; d < 0 before the mouth), Phi = -w_lat tanh(r / s_lat) + w_ax g(r, d) p(d),
     p(d) = clip((d + axial_range) / (axial_range + entrance_depth), 0, 1) and
     g(r, d) = exp(-(r / R(d))^2), where R(d) narrows smoothly from free_radius (d <= -funnel_height) to
-    mouth_radius (d >= 0). On the axis g = 1, so descending always pays; far off the axis g -> 0, so
-    pushing past the mouth pays nothing, and moving deeper while off-axis lowers Phi.
+    mouth_radius (d >= 0). On the axis g = 1, so descending always pays. Off the axis, descending into
+    the funnel's throat lowers Phi (g shrinks faster than p grows), and once g -> 0 pushing on past the
+    mouth pays (almost) nothing.
     """
     p = params or FunnelParams()
     T = np.asarray(tip_in_port, dtype=float)
@@ -117,13 +117,17 @@ class LastMileConfig:
         if int(self.image_size) != self.image_size or self.image_size < 8:
             raise ValueError(f"LastMileConfig.image_size must be an integer >= 8 px, got {self.image_size!r}")
         if self.plug_type is not None and self.plug_type not in PLUG_TYPES:
-            raise ValueError(f"LastMileConfig.plug_type must be one of {PLUG_TYPES} or None, got {self.plug_type!r}")
+            raise ValueError(
+                f"LastMileConfig.plug_type must be one of {PLUG_TYPES} or None, got {self.plug_type!r}"
+            )
         for name in ("handoff", "handoff_noise", "settle_s", "step_cost"):
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"LastMileConfig.{name} must be finite and >= 0, got {v!r}")
         if not np.isfinite(self.policy_dt) or self.policy_dt < 0.002:
-            raise ValueError(f"LastMileConfig.policy_dt must be >= 0.002 s (one control cycle), got {self.policy_dt!r}")
+            raise ValueError(
+                f"LastMileConfig.policy_dt must be >= 0.002 s (one control cycle), got {self.policy_dt!r}"
+            )
         if int(self.max_steps) != self.max_steps or self.max_steps < 1:
             raise ValueError(f"LastMileConfig.max_steps must be an integer >= 1, got {self.max_steps!r}")
         scale = np.asarray(self.action_scale, dtype=float)
@@ -148,8 +152,9 @@ class LastMileEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}  # noqa: RUF012  (gymnasium's convention)
 
-    def __init__(self, config: LastMileConfig | None = None, render_mode: str | None = None,
-                 **overrides: Any) -> None:
+    def __init__(
+        self, config: LastMileConfig | None = None, render_mode: str | None = None, **overrides: Any
+    ) -> None:
         cfg = config or LastMileConfig()
         if overrides:
             known = {f.name for f in dataclasses.fields(LastMileConfig)}
@@ -158,20 +163,24 @@ class LastMileEnv(gym.Env):
                 raise TypeError(f"unknown LastMileConfig field(s) {unknown}; known: {sorted(known)}")
             cfg = dataclasses.replace(cfg, **overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode {render_mode!r} is not supported; use one of {self.metadata['render_modes']}")
+            raise ValueError(
+                f"render_mode {render_mode!r} is not supported; use one of {self.metadata['render_modes']}"
+            )
         self.config = cfg
         self.render_mode = render_mode
         self.metadata = {**type(self).metadata, "render_fps": round(1.0 / cfg.policy_dt)}
         n = int(cfg.image_size)
         ft, vel = np.asarray(FT_LIMIT, np.float32), np.asarray(VELOCITY_LIMIT, np.float32)
         pose_hi = np.array([POSITION_LIMIT] * 3 + [1.0] * 4, np.float32)
-        self.observation_space = spaces.Dict({
-            "images": spaces.Box(0, 255, (len(CAMERAS), n, n, 3), np.uint8),
-            "ft": spaces.Box(-ft, ft, (6,), np.float32),
-            "tcp_pose": spaces.Box(-pose_hi, pose_hi, (7,), np.float32),
-            "tcp_vel": spaces.Box(-vel, vel, (6,), np.float32),
-            "plug_type": spaces.Discrete(len(PLUG_INDEX)),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "images": spaces.Box(0, 255, (len(CAMERAS), n, n, 3), np.uint8),
+                "ft": spaces.Box(-ft, ft, (6,), np.float32),
+                "tcp_pose": spaces.Box(-pose_hi, pose_hi, (7,), np.float32),
+                "tcp_vel": spaces.Box(-vel, vel, (6,), np.float32),
+                "plug_type": spaces.Discrete(len(PLUG_INDEX)),
+            }
+        )
         self.action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
         self._world_options = WorldOptions(camera_scale=n / 1024, overview_size=(n, n))
         self._cell: Workcell | None = None
@@ -193,7 +202,9 @@ class LastMileEnv(gym.Env):
             raise ValueError(f"unknown reset option(s) {unknown}; known: {list(RESET_OPTIONS)}")
         given: Trial | None = options.get("trial")
         if given is not None and not isinstance(given, Trial):
-            raise TypeError(f"options['trial'] must be an insertkit.board.config.Trial, got {type(given).__name__}")
+            raise TypeError(
+                f"options['trial'] must be an insertkit.board.config.Trial, got {type(given).__name__}"
+            )
         self._inject_ft_nan = bool(options.get("inject_ft_nan", False))
         self._close_cell()
         cfg, rng = self.config, self.np_random
@@ -205,14 +216,14 @@ class LastMileEnv(gym.Env):
             cell = Workcell(trial, cell_seed, self._world_options, grasp_noise=cfg.grasp_noise)
             try:
                 self._place_at_handoff(cell, lateral)
-            except HandoffUnreachable as e:
+            except HandoffUnreachableError as e:
                 cell.close()
                 last_error = e
                 continue
             self._cell, self._handoff_lateral = cell, lateral
             break
         else:
-            raise HandoffUnreachable(
+            raise HandoffUnreachableError(
                 f"no reachable handoff pose after {1 if given is not None else HANDOFF_ATTEMPTS} trial(s): {last_error}"
             )
         self._target = WORLD_T_ROBOT_BASE @ self._cell.interp.current
@@ -283,11 +294,13 @@ class LastMileEnv(gym.Env):
         try:
             q = cell.kin.ik(inv(WORLD_T_ROBOT_BASE) @ target, cell.home_q)
         except ValueError as e:
-            raise HandoffUnreachable(str(e)) from e
+            raise HandoffUnreachableError(str(e)) from e
         lo, hi = cell.model.jnt_range[:6, 0], cell.model.jnt_range[:6, 1]
         limited = cell.model.jnt_limited[:6].astype(bool)
         if np.any(limited & ((q < lo) | (q > hi))):
-            raise HandoffUnreachable(f"IK solution {np.round(q, 3).tolist()} is outside the joint limits")
+            raise HandoffUnreachableError(
+                f"IK solution {np.round(q, 3).tolist()} is outside the joint limits"
+            )
         cell.home_q = q
         cell.reset(settle_s=self.config.settle_s)
 
@@ -296,7 +309,9 @@ class LastMileEnv(gym.Env):
         if event is None:
             return "none"
         task = self._cell.task
-        return "correct" if (event.module, event.port) == (task.target_module_name, task.port_name) else "wrong"
+        return (
+            "correct" if (event.module, event.port) == (task.target_module_name, task.port_name) else "wrong"
+        )
 
     def _observe(self) -> tuple[dict[str, Any], dict[str, Any]]:
         cell, n = self._cell, self.config.image_size
@@ -308,12 +323,16 @@ class LastMileEnv(gym.Env):
         if fault:
             ft = np.zeros(6)
         T = cell.world_T_tcp()
-        pose = np.concatenate([np.clip(T[:3, 3], -POSITION_LIMIT, POSITION_LIMIT), rot_to_quat_wxyz(T[:3, :3])])
+        pose = np.concatenate(
+            [np.clip(T[:3, 3], -POSITION_LIMIT, POSITION_LIMIT), rot_to_quat_wxyz(T[:3, :3])]
+        )
         obs = {
             "images": images,
             "ft": np.clip(ft, -np.asarray(FT_LIMIT), FT_LIMIT).astype(np.float32),
             "tcp_pose": pose.astype(np.float32),
-            "tcp_vel": np.clip(cell.tcp_twist_world(), -np.asarray(VELOCITY_LIMIT), VELOCITY_LIMIT).astype(np.float32),
+            "tcp_vel": np.clip(cell.tcp_twist_world(), -np.asarray(VELOCITY_LIMIT), VELOCITY_LIMIT).astype(
+                np.float32
+            ),
             "plug_type": np.int64(PLUG_INDEX[cell.plug_type]),
         }
         tip_in_port = cell.tip_in_port()
