@@ -1,6 +1,6 @@
 """Simulation speed of the workcell, each number next to a peer measured in the same run.
 
-    python benchmarks/sim_speed.py [--seconds 5] [--cycles 2000] [--repeats 7] [--json PATH]
+    python benchmarks/sim_speed.py [--seconds 5] [--cycles 2000] [--repeats 7] [--json PATH] [--profile]
 
 On the sample config's trial_1 (seed 0) it measures:
 1. real-time factor (simulated s per wall s) of the 500 Hz controlled loop, no rendering: holding still
@@ -11,15 +11,19 @@ On the sample config's trial_1 (seed 0) it measures:
 3. ms per three-view wrist render (left, center, right) at 128 px and at full resolution, with and
    without the arm meshes, depth at 128 px; peers: a bare `mujoco.Renderer` of the same scene, and the
    controlled loop (a render's cost in control cycles, and the RTF with 3 views at 20 Hz).
-Absolute times on a shared machine are noise; the ratios are the result.
+Absolute times on a shared machine are noise; the ratios are the result. `--profile` adds a cProfile of
+`--cycles` controlled steps, free and in contact (top functions by own time).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
 import json
 import os
 import platform
+import pstats
 import statistics
 import sys
 import time
@@ -27,13 +31,13 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import mujoco
+import numpy as np
 
-from insertkit.board.config import load_trials  # noqa: E402
-from insertkit.lastmile.teacher import PrivilegedTeacher  # noqa: E402
-from insertkit.sim.workcell import CONTROL_DT, OFFLIMIT_PERIOD_S, SimulationUnstable, Workcell  # noqa: E402
-from insertkit.sim.world import WorldOptions  # noqa: E402
+from insertkit.board.config import load_trials
+from insertkit.lastmile.teacher import PrivilegedTeacher
+from insertkit.sim.workcell import CONTROL_DT, OFFLIMIT_PERIOD_S, SimulationUnstable, Workcell
+from insertkit.sim.world import WorldOptions
 
 SAMPLE_CONFIG = Path(__file__).resolve().parents[1] / "datasets" / "aic_sample_config.yaml"
 TRIAL, SEED = "trial_1", 0
@@ -86,7 +90,18 @@ def breakdown(cell: Workcell, cycles: int) -> dict:
     on the same q, i.e. the share of `controller.torque` spent in pinocchio."""
     m, d = cell.model, cell.data
     pc = time.perf_counter
-    keys = ("interp", "pinocchio", "torque", "physics", "warning", "touch", "offlimit", "ft", "twist", "append")
+    keys = (
+        "interp",
+        "pinocchio",
+        "torque",
+        "physics",
+        "warning",
+        "touch",
+        "offlimit",
+        "ft",
+        "twist",
+        "append",
+    )
     acc = dict.fromkeys(keys, 0.0)
     t_start = pc()
     for _ in range(cycles):
@@ -103,7 +118,7 @@ def breakdown(cell: Workcell, cycles: int) -> dict:
         for _ in range(cell._n_sub):
             mujoco.mj_step(m, d)
         t4 = pc()
-        if np.any(d.warning.number):
+        if np.count_nonzero(d.warning.number):
             raise SimulationUnstable(f"MuJoCo warning at t={d.time:.3f} s")
         t = cell.time
         t5 = pc()
@@ -124,7 +139,12 @@ def breakdown(cell: Workcell, cycles: int) -> dict:
         tr.force.append(w[:3])
         tr.torque.append(w[3:])
         t10 = pc()
-        for k, a, b in zip(keys, (t0, t1, t2, t3, t4, t5, t6, t7, t8, t9), (t1, t2, t3, t4, t5, t6, t7, t8, t9, t10)):
+        for k, a, b in zip(
+            keys,
+            (t0, t1, t2, t3, t4, t5, t6, t7, t8, t9),
+            (t1, t2, t3, t4, t5, t6, t7, t8, t9, t10),
+            strict=True,
+        ):
             acc[k] += b - a
     total = pc() - t_start
     us = {k: 1e6 * v / cycles for k, v in acc.items()}
@@ -157,8 +177,12 @@ def teacher_rtf(trial) -> tuple[dict, Workcell]:
     wall = time.perf_counter() - t0
     ev = cell.event
     return {
-        "sim_s": cell.time, "wall_s": wall, "rtf": cell.time / wall, "returned": bool(ok),
-        "event": None if ev is None else f"{ev.module}/{ev.port}", "event_time_s": None if ev is None else ev.time_s,
+        "sim_s": cell.time,
+        "wall_s": wall,
+        "rtf": cell.time / wall,
+        "returned": bool(ok),
+        "event": None if ev is None else f"{ev.module}/{ev.port}",
+        "event_time_s": None if ev is None else ev.time_s,
     }, cell
 
 
@@ -172,6 +196,37 @@ def _median_ms(fn, repeats: int, warmup: int = 2) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(times)
+
+
+def _gl_renderer() -> str:
+    """GL_RENDERER of the current context (Mesa llvmpipe = software rendering), if PyOpenGL is there."""
+    try:
+        from OpenGL import GL
+
+        return GL.glGetString(GL.GL_RENDERER).decode()
+    except Exception:  # pragma: no cover - PyOpenGL missing or no current context
+        return "?"
+
+
+def profile_cycles(cell: Workcell, cycles: int, top: int = 15) -> str:
+    pr = cProfile.Profile()
+    pr.enable()
+    for _ in range(cycles):
+        cell._control_cycle()
+    pr.disable()
+    buf = io.StringIO()
+    pstats.Stats(pr, stream=buf).sort_stats("tottime").print_stats(top)
+    lines = [
+        ln
+        for ln in buf.getvalue().splitlines()
+        if ln.strip() and "Ordered by" not in ln and "List reduced" not in ln
+    ]
+    return "\n".join(
+        ln.replace(str(Path(np.__file__).parents[1]) + os.sep, "").replace(
+            str(Path(__file__).resolve().parents[1]) + os.sep, ""
+        )
+        for ln in lines
+    )
 
 
 def render_times(trial, arm_meshes: bool, repeats: int) -> dict:
@@ -198,6 +253,7 @@ def render_times(trial, arm_meshes: bool, repeats: int) -> dict:
             r.render()
 
     out["bare_rgb128_ms"] = _median_ms(bare, repeats)
+    out["gl_renderer"] = _gl_renderer()
     r.close()
     cell.close()
     return out
@@ -210,13 +266,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cycles", type=int, default=2000, help="control cycles per step-ratio measurement")
     ap.add_argument("--repeats", type=int, default=7, help="timed repeats per render measurement (median)")
     ap.add_argument("--json", type=Path, default=None, help="write the numbers here")
+    ap.add_argument(
+        "--profile", action="store_true", help="also cProfile --cycles controlled steps, free and in contact"
+    )
     args = ap.parse_args(argv)
 
     trial = load_trial()
     res: dict = {
-        "trial": TRIAL, "seed": SEED, "plug_type": trial.task.plug_type,
-        "env": {"python": platform.python_version(), "mujoco": mujoco.__version__, "numpy": np.__version__,
-                "MUJOCO_GL": os.environ.get("MUJOCO_GL"), "cpus": os.cpu_count(), "machine": platform.machine()},
+        "trial": TRIAL,
+        "seed": SEED,
+        "plug_type": trial.task.plug_type,
+        "env": {
+            "python": platform.python_version(),
+            "mujoco": mujoco.__version__,
+            "numpy": np.__version__,
+            "MUJOCO_GL": os.environ.get("MUJOCO_GL"),
+            "cpus": os.cpu_count(),
+            "machine": platform.machine(),
+        },
     }
     try:
         import pinocchio
@@ -231,26 +298,40 @@ def main(argv: list[str] | None = None) -> int:
     res["hold"] = hold_rtf(cell, args.seconds)
     res["step_free"] = paired_step_times(cell, args.cycles)
     res["breakdown_free"] = breakdown(cell, args.cycles)
+    profiles = {"free": profile_cycles(cell, args.cycles)} if args.profile else {}
     cell.close()
     # 1b: a teacher episode on a fresh cell; 2 (contact): keep pressing the seated plug afterwards.
     res["teacher"], cell = teacher_rtf(trial)
     res["step_contact"] = paired_step_times(cell, args.cycles)
     res["breakdown_contact"] = breakdown(cell, args.cycles)
+    if args.profile:
+        profiles["contact"] = profile_cycles(cell, args.cycles)
     cell.close()
     # 3: rendering.
-    res["render"] = {"capsules": render_times(trial, False, args.repeats),
-                     "arm_meshes": render_times(trial, True, args.repeats)}
+    res["render"] = {
+        "capsules": render_times(trial, False, args.repeats),
+        "arm_meshes": render_times(trial, True, args.repeats),
+    }
     cycle_us = res["step_free"]["controlled_us_mean"]
     for r in res["render"].values():
         r["rgb128_in_cycles"] = 1e3 * r["rgb128_ms"] / cycle_us
         # RTF when a policy renders the three 128 px views every 50 ms of sim time.
-        r["rtf_with_rgb128_at_20hz"] = OBS_DT / (OBS_DT / CONTROL_DT * cycle_us * 1e-6 + r["rgb128_ms"] * 1e-3)
-    res["goals"] = {"rtf_min": GOAL_RTF, "step_ratio_max": GOAL_STEP_RATIO,
-                    "rtf_hold_ok": res["hold"]["rtf"] >= GOAL_RTF,
-                    "rtf_teacher_ok": res["teacher"]["rtf"] >= GOAL_RTF,
-                    "step_ratio_free_ok": res["step_free"]["ratio_mean"] <= GOAL_STEP_RATIO,
-                    "step_ratio_contact_ok": res["step_contact"]["ratio_mean"] <= GOAL_STEP_RATIO}
+        r["rtf_with_rgb128_at_20hz"] = OBS_DT / (
+            OBS_DT / CONTROL_DT * cycle_us * 1e-6 + r["rgb128_ms"] * 1e-3
+        )
+    res["goals"] = {
+        "rtf_min": GOAL_RTF,
+        "step_ratio_max": GOAL_STEP_RATIO,
+        "rtf_hold_ok": res["hold"]["rtf"] >= GOAL_RTF,
+        "rtf_teacher_ok": res["teacher"]["rtf"] >= GOAL_RTF,
+        "step_ratio_free_ok": res["step_free"]["ratio_mean"] <= GOAL_STEP_RATIO,
+        "step_ratio_contact_ok": res["step_contact"]["ratio_mean"] <= GOAL_STEP_RATIO,
+    }
     print_report(res)
+    for state, text in profiles.items():
+        print(f"\ncProfile, {args.cycles} controlled steps, {state} (top by own time)\n{text}")
+    if profiles:
+        res["profiles"] = profiles
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(res, indent=2))
@@ -264,24 +345,39 @@ def _ok(flag: bool) -> str:
 
 def print_report(r: dict) -> None:
     e = r["env"]
-    print(f"sim_speed: {r['trial']} ({r['plug_type']}) seed {r['seed']} | mujoco {e['mujoco']} "
-          f"pinocchio {e.get('pinocchio', '?')} numpy {e['numpy']} | MUJOCO_GL={e['MUJOCO_GL']} | {e['cpus']} cpus")
+    print(
+        f"sim_speed: {r['trial']} ({r['plug_type']}) seed {r['seed']} | mujoco {e['mujoco']} "
+        f"pinocchio {e.get('pinocchio', '?')} numpy {e['numpy']} | MUJOCO_GL={e['MUJOCO_GL']} "
+        f"({r['render']['capsules']['gl_renderer']}) | {e['cpus']} cpus"
+    )
     print("absolute times are shared-machine noise; compare the ratios\n")
     sf, sc, h, t = r["step_free"], r["step_contact"], r["hold"], r["teacher"]
     print("1. real-time factor, no rendering (sim s / wall s)       ours    bare peer  ours/peer  goal")
-    print(f"   holding still ({h['sim_s']:.1f} s sim, {h['wall_s']:.2f} s wall)"
-          f"{'':<12}{h['rtf']:6.1f}x   {sf['bare_rtf']:6.1f}x    {h['rtf'] / sf['bare_rtf']:5.2f}   >= {GOAL_RTF:.0f}x "
-          f"{_ok(r['goals']['rtf_hold_ok'])}")
-    print(f"   teacher episode ({t['sim_s']:.2f} s sim, {t['wall_s']:.2f} s wall)"
-          f"{'':<8}{t['rtf']:6.1f}x   {sc['bare_rtf']:6.1f}x    {t['rtf'] / sc['bare_rtf']:5.2f}   >= {GOAL_RTF:.0f}x "
-          f"{_ok(r['goals']['rtf_teacher_ok'])}")
-    print(f"   (teacher: event {t['event']} at {t['event_time_s']:.3f} s; peer = 2 x mj_step, free / in contact)\n"
-          if t["event_time_s"] is not None else "   (teacher: no insertion event)\n")
+    print(
+        f"   holding still ({h['sim_s']:.1f} s sim, {h['wall_s']:.2f} s wall)"
+        f"{'':<12}{h['rtf']:6.1f}x   {sf['bare_rtf']:6.1f}x    {h['rtf'] / sf['bare_rtf']:5.2f}   >= {GOAL_RTF:.0f}x "
+        f"{_ok(r['goals']['rtf_hold_ok'])}"
+    )
+    print(
+        f"   teacher episode ({t['sim_s']:.2f} s sim, {t['wall_s']:.2f} s wall)"
+        f"{'':<8}{t['rtf']:6.1f}x   {sc['bare_rtf']:6.1f}x    {t['rtf'] / sc['bare_rtf']:5.2f}   >= {GOAL_RTF:.0f}x "
+        f"{_ok(r['goals']['rtf_teacher_ok'])}"
+    )
+    print(
+        f"   (teacher: event {t['event']} at {t['event_time_s']:.3f} s; peer = 2 x mj_step, free / in contact)\n"
+        if t["event_time_s"] is not None
+        else "   (teacher: no insertion event)\n"
+    )
     print("2. controlled step vs 2 x mj_step, same model and state, per 2 ms (interleaved, us)")
     print("   state                  ncon  controlled  bare 2xmj_step  ratio(mean)  ratio(median)  goal")
-    for name, s, ok in (("free, holding still", sf, "step_ratio_free_ok"), ("in contact, seated", sc, "step_ratio_contact_ok")):
-        print(f"   {name:<22}{s['ncon_mean']:5.1f}  {s['controlled_us_mean']:9.1f}  {s['bare_us_mean']:13.1f}  "
-              f"{s['ratio_mean']:10.2f}x  {s['ratio_median']:12.2f}x  <= {GOAL_STEP_RATIO:.0f}x {_ok(r['goals'][ok])}")
+    for name, s, ok in (
+        ("free, holding still", sf, "step_ratio_free_ok"),
+        ("in contact, seated", sc, "step_ratio_contact_ok"),
+    ):
+        print(
+            f"   {name:<22}{s['ncon_mean']:5.1f}  {s['controlled_us_mean']:9.1f}  {s['bare_us_mean']:13.1f}  "
+            f"{s['ratio_mean']:10.2f}x  {s['ratio_median']:12.2f}x  <= {GOAL_STEP_RATIO:.0f}x {_ok(r['goals'][ok])}"
+        )
     print("\n   breakdown of the controlled step (us per cycle, share of the instrumented total)")
     bf, bc = r["breakdown_free"], r["breakdown_contact"]
     rows = [
@@ -299,26 +395,46 @@ def print_report(r: dict) -> None:
     print(f"   {'part':<36}{'free':>8}{'':>7}{'contact':>9}")
     for label, f in rows:
         a, c = f(bf), f(bc)
-        print(f"   {label:<36}{a:8.1f} {100 * a / bf['instrumented_total_us']:4.0f}% "
-              f"{c:8.1f} {100 * c / bc['instrumented_total_us']:4.0f}%")
-    for label, key in (("= controller", "controller_us"), ("= physics", "physics_us"), ("= recording", "recording_us")):
+        print(
+            f"   {label:<36}{a:8.1f} {100 * a / bf['instrumented_total_us']:4.0f}% "
+            f"{c:8.1f} {100 * c / bc['instrumented_total_us']:4.0f}%"
+        )
+    for label, key in (
+        ("= controller", "controller_us"),
+        ("= physics", "physics_us"),
+        ("= recording", "recording_us"),
+    ):
         a, c = bf[key], bc[key]
-        print(f"   {label:<36}{a:8.1f} {100 * a / bf['instrumented_total_us']:4.0f}% "
-              f"{c:8.1f} {100 * c / bc['instrumented_total_us']:4.0f}%")
-    print(f"   {'instrumented total':<36}{bf['instrumented_total_us']:8.1f}       {bc['instrumented_total_us']:8.1f}")
-    print(f"   {'(controlled step, timed above)':<36}{sf['controlled_us_mean']:8.1f}       {sc['controlled_us_mean']:8.1f}")
+        print(
+            f"   {label:<36}{a:8.1f} {100 * a / bf['instrumented_total_us']:4.0f}% "
+            f"{c:8.1f} {100 * c / bc['instrumented_total_us']:4.0f}%"
+        )
+    print(
+        f"   {'instrumented total':<36}{bf['instrumented_total_us']:8.1f}       {bc['instrumented_total_us']:8.1f}"
+    )
+    print(
+        f"   {'(controlled step, timed above)':<36}{sf['controlled_us_mean']:8.1f}       {sc['controlled_us_mean']:8.1f}"
+    )
     rc, ra = r["render"]["capsules"], r["render"]["arm_meshes"]
     w, hh = rc["full_size"]
-    print(f"\n3. three-view render (left+center+right), median ms  arm_meshes=False  arm_meshes=True  True/False")
-    for label, key in ((" RGB 128 x 128", "rgb128_ms"), (f" RGB {w} x {hh} (full)", "rgbfull_ms"),
-                       (" depth 128 x 128", "depth128_ms"), (" peer: bare mujoco.Renderer 128 RGB", "bare_rgb128_ms")):
+    print(
+        "\n3. three-view render (left+center+right), median ms  arm_meshes=False  arm_meshes=True  True/False"
+    )
+    for label, key in (
+        (" RGB 128 x 128", "rgb128_ms"),
+        (f" RGB {w} x {hh} (full)", "rgbfull_ms"),
+        (" depth 128 x 128", "depth128_ms"),
+        (" peer: bare mujoco.Renderer 128 RGB", "bare_rgb128_ms"),
+    ):
         print(f"  {label:<49}{rc[key]:10.2f}  {ra[key]:15.2f}  {ra[key] / rc[key]:9.2f}")
-    for label, f in ((" ratio full / 128 RGB", lambda x: x["rgbfull_ms"] / x["rgb128_ms"]),
-                     (" ratio depth / RGB at 128", lambda x: x["depth128_ms"] / x["rgb128_ms"]),
-                     (" ratio cell.render / bare Renderer (128)", lambda x: x["rgb128_ms"] / x["bare_rgb128_ms"]),
-                     (" 3 x 128 RGB in controlled cycles (free)", lambda x: x["rgb128_in_cycles"]),
-                     (" RTF with 3 x 128 RGB every 50 ms sim", lambda x: x["rtf_with_rgb128_at_20hz"]),
-                     (" cell build (s)", lambda x: x["build_s"])):
+    for label, f in (
+        (" ratio full / 128 RGB", lambda x: x["rgbfull_ms"] / x["rgb128_ms"]),
+        (" ratio depth / RGB at 128", lambda x: x["depth128_ms"] / x["rgb128_ms"]),
+        (" ratio cell.render / bare Renderer (128)", lambda x: x["rgb128_ms"] / x["bare_rgb128_ms"]),
+        (" 3 x 128 RGB in controlled cycles (free)", lambda x: x["rgb128_in_cycles"]),
+        (" RTF with 3 x 128 RGB every 50 ms sim", lambda x: x["rtf_with_rgb128_at_20hz"]),
+        (" cell build (s)", lambda x: x["build_s"]),
+    ):
         print(f"  {label:<49}{f(rc):10.2f}  {f(ra):15.2f}")
 
 

@@ -226,8 +226,10 @@ class Workcell:
 
     def ft_tared(self) -> NDArray[np.float64]:
         R = self._sensor_R_world()
-        w = self.ft_raw()
-        return w - np.concatenate([R @ self._ft_tare_world[:3], R @ self._ft_tare_world[3:]])
+        w = self.ft_raw()  # a fresh array: subtract the rotated tare in place
+        w[:3] -= R @ self._ft_tare_world[:3]
+        w[3:] -= R @ self._ft_tare_world[3:]
+        return w
 
     # --- stepping -------------------------------------------------------------------------------
     def move(self, world_T_target: Mat4, gains: ImpedanceGains | None = None, duration: float = 0.05) -> None:
@@ -252,7 +254,7 @@ class Workcell:
         d.ctrl[:6] = tau
         for _ in range(self._n_sub):
             mujoco.mj_step(m, d)
-        if np.any(d.warning.number):  # noqa: any warning voids the episode
+        if np.count_nonzero(d.warning.number):  # any warning voids the episode
             bad = [mujoco.mjtWarning(i).name for i in np.flatnonzero(d.warning.number)]
             raise SimulationUnstable(f"MuJoCo warning {bad} at t={d.time:.3f} s")
         if not self.recording:
@@ -277,13 +279,14 @@ class Workcell:
         return np.asarray(self.data.contact.geom[:n]).reshape(n, 2)
 
     def _check_touch(self, t: float) -> None:
-        pairs = self._contact_pairs()
         touching = None
-        for a, b in pairs:
-            if self.is_plug_contact[a] and self.plate_port[b] >= 0:
-                touching = int(self.plate_port[b])
-            elif self.is_plug_contact[b] and self.plate_port[a] >= 0:
-                touching = int(self.plate_port[a])
+        if self.data.ncon:  # plain Python ints and lists: numpy element access costs ~1 us per pair
+            plug, plate = self.is_plug_contact.tolist(), self.plate_port.tolist()
+            for a, b in self._contact_pairs().tolist():
+                if plug[a] and plate[b] >= 0:
+                    touching = plate[b]
+                elif plug[b] and plate[a] >= 0:
+                    touching = plate[a]
         if touching is None:
             if self.touch_last is not None and t - self.touch_last > TOUCH_GRACE_S:
                 self.touch_start = self.touch_last = self.touch_port = None
