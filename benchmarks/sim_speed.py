@@ -36,7 +36,7 @@ import numpy as np
 
 from insertkit.board.config import load_trials
 from insertkit.lastmile.teacher import PrivilegedTeacher
-from insertkit.sim.workcell import CONTROL_DT, OFFLIMIT_PERIOD_S, SimulationUnstable, Workcell
+from insertkit.sim.workcell import CONTROL_DT, OFFLIMIT_PERIOD_S, SimulationUnstableError, Workcell
 from insertkit.sim.world import WorldOptions
 
 SAMPLE_CONFIG = Path(__file__).resolve().parents[1] / "datasets" / "aic_sample_config.yaml"
@@ -119,7 +119,7 @@ def breakdown(cell: Workcell, cycles: int) -> dict:
             mujoco.mj_step(m, d)
         t4 = pc()
         if np.count_nonzero(d.warning.number):
-            raise SimulationUnstable(f"MuJoCo warning at t={d.time:.3f} s")
+            raise SimulationUnstableError(f"MuJoCo warning at t={d.time:.3f} s")
         t = cell.time
         t5 = pc()
         cell._check_touch(t)

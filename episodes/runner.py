@@ -19,7 +19,7 @@ import yaml
 from insertkit.board.config import ENGINE_SAMPLE_LIMITS, Trial, TrialSet, dump_trials
 from insertkit.episodes.record import EpisodeRecord
 from insertkit.sim.scoring import InsertionOutcome, TrialTrace, score_trial
-from insertkit.sim.workcell import SimulationUnstable, Workcell
+from insertkit.sim.workcell import SimulationUnstableError, TaskTimeoutError, Workcell
 from insertkit.sim.world import WorldOptions
 from insertkit.transforms import inv, pose_to_dict, translation
 
@@ -28,10 +28,6 @@ class EpisodePolicy(Protocol):
     name: str
 
     def insert(self, cell: Workcell) -> bool: ...
-
-
-class EpisodeTimeout(RuntimeError):
-    pass
 
 
 @dataclass(frozen=True)
@@ -98,10 +94,10 @@ def run_episode(
     policy_ok, success = True, False
     try:
         success = bool(policy.insert(cell))
-    except SimulationUnstable as exc:
+    except SimulationUnstableError as exc:
         record.status, record.abort_reason = "aborted", str(exc)
-    except EpisodeTimeout:
-        success = False
+    except TaskTimeoutError:
+        success = False  # the engine cancels the goal: no task end, so no Tier 3 and no bonuses
     except Exception as exc:  # a crashing policy loses Tier 1, the trial is still scored
         policy_ok, record.abort_reason = False, f"policy raised {type(exc).__name__}: {exc}"
     duration = cell.time

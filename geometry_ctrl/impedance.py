@@ -10,6 +10,7 @@ the commanded values by exponential smoothing (c = 0.1 per cycle, as aic_control
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,6 +39,15 @@ class ImpedanceGains:
                     f"ImpedanceGains.{name} must be 6 finite non-negative values, got {v.tolist()}"
                 )
 
+    @cached_property
+    def arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """(K, D, max_wrench) as arrays, built once per gains object (the control loop reads them)."""
+        return (
+            np.asarray(self.stiffness, float),
+            np.asarray(self.damping, float),
+            np.asarray(self.max_wrench, float),
+        )
+
     @staticmethod
     def uniform(
         k_lin: float, k_rot: float, d_lin: float, d_rot: float, max_wrench: tuple[float, ...] = MAX_WRENCH
@@ -53,7 +63,7 @@ def pose_error(base_T_target: Mat4, base_T_tcp: Mat4) -> NDArray[np.float64]:
 
 
 def saturate(wrench: NDArray[np.float64], limits: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.clip(wrench, -limits, limits)
+    return np.minimum(np.maximum(wrench, -limits), limits)
 
 
 @dataclass
@@ -79,7 +89,7 @@ class CartesianImpedance:
         gains: ImpedanceGains,
         wrench_ff: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
-        K_cmd, D_cmd = np.asarray(gains.stiffness, float), np.asarray(gains.damping, float)
+        K_cmd, D_cmd, limits = gains.arrays
         if self._K is None:
             self._K, self._D = K_cmd.copy(), D_cmd.copy()
         else:
@@ -93,7 +103,7 @@ class CartesianImpedance:
         wrench = self._K * err + self._D * d_err
         if wrench_ff is not None:
             wrench = wrench + wrench_ff
-        wrench = saturate(wrench, np.asarray(gains.max_wrench, float))
+        wrench = saturate(wrench, limits)
         self.last_wrench = wrench
         return J.T @ wrench + self.kin.gravity(q)
 
@@ -107,13 +117,17 @@ class TargetInterpolator:
     steps: int = 1
     _i: int = 0
 
+    def __post_init__(self) -> None:
+        self._dR = so3_log(self.goal[:3, :3] @ self.start[:3, :3].T)  # constant until the next retarget
+
     def retarget(self, current: Mat4, goal: Mat4, steps: int) -> None:
         self.start, self.goal, self.steps, self._i = current.copy(), goal.copy(), max(1, int(steps)), 0
+        self._dR = so3_log(self.goal[:3, :3] @ self.start[:3, :3].T)
 
     def _at(self, s: float) -> Mat4:
         T = np.eye(4)
         T[:3, 3] = (1 - s) * self.start[:3, 3] + s * self.goal[:3, 3]
-        T[:3, :3] = so3_exp(s * so3_log(self.goal[:3, :3] @ self.start[:3, :3].T)) @ self.start[:3, :3]
+        T[:3, :3] = so3_exp(s * self._dR) @ self.start[:3, :3]
         return T
 
     def next(self) -> Mat4:

@@ -87,12 +87,18 @@ def quat_wxyz_to_rot(q: ArrayLike) -> NDArray[np.float64]:
 
 
 def so3_log(R: ArrayLike) -> NDArray[np.float64]:
-    """Rotation vector (axis * angle) of a rotation matrix, robust near 0 and pi."""
+    """Rotation vector (axis * angle) of a rotation matrix, robust near 0 and pi.
+
+    Scalar work is done on Python floats: this runs every control cycle and NumPy's per-call overhead on
+    3-element arrays would dominate it.
+    """
     R = np.asarray(R, dtype=float)
-    cos_theta = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arccos(cos_theta)
+    r = R.tolist()
+    cos_theta = min(1.0, max(-1.0, (r[0][0] + r[1][1] + r[2][2] - 1.0) / 2.0))
+    theta = float(np.arccos(cos_theta))
+    w = np.array([r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]])
     if theta < 1e-9:
-        return 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+        return 0.5 * w
     if np.pi - theta < 1e-6:
         # Near pi the antisymmetric part vanishes; read the axis from the symmetric part.
         axis = np.sqrt(np.maximum((np.diag(R) + 1.0) / 2.0, 0.0))
@@ -102,18 +108,25 @@ def so3_log(R: ArrayLike) -> NDArray[np.float64]:
             if j != k:
                 axis[j] = (R[k, j] + R[j, k]) / (4.0 * axis[k])
         return theta * axis / np.linalg.norm(axis)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    return theta / (2.0 * np.sin(theta)) * w
+    return (theta / (2.0 * float(np.sin(theta)))) * w
 
 
 def so3_exp(w: ArrayLike) -> NDArray[np.float64]:
-    w = np.asarray(w, dtype=float)
-    theta = np.linalg.norm(w)
+    """Rodrigues' formula, written out on floats (it runs every control cycle)."""
+    x, y, z = (float(v) for v in np.ravel(w))
+    theta = (x * x + y * y + z * z) ** 0.5
     if theta < 1e-12:
         return np.eye(3)
-    k = w / theta
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * K @ K
+    x, y, z = x / theta, y / theta, z / theta
+    s, c = float(np.sin(theta)), float(np.cos(theta))
+    v = 1.0 - c
+    return np.array(
+        [
+            [c + x * x * v, x * y * v - z * s, x * z * v + y * s],
+            [y * x * v + z * s, c + y * y * v, y * z * v - x * s],
+            [z * x * v - y * s, z * y * v + x * s, c + z * z * v],
+        ]
+    )
 
 
 def pose_to_dict(T: Mat4) -> dict[str, list[float]]:

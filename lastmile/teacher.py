@@ -66,7 +66,9 @@ class PrivilegedTeacher:
         """TCP pose that puts the true tip on the port axis, `depth_past_mouth` beyond the mouth."""
         port = cell.port(*self._target).world_T_port
         offset = np.zeros(3) if lateral is None else np.array([lateral[0], lateral[1], 0.0])
-        world_T_tip = port @ translation(*(offset + np.array([0.0, 0.0, depth_past_mouth - cell.entrance_depth()])))
+        world_T_tip = port @ translation(
+            *(offset + np.array([0.0, 0.0, depth_past_mouth - cell.entrance_depth()]))
+        )
         return world_T_tip @ inv(cell.tcp_T_tip_true)
 
     def insert(self, cell: Workcell) -> bool:

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from insertkit.board.config import PLUG_TYPES, Trial, random_trial
 from insertkit.geometry_ctrl.impedance import ImpedanceGains
-from insertkit.sim.workcell import SimulationUnstable, Workcell
+from insertkit.sim.workcell import SimulationUnstableError, Workcell
 from insertkit.sim.world import WORLD_T_ROBOT_BASE, WorldOptions
 from insertkit.transforms import Mat4, inv, make_T, rot_to_quat_wxyz, so3_exp, translation
 
@@ -248,7 +248,7 @@ class LastMileEnv(gym.Env):
         self._target = self._target @ make_T(so3_exp(rot * a[3:]), lin * a[:3])
         try:
             cell.move(self._target, cfg.gains, cfg.policy_dt)
-        except SimulationUnstable as e:
+        except SimulationUnstableError as e:
             self._aborted = str(e)
             info = {**self._last_info, "aborted": self._aborted}
             return self._copy_obs(self._last_obs), -cfg.step_cost, False, True, info

@@ -2,7 +2,7 @@
 
 One `Workcell` is one trial. A policy drives it with `move(world_T_tcp_target, gains, duration)` at its
 own rate (10-20 Hz); the target is interpolated to the 500 Hz control loop, which runs two 1 ms physics
-steps per cycle. Every step is checked for MuJoCo warnings: an unstable step raises `SimulationUnstable`
+steps per cycle. Every step is checked for MuJoCo warnings: an unstable step raises `SimulationUnstableError`
 and the episode is aborted with that reason, never scored.
 """
 
@@ -36,9 +36,14 @@ TOUCH_HOLD_S = 1.0  # TouchPlugin time=1
 TOUCH_GRACE_S = 0.010  # a contact gap shorter than this does not restart the hold (solver flicker)
 OFFLIMIT_PERIOD_S = 0.2  # the off-limit plugin samples at 5 Hz
 FT_NOISE = (0.2, 0.05)  # N, N m (Gazebo sensor sigma)
+_FT_SIGMA = np.repeat(FT_NOISE, 3)
 
 
-class SimulationUnstable(RuntimeError):
+class TaskTimeoutError(RuntimeError):
+    """The task's time limit passed; the engine cancels the goal (no success is returned)."""
+
+
+class SimulationUnstableError(RuntimeError):
     """MuJoCo raised a warning (bad acceleration, NaN, full contact buffer): the episode is void."""
 
 
@@ -69,7 +74,9 @@ class Trace:
         }
 
 
-def _payload_in_last_link(model: mujoco.MjModel, data: mujoco.MjData, root_body: str, last_body: str) -> Payload:
+def _payload_in_last_link(
+    model: mujoco.MjModel, data: mujoco.MjData, root_body: str, last_body: str
+) -> Payload:
     """Composite inertia of a welded subtree, in the last link's frame (what pinocchio must carry)."""
     root_id = model.body(root_body).id
     last = data.body(last_body)
@@ -97,15 +104,24 @@ def _is_descendant(model: mujoco.MjModel, body: int, root: int) -> bool:
 
 
 class Workcell:
-    def __init__(self, trial: Trial, seed: int, options: WorldOptions | None = None,
-                 grasp_noise: bool = True, home_q: tuple[float, ...] | None = None) -> None:
+    def __init__(
+        self,
+        trial: Trial,
+        seed: int,
+        options: WorldOptions | None = None,
+        grasp_noise: bool = True,
+        home_q: tuple[float, ...] | None = None,
+    ) -> None:
         self.trial = trial
         self.task = trial.task
         self.plug_type = self.task.plug_type
         self.rng = np.random.default_rng(seed)
         self.options = options or WorldOptions()
+        self.time_limit: float | None = None  # s; the runner sets the task's limit
         cable = trial.cable
-        tcp_T_tip = configured_tcp_T_tip(self.plug_type, cable.gripper_offset_xyz, (cable.roll, cable.pitch, cable.yaw))
+        tcp_T_tip = configured_tcp_T_tip(
+            self.plug_type, cable.gripper_offset_xyz, (cable.roll, cable.pitch, cable.yaw)
+        )
         self.tcp_T_tip_true = noisy_tcp_T_tip(tcp_T_tip, self.rng) if grasp_noise else tcp_T_tip
         self.tcp_T_tip_nominal = tcp_T_tip
         self.spec = build_world(trial, self.tcp_T_tip_true, self.options)
@@ -115,7 +131,9 @@ class Workcell:
         self.data.qpos[:6] = self.home_q
         mujoco.mj_forward(self.model, self.data)
         payload = _payload_in_last_link(self.model, self.data, "ft_sensor", "wrist_3_link")
-        self.kin = ArmKinematics(ur5e_mjcf_path(), BASE_LINK_T_MENAGERIE_BASE, WRIST3_T_FLANGE @ FLANGE_T_TCP, payload)
+        self.kin = ArmKinematics(
+            ur5e_mjcf_path(), BASE_LINK_T_MENAGERIE_BASE, WRIST3_T_FLANGE @ FLANGE_T_TCP, payload
+        )
         self.controller = CartesianImpedance(self.kin, CONTROL_DT)
         self._n_sub = round(CONTROL_DT / self.model.opt.timestep)
         self._index_geoms()
@@ -130,10 +148,15 @@ class Workcell:
         plug_body = m.body("plug").id
         board_root = m.body("task_board").id
         body_of = m.geom_bodyid
-        self.is_robot = np.array([_is_descendant(m, body_of[i], robot_root) and body_of[i] != plug_body
-                                  for i in range(m.ngeom)])
-        self.is_offlimit = np.array([_is_descendant(m, body_of[i], board_root) or names[i].startswith("enclosure/")
-                                     for i in range(m.ngeom)])
+        self.is_robot = np.array(
+            [_is_descendant(m, body_of[i], robot_root) and body_of[i] != plug_body for i in range(m.ngeom)]
+        )
+        self.is_offlimit = np.array(
+            [
+                _is_descendant(m, body_of[i], board_root) or names[i].startswith("enclosure/")
+                for i in range(m.ngeom)
+            ]
+        )
         if self.plug_type == "sfp":
             plug_contact = [m.geom("plug/tip_contact").id]
         else:  # the SC touch target is any sc_plug collision
@@ -207,10 +230,10 @@ class Workcell:
     def ft_raw(self) -> NDArray[np.float64]:
         """Raw wrench in the sensor frame: what the tool side applies to the sensor, with noise."""
         d = self.data.sensordata
-        f = -d[self.ft_force_adr:self.ft_force_adr + 3]
-        t = -d[self.ft_torque_adr:self.ft_torque_adr + 3]
-        noise = np.concatenate([self.rng.normal(0, FT_NOISE[0], 3), self.rng.normal(0, FT_NOISE[1], 3)])
-        return np.concatenate([f, t]) + noise
+        w = self.rng.standard_normal(6) * _FT_SIGMA  # same draws as normal(0, sigma) per axis
+        w[:3] -= d[self.ft_force_adr : self.ft_force_adr + 3]
+        w[3:] -= d[self.ft_torque_adr : self.ft_torque_adr + 3]
+        return w
 
     def _sensor_R_world(self) -> NDArray[np.float64]:
         return self.data.site_xmat[self.ft_site].reshape(3, 3).T
@@ -242,6 +265,8 @@ class Workcell:
         self.run(steps * CONTROL_DT)
 
     def run(self, duration: float) -> None:
+        if self.recording and self.time_limit is not None and self.time >= self.time_limit:
+            raise TaskTimeoutError(f"time limit {self.time_limit:.0f} s reached")
         for _ in range(max(1, round(duration / CONTROL_DT))):
             self._control_cycle()
             if self.event is not None:
@@ -256,7 +281,7 @@ class Workcell:
             mujoco.mj_step(m, d)
         if np.count_nonzero(d.warning.number):  # any warning voids the episode
             bad = [mujoco.mjtWarning(i).name for i in np.flatnonzero(d.warning.number)]
-            raise SimulationUnstable(f"MuJoCo warning {bad} at t={d.time:.3f} s")
+            raise SimulationUnstableError(f"MuJoCo warning {bad} at t={d.time:.3f} s")
         if not self.recording:
             return
         t = self.time
@@ -304,8 +329,9 @@ class Workcell:
                 self.offlimit_contacts.append((t, self.geom_names[a], self.geom_names[b]))
 
     # --- rendering ------------------------------------------------------------------------------
-    def render(self, camera: str, width: int | None = None, height: int | None = None,
-               depth: bool = False) -> NDArray:
+    def render(
+        self, camera: str, width: int | None = None, height: int | None = None, depth: bool = False
+    ) -> NDArray:
         cam = self.spec.cameras.get(camera)
         if width is None or height is None:
             width, height = (cam.width, cam.height) if cam else self.options.overview_size

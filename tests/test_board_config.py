@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+
 from insertkit.board import config as cfg
 from insertkit.board.exceptions import (
     ConfigSyntaxError,

@@ -19,7 +19,7 @@ from insertkit.sim.env import (
     handoff_tcp_target,
     register_envs,
 )
-from insertkit.sim.workcell import SimulationUnstable
+from insertkit.sim.workcell import SimulationUnstableError
 from insertkit.transforms import inv, so3_log, translation
 
 OBS_KEYS = {"images", "ft", "tcp_pose", "tcp_vel", "plug_type"}
@@ -154,7 +154,7 @@ def test_unstable_simulation_truncates_with_reason(env, monkeypatch):
     env.reset(seed=6)
 
     def explode(*args, **kwargs):
-        raise SimulationUnstable("MuJoCo warning ['BADQACC'] at t=0.1 s")
+        raise SimulationUnstableError("MuJoCo warning ['BADQACC'] at t=0.1 s")
 
     monkeypatch.setattr(env._cell, "move", explode)
     obs, _, term, trunc, info = env.step(np.zeros(6, np.float32))

@@ -104,3 +104,24 @@ def test_cli_unknown_policy_exits_2(capsys):
         main(["episode", "--policy", "nope", "--trials", "1"])
     assert exc.value.code == 2
     assert "available: teacher" in capsys.readouterr().err
+
+
+def test_time_limit_cancels_the_task(sample_trials):
+    """A policy that never returns is cancelled at the task's time limit and earns no Tier 3."""
+    import dataclasses
+
+    from insertkit.board.config import Trial
+
+    class Dawdler:
+        name = "dawdler"
+
+        def insert(self, cell):
+            while True:
+                cell.run(0.5)
+
+    trial = sample_trials.trials[0]
+    short = Trial(trial.name, trial.board, trial.cables, (dataclasses.replace(trial.task, time_limit=1.0),))
+    rec = run_episode(short, Dawdler, seed=0)
+    assert rec.status == "ok" and 1.0 <= rec.duration_s < 1.6
+    assert rec.score["tier3"] == 0.0 and rec.score["tier3_kind"] == "no_task_end"
+    assert rec.score["tier1"] == 1.0

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+
 from insertkit.sim import scoring as sc
 
 SFP = 0.0458  # SFP entrance depth (m), section 4

@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from insertkit.sim.workcell import SimulationUnstable, Workcell
+from insertkit.sim.workcell import SimulationUnstableError, Workcell
 from insertkit.sim.world import WORLD_T_ROBOT_BASE
 from insertkit.transforms import inv
 
@@ -87,7 +87,7 @@ def test_same_seed_same_trajectory(sample_trials):
 def test_unstable_step_aborts_with_reason(sample_trials):
     c = Workcell(sample_trials.trials[0], seed=0)
     c.data.qvel[0] = np.nan
-    with pytest.raises(SimulationUnstable, match=r"BADQVEL|BADQACC|BADQPOS"):
+    with pytest.raises(SimulationUnstableError, match=r"BADQVEL|BADQACC|BADQPOS"):
         c.run(0.01)
 
 
