@@ -41,23 +41,26 @@ def _summary(rs: Sequence[EpisodeRecord]) -> dict[str, Any]:
     }
 
 
+COLUMNS = {  # summary key -> short header, so the table fits an 80-column terminal
+    "trials": "n",
+    "full": "full",
+    "partial": "partial",
+    "wrong_port": "wrong",
+    "offlimit": "offlim",
+    "force_penalties": "force",
+    "aborted": "void",
+    "mean_tier3": "tier3",
+    "mean_total": "total",
+    "mean_duration_s": "dur s",
+}
+
+
 def summary_table(summary: dict[str, dict[str, Any]], title: str = "insertion episodes") -> Table:
+    """Counts per plug type (n, full, partial, wrong port, off-limit, force penalty, void) and means."""
     table = Table(title=title)
-    cols = (
-        "trials",
-        "full",
-        "partial",
-        "wrong_port",
-        "offlimit",
-        "force_penalties",
-        "aborted",
-        "mean_tier3",
-        "mean_total",
-        "mean_duration_s",
-    )
     table.add_column("plug")
-    for c in cols:
-        table.add_column(c.replace("_", " "), justify="right")
+    for header in COLUMNS.values():
+        table.add_column(header, justify="right")
     for name, s in summary.items():
-        table.add_row(name, *(f"{s[c]:.2f}" if isinstance(s[c], float) else str(s[c]) for c in cols))
+        table.add_row(name, *(f"{s[k]:.1f}" if isinstance(s[k], float) else str(s[k]) for k in COLUMNS))
     return table
