@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from rich import box
 from rich.table import Table
 
 from insertkit.episodes.record import EpisodeRecord
@@ -57,10 +58,10 @@ COLUMNS = {  # summary key -> short header, so the table fits an 80-column termi
 
 def summary_table(summary: dict[str, dict[str, Any]], title: str = "insertion episodes") -> Table:
     """Counts per plug type (n, full, partial, wrong port, off-limit, force penalty, void) and means."""
-    table = Table(title=title)
-    table.add_column("plug")
+    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False)
+    table.add_column("plug", min_width=4, no_wrap=True)
     for header in COLUMNS.values():
-        table.add_column(header, justify="right")
+        table.add_column(header, justify="right", min_width=len(header), no_wrap=True)
     for name, s in summary.items():
         table.add_row(name, *(f"{s[k]:.1f}" if isinstance(s[k], float) else str(s[k]) for k in COLUMNS))
     return table
