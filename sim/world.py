@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -56,6 +57,14 @@ class WorldOptions:
     # The arm's detailed meshes (30 MB of OBJ) cost ~0.7 s to compile and ~25 ms a rendered view; the wrist
     # cameras do not see the arm, so by default its collision capsules stand in for them.
     arm_meshes: bool = False
+    # Things other layers add to the cell (a calibration target, distractors, lights): each is called with
+    # the MJCF <worldbody> and <asset> elements after the board is built. Keep them picklable (top-level
+    # functions or dataclass instances) so parallel episode workers can rebuild the world.
+    extras: tuple[WorldExtra, ...] = ()
+
+
+class WorldExtra(Protocol):
+    def __call__(self, worldbody: ET.Element, asset: ET.Element) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -393,6 +402,8 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
     _cameras(wrist3, cameras)
     _enclosure(world)
     ports = _board(world, trial, meshes)
+    for extra in options.extras:
+        extra(world, asset)
 
     actuator = ET.SubElement(root, "actuator")
     for joint, limit in zip(JOINT_NAMES, TORQUE_LIMITS, strict=True):

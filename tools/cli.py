@@ -144,6 +144,31 @@ def policies() -> None:
         console.print(name)
 
 
+# Verbs that live in their own modules (one per stage); each exposes a typer `app`.
+SUB_APPS = (
+    ("calibrate", "insertkit.tools.calibrate_cmd"),
+    ("track", "insertkit.tools.track_cmd"),
+    ("demos", "insertkit.tools.demos_cmd"),
+    ("train", "insertkit.tools.train_cmd"),
+)
+
+
+def _add_sub_apps() -> None:
+    import importlib
+
+    for name, module in SUB_APPS:
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name == module:  # that stage is not built yet
+                continue
+            raise
+        app.add_typer(mod.app, name=name)
+
+
+_add_sub_apps()
+
+
 def main(argv: list[str] | None = None) -> None:
     from insertkit.episodes.policies import UnknownPolicyError
 

@@ -1,0 +1,1 @@
+"""Simulated capture sets: the only part of calib/ that may import sim."""
