@@ -16,15 +16,12 @@ import typer
 from rich.console import Console
 
 from insertkit.board.exceptions import InsertkitConfigError
+from insertkit.errors import InsertkitError, UsageError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Staged connector insertion toolkit.")
 sim_app = typer.Typer(no_args_is_help=True, help="The embedded MuJoCo workcell.")
 app.add_typer(sim_app, name="sim")
 console = Console(stderr=False)
-
-
-class UsageError(Exception):
-    """Bad input the user can fix; the message says how."""
 
 
 def _trials(config: Path | None, n: int, seed: int, plug: str):
@@ -174,7 +171,7 @@ def main(argv: list[str] | None = None) -> None:
 
     try:
         app(args=argv, standalone_mode=False)
-    except (InsertkitConfigError, UsageError, UnknownPolicyError) as exc:
+    except (InsertkitConfigError, InsertkitError, UnknownPolicyError) as exc:
         print(f"insertkit: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     except typer.Abort:
