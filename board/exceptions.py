@@ -13,6 +13,8 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from insertkit.errors import InsertkitError
+
 __all__ = [
     "ConfigSyntaxError",
     "ConfigTypeError",
@@ -28,7 +30,7 @@ def _rebuild(cls: type[InsertkitConfigError], args: tuple[Any, ...], kwargs: dic
     return cls(*args, **kwargs)
 
 
-class InsertkitConfigError(ValueError):
+class InsertkitConfigError(InsertkitError, ValueError):
     """Base class: a trial configuration that the engine would reject or misinterpret."""
 
     def __init__(self, detail: str, *, path: str | None = None, source: str | None = None) -> None:
