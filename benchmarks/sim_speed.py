@@ -36,7 +36,13 @@ import numpy as np
 
 from insertkit.board.config import load_trials
 from insertkit.lastmile.teacher import PrivilegedTeacher
-from insertkit.sim.workcell import CONTROL_DT, OFFLIMIT_PERIOD_S, SimulationUnstableError, Workcell
+from insertkit.sim.workcell import (
+    CONTROL_DT,
+    FT_PERIOD_CYCLES,
+    OFFLIMIT_PERIOD_S,
+    SimulationUnstableError,
+    Workcell,
+)
 from insertkit.sim.world import WorldOptions
 
 SAMPLE_CONFIG = Path(__file__).resolve().parents[1] / "datasets" / "aic_sample_config.yaml"
@@ -128,16 +134,19 @@ def breakdown(cell: Workcell, cycles: int) -> dict:
             cell._check_offlimit(t)
             cell._next_offlimit_check += OFFLIMIT_PERIOD_S
         t7 = pc()
-        w = cell.ft_tared()
+        tr = cell.trace
+        sample_ft = (len(tr.t) + 1) % FT_PERIOD_CYCLES == 0  # the 100 Hz sensor, as in _control_cycle
+        w = cell.ft_tared() if sample_ft else None
         t8 = pc()
         v = cell.tcp_twist_world()[:3]
         t9 = pc()
-        tr = cell.trace
         tr.t.append(t)
         tr.tcp_pos.append(d.site_xpos[cell.tcp_site].copy())
         tr.tcp_vel.append(v)
-        tr.force.append(w[:3])
-        tr.torque.append(w[3:])
+        if w is not None:
+            tr.t_force.append(t)
+            tr.force.append(w[:3])
+            tr.torque.append(w[3:])
         t10 = pc()
         for k, a, b in zip(
             keys,
@@ -388,7 +397,7 @@ def print_report(r: dict) -> None:
         ("recording: warning check + time", lambda b: b["parts_us"]["warning"]),
         ("recording: _check_touch", lambda b: b["parts_us"]["touch"]),
         ("recording: _check_offlimit (5 Hz)", lambda b: b["parts_us"]["offlimit"]),
-        ("recording: ft_tared (noise+tare)", lambda b: b["parts_us"]["ft"]),
+        ("recording: ft_tared (100 Hz, amortized)", lambda b: b["parts_us"]["ft"]),
         ("recording: tcp_twist_world", lambda b: b["parts_us"]["twist"]),
         ("recording: trace appends", lambda b: b["parts_us"]["append"]),
     ]

@@ -59,7 +59,7 @@ def _trace_for_scoring(cell: Workcell, success: bool, policy_ok: bool, duration:
         t_vel=a["t"],
         tcp_vel=a["tcp_vel"],
         tcp_pos=a["tcp_pos"],
-        t_force=a["t"],
+        t_force=a["t_force"],
         force=a["force"],
         off_limit_contact=bool(cell.offlimit_contacts),
     )

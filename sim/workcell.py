@@ -36,6 +36,7 @@ TOUCH_HOLD_S = 1.0  # TouchPlugin time=1
 TOUCH_GRACE_S = 0.010  # a contact gap shorter than this does not restart the hold (solver flicker)
 OFFLIMIT_PERIOD_S = 0.2  # the off-limit plugin samples at 5 Hz
 FT_NOISE = (0.2, 0.05)  # N, N m (Gazebo sensor sigma)
+FT_PERIOD_CYCLES = 5  # the Gazebo F/T sensor runs at 100 Hz: one sample every 5 control cycles
 _FT_SIGMA = np.repeat(FT_NOISE, 3)
 
 
@@ -56,11 +57,13 @@ class InsertionEvent:
 
 @dataclass
 class Trace:
-    """The arrays the score is computed from, appended once per control cycle (500 Hz)."""
+    """The arrays the score is computed from: TCP state once per control cycle (500 Hz, as
+    ControllerState), the tared F/T at the sensor's 100 Hz with its own timestamps."""
 
     t: list[float] = field(default_factory=list)
     tcp_pos: list[NDArray[np.float64]] = field(default_factory=list)
     tcp_vel: list[NDArray[np.float64]] = field(default_factory=list)
+    t_force: list[float] = field(default_factory=list)
     force: list[NDArray[np.float64]] = field(default_factory=list)
     torque: list[NDArray[np.float64]] = field(default_factory=list)
 
@@ -69,6 +72,7 @@ class Trace:
             "t": np.asarray(self.t),
             "tcp_pos": np.asarray(self.tcp_pos).reshape(-1, 3),
             "tcp_vel": np.asarray(self.tcp_vel).reshape(-1, 3),
+            "t_force": np.asarray(self.t_force),
             "force": np.asarray(self.force).reshape(-1, 3),
             "torque": np.asarray(self.torque).reshape(-1, 3),
         }
@@ -289,13 +293,15 @@ class Workcell:
         if t >= self._next_offlimit_check:
             self._check_offlimit(t)
             self._next_offlimit_check += OFFLIMIT_PERIOD_S
-        w = self.ft_tared()
         tr = self.trace
         tr.t.append(t)
         tr.tcp_pos.append(d.site_xpos[self.tcp_site].copy())
         tr.tcp_vel.append(self.tcp_twist_world()[:3])
-        tr.force.append(w[:3])
-        tr.torque.append(w[3:])
+        if len(tr.t) % FT_PERIOD_CYCLES == 0:
+            w = self.ft_tared()
+            tr.t_force.append(t)
+            tr.force.append(w[:3])
+            tr.torque.append(w[3:])
 
     def _contact_pairs(self) -> NDArray[np.int64]:
         n = self.data.ncon

@@ -77,7 +77,8 @@ def test_cli_episode_writes_records(tmp_path, sample_trials):
     assert set(rec["tip_in_port_final"]) == {"xyz", "quat_wxyz"}
     assert {"tier1", "tier2", "tier3", "total"} <= set(rec["score"])
     arrays = np.load(tmp_path / "arrays" / "trial_1.npz")
-    assert arrays["tcp_vel"].shape[1] == 3 and len(arrays["t"]) == len(arrays["force"])
+    assert arrays["tcp_vel"].shape[1] == 3 and len(arrays["t"]) == len(arrays["tcp_vel"])
+    assert len(arrays["t_force"]) == len(arrays["force"]) == len(arrays["t"]) // 5  # 100 Hz sensor
 
 
 @pytest.mark.parametrize(
