@@ -235,22 +235,14 @@ def sc_port() -> Component:
 def board_base() -> Component:
     sx, sy, sz = BASE_SIZE
     parts = [_box_between("base", (-sx / 2, -sy / 2, 0.0), (sx / 2, sy / 2, sz), rgba=(0.30, 0.31, 0.33, 1))]
-    for i, y in enumerate(NIC_RAIL_Y):
+    rails = [(f"nic_rail_{i}", y, (-0.135, -0.02)) for i, y in enumerate(NIC_RAIL_Y)]
+    rails += [(f"sc_rail_{i}", y, (-0.14, -0.01)) for i, y in enumerate(SC_RAIL_Y)]
+    for name, y, (x0, x1) in rails:  # painted rail strips, visual only
         parts.append(
             _box_between(
-                f"nic_rail_{i}",
-                (-0.135, y - 0.004, sz),
-                (-0.02, y + 0.004, sz + 0.0005),
-                role="visual",
-                rgba=(0.6, 0.6, 0.62, 1),
-            )
-        )
-    for i, y in enumerate(SC_RAIL_Y):
-        parts.append(
-            _box_between(
-                f"sc_rail_{i}",
-                (-0.14, y - 0.004, sz),
-                (-0.01, y + 0.004, sz + 0.0005),
+                name,
+                (x0, y - 0.004, sz),
+                (x1, y + 0.004, sz + 0.0005),
                 role="visual",
                 rgba=(0.6, 0.6, 0.62, 1),
             )

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.board.cad import ENTRANCE_DEPTH
+from insertkit.board.config import HOME_JOINT_POSITIONS as HOME_Q
 from insertkit.board.config import Trial
 from insertkit.board.grasp import configured_tcp_T_tip, noisy_tcp_T_tip
 from insertkit.geometry_ctrl.impedance import CartesianImpedance, ImpedanceGains, TargetInterpolator
@@ -381,6 +382,3 @@ class Workcell:
 
     def entrance_depth(self) -> float:
         return ENTRANCE_DEPTH[self.plug_type]
-
-
-HOME_Q = (-0.1597, -1.3542, -1.6648, -1.6933, 1.5710, 1.4110)

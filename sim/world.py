@@ -14,19 +14,12 @@ from typing import Protocol
 import numpy as np
 
 from insertkit.board import cad
-from insertkit.board.config import NIC_RAILS, SC_RAILS, Trial
+from insertkit.board.config import HOME_JOINT_NAMES, NIC_RAILS, SC_RAILS, Trial
 from insertkit.calib.camera import CAMERA_NAMES, FOVY_DEG, CameraModel, nominal_rig
 from insertkit.sim.assets import ur5e_mjcf_path
 from insertkit.transforms import Mat4, make_T, rot_to_quat_wxyz, rot_z, translation
 
-JOINT_NAMES = (
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-)
+JOINT_NAMES = HOME_JOINT_NAMES  # the arm's joints, in the engine's order
 TORQUE_LIMITS = (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)  # N m, Menagerie force ranges
 WORLD_T_ROBOT_BASE = make_T(rot_z(-np.pi), (-0.2, 0.2, 1.14))  # reference: UR5e base_link pose
 TABLE_TOP_Z = 1.14
