@@ -1,4 +1,4 @@
-"""Batch summaries of episode records, split by plug type, as a dict and as a rich table."""
+"""Batch summaries of episode records, split by plug type, as a dict and as rich tables."""
 
 from __future__ import annotations
 
@@ -11,12 +11,25 @@ from rich.table import Table
 
 from insertkit.episodes.record import EpisodeRecord
 
+STAGE_ORDER = ("estimate", "approach", "descend", "lastmile")  # staged pipeline; others sort after
+
 
 def summarize(records: Sequence[EpisodeRecord]) -> dict[str, dict[str, Any]]:
     groups: dict[str, list[EpisodeRecord]] = {"all": list(records)}
     for r in records:
         groups.setdefault(r.plug_type, []).append(r)
     return {name: _summary(rs) for name, rs in groups.items()}
+
+
+def stage_durations(record: EpisodeRecord) -> dict[str, float]:
+    """Seconds (sim time) spent in each marked stage: from its start to the next stage's start, the last
+    one to the end of the episode."""
+    starts = sorted(record.stage_times_s.items(), key=lambda kv: kv[1])
+    out: dict[str, float] = {}
+    for i, (name, t) in enumerate(starts):
+        end = starts[i + 1][1] if i + 1 < len(starts) else record.duration_s
+        out[name] = max(0.0, float(end - t))
+    return out
 
 
 def _summary(rs: Sequence[EpisodeRecord]) -> dict[str, Any]:
@@ -26,6 +39,11 @@ def _summary(rs: Sequence[EpisodeRecord]) -> dict[str, Any]:
     def mean(key: str) -> float:
         return float(np.mean([r.score[key] for r in scored])) if scored else 0.0
 
+    stages: dict[str, list[float]] = {}
+    for r in rs:
+        for name, d in stage_durations(r).items():
+            stages.setdefault(name, []).append(d)
+    order = {n: i for i, n in enumerate(STAGE_ORDER)}
     return {
         "trials": len(rs),
         "aborted": sum(r.status != "ok" for r in rs),
@@ -34,11 +52,18 @@ def _summary(rs: Sequence[EpisodeRecord]) -> dict[str, Any]:
         "wrong_port": sum(bool(r.insertion_event) and not r.insertion_correct for r in rs),
         "offlimit": sum(bool(r.offlimit_contacts) for r in rs),
         "force_penalties": sum(r.score["force_penalty"] < 0 for r in scored),
+        "contact_penalties": sum(r.score["contact_penalty"] < 0 for r in scored),
         "mean_tier3": mean("tier3"),
         "mean_tier2": mean("tier2"),
         "mean_total": mean("total"),
+        "mean_force_penalty": mean("force_penalty"),
+        "mean_contact_penalty": mean("contact_penalty"),
         "mean_duration_s": float(np.mean([r.duration_s for r in rs])) if rs else 0.0,
         "mean_wall_s": float(np.mean([r.wall_time_s for r in rs])) if rs else 0.0,
+        # Mean over the trials that reached the stage (sim seconds).
+        "stage_s": {
+            name: float(np.mean(v)) for name, v in sorted(stages.items(), key=lambda kv: order.get(kv[0], 99))
+        },
     }
 
 
@@ -57,7 +82,8 @@ COLUMNS = {  # summary key -> short header, so the table fits an 80-column termi
 
 
 def summary_table(summary: dict[str, dict[str, Any]], title: str = "insertion episodes") -> Table:
-    """Counts per plug type (n, full, partial, wrong port, off-limit, force penalty, void) and means."""
+    """Counts per plug type (n, full, partial, wrong port, off-limit contact = contact penalty, force
+    penalty, void) and means."""
     table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False)
     table.add_column("plug", min_width=4, no_wrap=True)
     for header in COLUMNS.values():
@@ -65,3 +91,36 @@ def summary_table(summary: dict[str, dict[str, Any]], title: str = "insertion ep
     for name, s in summary.items():
         table.add_row(name, *(f"{s[k]:.1f}" if isinstance(s[k], float) else str(s[k]) for k in COLUMNS))
     return table
+
+
+def stage_table(summary: dict[str, dict[str, Any]], title: str = "time per stage (sim s)") -> Table:
+    """Mean seconds per stage and plug type, plus the mean force and contact penalties."""
+    names: list[str] = []
+    for s in summary.values():
+        names += [n for n in s.get("stage_s", {}) if n not in names]
+    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False)
+    table.add_column("plug", min_width=4, no_wrap=True)
+    for n in names:
+        table.add_column(n, justify="right", no_wrap=True)
+    table.add_column("F pen", justify="right", no_wrap=True)
+    table.add_column("C pen", justify="right", no_wrap=True)
+    for plug, s in summary.items():
+        st = s.get("stage_s", {})
+        table.add_row(
+            plug,
+            *(f"{st[n]:.2f}" if n in st else "-" for n in names),
+            f"{s.get('mean_force_penalty', 0.0):.2f}",
+            f"{s.get('mean_contact_penalty', 0.0):.2f}",
+        )
+    return table
+
+
+def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
+    """The summary as a Markdown table (reports, issue notes)."""
+    keys = [*COLUMNS, "mean_force_penalty", "mean_contact_penalty"]
+    heads = [*COLUMNS.values(), "F pen", "C pen"]
+    lines = ["| plug | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
+    for name, s in summary.items():
+        cells = [f"{s[k]:.1f}" if isinstance(s[k], float) else str(s[k]) for k in keys]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

@@ -40,59 +40,172 @@ def _trials(config: Path | None, n: int, seed: int, plug: str):
     return random_trial_set(seed, n, None if plug == "mixed" else plug).trials
 
 
+def _episode_trials(config: Path | None, n: int, seed: int, plug: str):
+    """The episode verb's trials: `_trials`, plus `--plug balanced` (alternating SFP and SC, so N trials
+    hold N/2 of each, from one seeded generator)."""
+    if config is not None or plug != "balanced":
+        return _trials(config, n, seed, plug)
+    import numpy as np
+
+    from insertkit.board.config import random_trial
+
+    if n < 1:
+        raise UsageError(f"--trials {n}: need at least 1 trial")
+    rng = np.random.default_rng(seed)
+    return [random_trial(rng, ("sfp", "sc")[i % 2], name=f"trial_{i + 1}") for i in range(n)]
+
+
+def _staged_options(
+    handoff: float,
+    estimator: str,
+    plug_pose: str,
+    port_noise_mm: float,
+    port_noise_deg: float,
+    time_cap: float,
+) -> dict:
+    import numpy as np
+
+    from insertkit.episodes.estimators import PLUG_POSE_ESTIMATORS, PORT_ESTIMATORS
+
+    if not np.isfinite(handoff) or not 0.0 <= handoff <= 0.1:
+        raise UsageError(f"--handoff {handoff}: use a standoff in [0, 0.1] m (e.g. 0.04, 0.01 or 0)")
+    if estimator not in PORT_ESTIMATORS:
+        raise UsageError(f"--estimator {estimator!r} is not known; use one of {', '.join(PORT_ESTIMATORS)}")
+    if plug_pose not in PLUG_POSE_ESTIMATORS:
+        raise UsageError(
+            f"--plug-pose {plug_pose!r} is not known; use one of {', '.join(PLUG_POSE_ESTIMATORS)}"
+        )
+    if not (port_noise_mm >= 0 and port_noise_deg >= 0):
+        raise UsageError("--port-noise-mm and --port-noise-deg must be >= 0")
+    if not time_cap > 0:
+        raise UsageError(f"--time-cap {time_cap}: must be > 0 s")
+    est_opts = (
+        {"pos_sigma": port_noise_mm * 1e-3, "rot_sigma": float(np.deg2rad(port_noise_deg))}
+        if estimator == "noisy"
+        else {}
+    )
+    return {
+        "handoff": handoff,
+        "estimator": estimator,
+        "plug_pose": plug_pose,
+        "estimator_options": est_opts,
+        "time_cap": time_cap,
+    }
+
+
 @app.command()
 def episode(
-    policy: Annotated[str, typer.Option(help="Episode policy name (see `insertkit policies`).")] = "teacher",
+    policy: Annotated[
+        str,
+        typer.Option(
+            help="Episode policy (teacher) or last-mile policy (geometric, search, plug-ins) run in the "
+            "staged pipeline; see `insertkit policies`."
+        ),
+    ] = "teacher",
     config: Annotated[Path | None, typer.Option(help="Run the trials of this AIC trial YAML.")] = None,
     trials: Annotated[int, typer.Option(help="Number of random trials (without --config).")] = 3,
     seed: Annotated[
         int, typer.Option(help="Seed of the random trials and of trial i's noise (seed + i).")
     ] = 0,
-    plug: Annotated[str, typer.Option(help="Random trials' plug type: sfp, sc or mixed.")] = "mixed",
+    plug: Annotated[
+        str, typer.Option(help="Random trials' plug type: sfp, sc, mixed, or balanced (alternating).")
+    ] = "mixed",
     workers: Annotated[int, typer.Option(help="Parallel worker processes (results equal a serial run).")] = 1,
+    handoff: Annotated[
+        float, typer.Option(help="Staged: plug-tip standoff before the port mouth at the handoff, m.")
+    ] = 0.04,
+    estimator: Annotated[
+        str, typer.Option(help="Staged: port estimator: noisy, truth or tracker.")
+    ] = "noisy",
+    plug_pose: Annotated[
+        str, typer.Option(help="Staged: plug-in-hand estimate: nominal, truth or vision.")
+    ] = "nominal",
+    port_noise_mm: Annotated[
+        float, typer.Option(help="Staged, --estimator noisy: port position noise per axis, mm.")
+    ] = 0.1,
+    port_noise_deg: Annotated[
+        float, typer.Option(help="Staged, --estimator noisy: port rotation noise per axis, deg.")
+    ] = 0.1,
+    time_cap: Annotated[float, typer.Option(help="Staged: seconds the last-mile policy has.")] = 30.0,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="Write per-trial records and the summary.")
     ] = None,
     arrays: Annotated[Path | None, typer.Option(help="Folder for per-trial .npz arrays (TCP, F/T).")] = None,
+    report: Annotated[
+        Path | None, typer.Option(help="Folder for plots (score distribution, final tip offsets).")
+    ] = None,
     no_grasp_noise: Annotated[
         bool, typer.Option(help="Hold the plug at the exact configured grasp.")
     ] = False,
 ) -> None:
     """Run scored insertion episodes on the embedded workcell and print a summary table."""
+    import shlex
+
     import numpy as np
     from tqdm import tqdm
 
     from insertkit.atomic import atomic_write, atomic_write_json
-    from insertkit.episodes.policies import factory
-    from insertkit.episodes.runner import RunOptions, run_batch
-    from insertkit.episodes.summary import summarize, summary_table
+    from insertkit.episodes.policies import factory, kind
+    from insertkit.episodes.runner import RunOptions
+    from insertkit.episodes.staged import run_staged_batch
+    from insertkit.episodes.summary import stage_table, summarize, summary_table
 
-    make_policy = factory(policy)
-    trial_list = _trials(config, trials, seed, plug)
+    if workers < 1:
+        raise UsageError(f"--workers {workers}: need at least 1")
+    staged = kind(policy) == "lastmile"
+    options = (
+        _staged_options(handoff, estimator, plug_pose, port_noise_mm, port_noise_deg, time_cap)
+        if staged
+        else {}
+    )
+    make_policy = factory(policy, **options)
+    if staged and estimator == "tracker":
+        from insertkit.episodes.estimators import port_estimator
+
+        port_estimator("tracker")  # fails here, with the fix, if the tracker is not built yet
+    trial_list = _episode_trials(config, trials, seed, plug)
     bar = tqdm(total=len(trial_list), desc="episodes", unit="trial", disable=None)
 
-    def tick(rec):
+    def tick(res):
+        rec = res.record
         bar.update(1)
         bar.set_postfix_str(f"{rec.trial}: {rec.score['tier3_kind'] if rec.score else rec.status}")
 
-    records = run_batch(
+    results = run_staged_batch(
         trial_list, make_policy, seed, workers, RunOptions(grasp_noise=not no_grasp_noise), tick
     )
     bar.close()
+    records = [r.record for r in results]
     summary = summarize(records)
-    console.print(summary_table(summary, f"policy {policy}"))
+    title = f"policy {policy}" + (
+        f" (staged: estimator {estimator}, plug pose {plug_pose}, handoff {handoff * 1e3:g} mm)"
+        if staged
+        else ""
+    )
+    console.print(summary_table(summary, title))
+    console.print(stage_table(summary))
     for rec in records:
-        kind = rec.score["tier3_kind"] if rec.score else rec.status
+        kind_ = rec.score["tier3_kind"] if rec.score else rec.status
         total = f"{rec.total:6.2f}" if rec.score else "  void"
-        console.print(f"  {rec.trial:>10}  {rec.target:<32} {kind:<10} total {total}")
+        console.print(f"  {rec.trial:>10}  {rec.target:<32} {kind_:<10} total {total}")
     if arrays is not None:
         for rec in records:
             atomic_write(arrays / f"{rec.trial}.npz", lambda f, r=rec: np.savez_compressed(f, **r.arrays))
+    command = "insertkit " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
+    if report is not None:
+        from insertkit.episodes.report import write_report
+
+        write_report(records, report, title, [r.diagnostics for r in results], command)
+        console.print(f"wrote {report}/")
     if json_path is not None:
-        atomic_write_json(
-            json_path,
-            {"policy": policy, "seed": seed, "summary": summary, "records": [r.to_json() for r in records]},
-        )
+        doc = {"policy": policy, "seed": seed, "summary": summary}
+        if staged:
+            from insertkit.episodes.report import handoff_stats
+
+            doc["pipeline"] = {"lastmile": policy, **options}
+            doc["handoff_stats"] = handoff_stats(records, [r.diagnostics for r in results])
+        doc["records"] = [r.to_json() if staged else r.record.to_json() for r in results]
+        atomic_write_json(json_path, doc)
         console.print(f"wrote {json_path}")
 
 

@@ -1,0 +1,228 @@
+"""The calibration file (YAML, written atomically): what the tracker reads.
+
+    format: insertkit-calibration/1
+    cameras:
+      <name>:
+        model: pinhole-k1k2p1p2          # OpenCV k1 k2 p1 p2, k3 = 0: GTSAM Cal3DS2 with skew 0
+        image_size: {width: W, height: H}
+        fx, fy, cx, cy                   # px; OpenCV convention, pixel centres at integers
+        dist: {k1, k2, p1, p2}
+        tool_T_cam: {xyz, quat_wxyz}     # the camera's optical frame in the TCP frame
+        rms_px, sigma_px                 # reprojection RMS and the robust per-axis corner noise
+        covariance: {order: [fx, fy, cx, cy, k1, k2, p1, p2, rx, ry, rz, x, y, z], matrix: 14x14}
+    base_T_target: {xyz, quat_wxyz}      # where the board was (robot base frame)
+    base_T_target_covariance: {order: [rx, ry, rz, x, y, z], matrix: 6x6}
+
+Pose covariances are GTSAM's: tangent [rotation (rad); translation (m)] in the pose's own (body) frame,
+i.e. tool_T_cam's is in the camera frame. docs/calibrate.md describes every field.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from insertkit.atomic import atomic_write_text
+from insertkit.calib.camera import CameraModel
+from insertkit.calib.errors import CalibrationFileError, ImageSizeMismatchError
+from insertkit.transforms import Mat4, pose_from_dict, pose_to_dict
+
+FORMAT = "insertkit-calibration/1"
+MODEL = "pinhole-k1k2p1p2"
+COV_ORDER = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "rx", "ry", "rz", "x", "y", "z")
+POSE_ORDER = ("rx", "ry", "rz", "x", "y", "z")
+
+
+@dataclass(frozen=True)
+class CameraCovariance:
+    """Joint 14x14 covariance of one camera's intrinsics and tool_T_cam (order COV_ORDER)."""
+
+    matrix: NDArray[np.float64]
+
+    @property
+    def intrinsics(self) -> NDArray[np.float64]:
+        """8x8 over fx, fy, cx, cy (px) and k1, k2, p1, p2."""
+        return self.matrix[:8, :8]
+
+    @property
+    def tool_T_cam(self) -> NDArray[np.float64]:
+        """6x6 over [rotation (rad); translation (m)] of tool_T_cam, in the camera frame."""
+        return self.matrix[8:, 8:]
+
+    def sigmas(self) -> dict[str, float]:
+        return {k: float(np.sqrt(max(v, 0.0))) for k, v in zip(COV_ORDER, np.diag(self.matrix), strict=True)}
+
+
+@dataclass
+class Calibration:
+    cameras: dict[str, CameraModel]
+    covariances: dict[str, CameraCovariance]
+    base_T_target: Mat4 | None = None
+    base_T_target_cov: NDArray[np.float64] | None = None
+    sigma_px: dict[str, float] = field(default_factory=dict)
+    rms_px: dict[str, float] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _matrix(m: NDArray[np.float64]) -> list[list[float]]:
+    return [[float(f"{v:.10g}") for v in row] for row in np.asarray(m, dtype=float)]
+
+
+def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
+    cams = {}
+    for name, c in cal.cameras.items():
+        entry: dict[str, Any] = {
+            "model": MODEL,
+            "image_size": {"width": int(c.width), "height": int(c.height)},
+            "fx": float(c.fx),
+            "fy": float(c.fy),
+            "cx": float(c.cx),
+            "cy": float(c.cy),
+            "dist": dict(zip(("k1", "k2", "p1", "p2"), (float(v) for v in c.dist), strict=True)),
+            "tool_T_cam": pose_to_dict(c.tool_T_cam),
+        }
+        if name in cal.rms_px:
+            entry["rms_px"] = float(cal.rms_px[name])
+        if name in cal.sigma_px:
+            entry["sigma_px"] = float(cal.sigma_px[name])
+        if name in cal.covariances:
+            entry["covariance"] = {"order": list(COV_ORDER), "matrix": _matrix(cal.covariances[name].matrix)}
+        cams[name] = entry
+    out: dict[str, Any] = {
+        "format": FORMAT,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "cameras": cams,
+    }
+    if cal.base_T_target is not None:
+        out["base_T_target"] = pose_to_dict(cal.base_T_target)
+    if cal.base_T_target_cov is not None:
+        out["base_T_target_covariance"] = {"order": list(POSE_ORDER), "matrix": _matrix(cal.base_T_target_cov)}
+    if cal.info:
+        out["info"] = cal.info
+    return out
+
+
+def save_calibration(path: str | os.PathLike[str], cal: Calibration) -> Path:
+    """Write the calibration YAML atomically (a temporary file renamed over `path`)."""
+    text = "# insertkit camera calibration; fields: docs/calibrate.md\n" + yaml.safe_dump(
+        calibration_to_dict(cal), sort_keys=False, default_flow_style=None, width=200
+    )
+    return atomic_write_text(path, text)
+
+
+def _get(d: dict, key: str, where: str, typ=None):
+    if not isinstance(d, dict) or key not in d:
+        raise CalibrationFileError(f"{where}.{key} is missing")
+    v = d[key]
+    if typ is float:
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            raise CalibrationFileError(f"{where}.{key}: {v!r} is not a number") from None
+        if not np.isfinite(v):
+            raise CalibrationFileError(f"{where}.{key}: {v!r} is not finite")
+    return v
+
+
+def _square(m: Any, n: int, where: str) -> NDArray[np.float64]:
+    try:
+        a = np.asarray(m, dtype=float)
+    except (TypeError, ValueError):
+        raise CalibrationFileError(f"{where}: not a numeric matrix") from None
+    if a.shape != (n, n) or not np.isfinite(a).all():
+        raise CalibrationFileError(f"{where}: expected a finite {n}x{n} matrix, got shape {a.shape}")
+    return a
+
+
+def _pose(d: Any, where: str) -> Mat4:
+    try:
+        xyz, q = np.asarray(d["xyz"], dtype=float), np.asarray(d["quat_wxyz"], dtype=float)
+    except (TypeError, KeyError, ValueError):
+        raise CalibrationFileError(f"{where}: expected {{xyz: [x, y, z], quat_wxyz: [w, x, y, z]}}") from None
+    if xyz.shape != (3,) or q.shape != (4,) or abs(np.linalg.norm(q) - 1) > 1e-3:
+        raise CalibrationFileError(f"{where}: xyz needs 3 numbers and quat_wxyz a unit quaternion")
+    return pose_from_dict(d)
+
+
+def load_calibration(
+    path: str | os.PathLike[str],
+    expect_size: tuple[int, int] | dict[str, tuple[int, int]] | None = None,
+) -> Calibration:
+    """Read a calibration YAML. `expect_size` ((width, height) for every camera, or per camera name)
+    is checked against each camera's image size: a file made for another resolution raises
+    ImageSizeMismatchError instead of silently projecting to the wrong pixels."""
+    path = Path(path)
+    if not path.is_file():
+        raise CalibrationFileError(f"{path}: no such calibration file; make one with `insertkit calibrate run`")
+    try:
+        d = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise CalibrationFileError(f"{path}: not valid YAML ({exc})") from None
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        got = d.get("format") if isinstance(d, dict) else None
+        raise CalibrationFileError(f"{path}: format {got!r}; expected {FORMAT!r}")
+    cams_d = _get(d, "cameras", str(path.name))
+    if not isinstance(cams_d, dict) or not cams_d:
+        raise CalibrationFileError(f"{path}: cameras must map camera names to their calibration")
+    cameras, covs, rms, sig = {}, {}, {}, {}
+    for name, c in cams_d.items():
+        w = f"cameras.{name}"
+        if _get(c, "model", w) != MODEL:
+            raise CalibrationFileError(f"{path}: {w}.model {c['model']!r}; only {MODEL!r} is known")
+        size = _get(c, "image_size", w)
+        try:
+            width, height = int(size["width"]), int(size["height"])
+        except (TypeError, KeyError, ValueError):
+            raise CalibrationFileError(f"{path}: {w}.image_size must be {{width: W, height: H}}") from None
+        dist = _get(c, "dist", w)
+        k = tuple(_get(dist, key, f"{w}.dist", float) for key in ("k1", "k2", "p1", "p2"))
+        cameras[name] = CameraModel(
+            str(name),
+            width,
+            height,
+            _get(c, "fx", w, float),
+            _get(c, "fy", w, float),
+            _get(c, "cx", w, float),
+            _get(c, "cy", w, float),
+            k,
+            _pose(_get(c, "tool_T_cam", w), f"{path}: {w}.tool_T_cam"),
+        )
+        if "covariance" in c:
+            cv = c["covariance"]
+            if not isinstance(cv, dict) or tuple(cv.get("order", ())) != COV_ORDER:
+                raise CalibrationFileError(f"{path}: {w}.covariance.order must be {list(COV_ORDER)}")
+            covs[name] = CameraCovariance(_square(cv.get("matrix"), len(COV_ORDER), f"{path}: {w}.covariance.matrix"))
+        if "rms_px" in c:
+            rms[name] = _get(c, "rms_px", w, float)
+        if "sigma_px" in c:
+            sig[name] = _get(c, "sigma_px", w, float)
+    _check_size(path, cameras, expect_size)
+    B = _pose(d["base_T_target"], f"{path}: base_T_target") if "base_T_target" in d else None
+    B_cov = None
+    if "base_T_target_covariance" in d:
+        B_cov = _square(d["base_T_target_covariance"].get("matrix"), 6, f"{path}: base_T_target_covariance.matrix")
+    return Calibration(cameras, covs, B, B_cov, sig, rms, d.get("info") or {})
+
+
+def _check_size(path: Path, cameras: dict[str, CameraModel], expect) -> None:
+    if expect is None:
+        return
+    wanted = expect if isinstance(expect, dict) else dict.fromkeys(cameras, tuple(expect))
+    for name, size in wanted.items():
+        if name not in cameras:
+            raise ImageSizeMismatchError(f"{path}: no camera {name!r}; the file has {sorted(cameras)}")
+        c = cameras[name]
+        w, h = (int(v) for v in size)
+        if (c.width, c.height) != (w, h):
+            raise ImageSizeMismatchError(
+                f"{path}: camera {name!r} was calibrated for {c.width}x{c.height} images, not {w}x{h}; "
+                f"use images of {c.width}x{c.height}, recalibrate at {w}x{h}, or rescale the model "
+                f"explicitly with CameraModel.scaled({w / c.width:g})"
+            )

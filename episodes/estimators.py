@@ -1,0 +1,168 @@
+"""What the staged pipeline believes before it moves: the target port's pose and the plug's pose in the
+gripper, each behind a small protocol so the source can be swapped by name.
+
+Port estimators (`PortEstimator.estimate(cell) -> (world_T_port, cov)`, cov 6x6 over
+[x y z rx ry rz] in the port frame, m^2 and rad^2):
+
+- `truth`: the simulator's port pose (privileged; for ablations only).
+- `noisy`: truth plus Gaussian noise drawn from the trial's seed, per port-frame axis
+  `pos_sigma` (default 0.1 mm) and `rot_sigma` (default 0.1 deg). That is a tracker-like error: the
+  cable-insertion seed's tracker measured 0.10 mm median position and 0.096 deg median yaw error at a
+  2 cm standoff; with 0.1 mm per axis the median 3-D error is 0.15 mm, a little worse than that.
+- `tracker`: insertkit's learned tracker (`insertkit.tracker.Tracker`), imported when first used.
+  Until it is built this raises `EstimatorUnavailableError` with the names that work.
+
+Plug-pose estimators (`PlugPoseEstimator.estimate(cell) -> tcp_T_tip`):
+
+- `nominal`: the configured grasp without noise (what a deployed system knows without looking).
+- `truth`: the grasp the cell really holds (privileged; the eval grasp varies by ~2 mm / 0.04 rad).
+- `vision`: fitted from the wrist images (`geometry_ctrl/inhand.py`).
+
+All draws come from a generator seeded by the cell's trial seed and the estimator's own stream key, so
+the same seed gives the same estimate and estimating never changes the cell's own noise sequence.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from insertkit.errors import InsertkitError
+from insertkit.transforms import Mat4, make_T, so3_exp
+
+
+class EstimatorUnavailableError(InsertkitError, RuntimeError):
+    """The estimator exists by name but its implementation is not installed or not built yet."""
+
+
+class UnknownEstimatorError(InsertkitError, KeyError):
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+class PortEstimator(Protocol):
+    name: str
+
+    def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]: ...
+
+
+class PlugPoseEstimator(Protocol):
+    name: str
+
+    def estimate(self, cell: Any) -> Mat4: ...
+
+
+def trial_stream(cell: Any, key: int) -> np.random.Generator:
+    """A generator for one estimator in one trial: seeded by the cell's seed and `key`, independent of
+    the cell's own stream (sensor noise), so adding an estimator changes nothing else."""
+    entropy = cell.rng.bit_generator.seed_seq.entropy
+    return np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(int(key),)))
+
+
+def perturb(T: Mat4, rng: np.random.Generator, pos_sigma: float, rot_sigma: float) -> Mat4:
+    """T moved by N(0, pos_sigma) per axis and rotated by N(0, rot_sigma) per axis, in T's own frame."""
+    dp = rng.normal(0.0, pos_sigma, 3)
+    dw = rng.normal(0.0, rot_sigma, 3)
+    return np.asarray(T, float) @ make_T(so3_exp(dw), dp)
+
+
+# --- port ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TruthPortEstimator:
+    name: str = "truth"
+
+    def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]:
+        return cell.port().world_T_port.copy(), np.zeros((6, 6))
+
+
+@dataclass(frozen=True)
+class NoisyPortEstimator:
+    pos_sigma: float = 1e-4  # m per port-frame axis
+    rot_sigma: float = float(np.deg2rad(0.1))  # rad per axis
+    name: str = "noisy"
+    stream: int = 0x504F5254  # "PORT"
+
+    def __post_init__(self) -> None:
+        for f in ("pos_sigma", "rot_sigma"):
+            v = getattr(self, f)
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"NoisyPortEstimator.{f} must be finite and >= 0, got {v!r}")
+
+    def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]:
+        T = perturb(cell.port().world_T_port, trial_stream(cell, self.stream), self.pos_sigma, self.rot_sigma)
+        cov = np.diag([self.pos_sigma**2] * 3 + [self.rot_sigma**2] * 3)
+        return T, cov
+
+
+class TrackerPortEstimator:
+    """The learned tracker, behind the same protocol. Assumed API (tracker issue):
+    `Tracker(cameras, config).update(images, world_T_tcp) -> TrackResult` with
+    `TrackResult.port(module, port) -> (world_T_port, cov)`; `images` maps camera name -> RGB uint8."""
+
+    name = "tracker"
+
+    def __init__(self, config: Any = None, frames: int = 1, scale: float = 0.5) -> None:
+        try:
+            module = importlib.import_module("insertkit.tracker")
+            self._tracker_cls = module.Tracker
+        except (ImportError, AttributeError) as e:
+            raise EstimatorUnavailableError(
+                "port estimator 'tracker' needs insertkit.tracker.Tracker, which is not built yet "
+                f"({type(e).__name__}: {e}); use --estimator noisy (tracker-like noise) or truth"
+            ) from None
+        self.config, self.frames, self.scale = config, int(frames), float(scale)
+
+    def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]:
+        cams = {name: cam.scaled(self.scale) for name, cam in cell.spec.cameras.items()}
+        tracker = self._tracker_cls(cams, self.config)
+        result = None
+        for _ in range(self.frames):
+            images = {name: cell.render(name, cam.width, cam.height) for name, cam in cams.items()}
+            result = tracker.update(images, cell.world_T_tcp())
+        world_T_port, cov = result.port(cell.task.target_module_name, cell.task.port_name)
+        return np.asarray(world_T_port, float), np.asarray(cov, float)
+
+
+# --- plug in the hand ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class NominalPlugPose:
+    name: str = "nominal"
+
+    def estimate(self, cell: Any) -> Mat4:
+        return np.asarray(cell.tcp_T_tip_nominal, float).copy()
+
+
+@dataclass(frozen=True)
+class TruthPlugPose:
+    name: str = "truth"
+
+    def estimate(self, cell: Any) -> Mat4:
+        return np.asarray(cell.tcp_T_tip_true, float).copy()
+
+
+def _vision(**kwargs: Any) -> PlugPoseEstimator:
+    raise EstimatorUnavailableError("plug-pose estimator 'vision' is not built yet; use nominal or truth")
+
+
+PORT_ESTIMATORS = {"truth": TruthPortEstimator, "noisy": NoisyPortEstimator, "tracker": TrackerPortEstimator}
+PLUG_POSE_ESTIMATORS = {"nominal": NominalPlugPose, "truth": TruthPlugPose, "vision": _vision}
+
+
+def port_estimator(name: str, **kwargs: Any) -> PortEstimator:
+    if name not in PORT_ESTIMATORS:
+        raise UnknownEstimatorError(
+            f"port estimator {name!r} is not known; use one of {', '.join(PORT_ESTIMATORS)}"
+        )
+    return PORT_ESTIMATORS[name](**kwargs)
+
+
+def plug_pose_estimator(name: str, **kwargs: Any) -> PlugPoseEstimator:
+    if name not in PLUG_POSE_ESTIMATORS:
+        raise UnknownEstimatorError(
+            f"plug-pose estimator {name!r} is not known; use one of {', '.join(PLUG_POSE_ESTIMATORS)}"
+        )
+    return PLUG_POSE_ESTIMATORS[name](**kwargs)

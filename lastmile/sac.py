@@ -1,0 +1,387 @@
+"""Soft actor-critic with a critic ensemble and random subset-min targets: the RLPD learner, in torch.
+
+One `SACAgent.update(batch)` is one env step's worth of learning: `utd_ratio` critic updates, one per
+(B, ...) slice of a (G, B, ...) batch, each followed by an EMA step of the targets, then one actor update
+and one temperature update on the last slice (RLPD's `update`). It returns a flat dict of floats
+(learner-health metrics) for CSV or TensorBoard.
+
+Per critic update, with a random subset M of the target critics drawn from the agent's generator:
+    y = r + gamma (1 - terminated) (min_{i in M} Q'_i(s', a') - [backup_entropy] alpha log pi(a'|s')),
+    a' ~ pi(. | enc(s')),  L_i = mean_B (Q_i(enc(s), a) - y)^2,  L = mean_i L_i.
+Actor: mean_B (alpha log pi(a|z) - mean_i Q_i(z, a)) with z = enc(s) detached (the critic loss alone shapes
+the encoder). Temperature: mean_B alpha (-log pi - target_entropy), on log alpha.
+
+All randomness of the agent (action noise, critic subsets) comes from its own `torch.Generator`, seeded
+explicitly and checkpointed with everything else (`state_dict`), so a resumed run repeats an
+uninterrupted one bit for bit. `save_checkpoint`/`load_checkpoint` bundle agent, buffers and sampler.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import io
+import json
+import math
+import os
+import shutil
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from insertkit.atomic import atomic_write, atomic_write_json
+from insertkit.errors import InsertkitError
+from insertkit.lastmile.ensemble import CriticEnsemble, ema_update, sample_subset
+from insertkit.lastmile.nets import TanhGaussianActor, seeded
+from insertkit.lastmile.replay import ReplayBuffer
+from insertkit.lastmile.samplers import SymmetricSampler
+
+FORMAT = "insertkit.sac/1"
+LATEST = "latest.json"
+
+
+class CheckpointError(InsertkitError, ValueError):
+    """A checkpoint is missing, incomplete or was written by an agent with another configuration."""
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    actor_hidden: tuple[int, ...] = (256, 256)
+    critic_hidden: tuple[int, ...] = (256, 256)
+    num_critics: int = 10
+    num_min_critics: int = 2  # subset size of the target min; 1 = one random critic, no min
+    critic_layer_norm: bool = True
+    gamma: float = 0.97
+    tau: float = 0.005
+    utd_ratio: int = 8  # critic updates per env step (per `update`), one actor update
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    temperature_lr: float = 3e-4
+    init_temperature: float = 1.0
+    target_entropy: float | None = None  # None: -|A| / 2 (RLPD, HIL-SERL)
+    backup_entropy: bool = True
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    action_low: tuple[float, ...] | None = None  # None: -1 per dimension
+    action_high: tuple[float, ...] | None = None  # None: +1 per dimension
+    grad_clip_norm: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.num_min_critics <= self.num_critics:
+            raise ValueError(
+                f"SACConfig.num_min_critics must be in [1, num_critics={self.num_critics}], got {self.num_min_critics}"
+            )
+        if self.utd_ratio < 1:
+            raise ValueError(f"SACConfig.utd_ratio must be >= 1, got {self.utd_ratio}")
+        if not 0.0 <= self.gamma < 1.0 or not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"SACConfig needs 0 <= gamma < 1 and 0 < tau <= 1, got {self.gamma}, {self.tau}")
+        if self.init_temperature <= 0:
+            raise ValueError(f"SACConfig.init_temperature must be > 0, got {self.init_temperature}")
+
+
+def _frozen_memo(module: nn.Module) -> dict[int, Any]:
+    """deepcopy memo that shares (does not copy) frozen submodules and parameters, e.g. the trunk."""
+    memo: dict[int, Any] = {id(p): p for p in module.parameters() if not p.requires_grad}
+    for m in module.modules():
+        params = list(m.parameters())
+        if params and not any(p.requires_grad for p in params):
+            memo[id(m)] = m
+    return memo
+
+
+def to_torch(tree: Any) -> Any:
+    """numpy arrays (nested in dicts) -> tensors sharing their memory."""
+    if isinstance(tree, Mapping):
+        return {k: to_torch(v) for k, v in tree.items()}
+    return torch.from_numpy(np.ascontiguousarray(tree))
+
+
+def _index(tree: Any, i: int) -> Any:
+    if isinstance(tree, Mapping):
+        return {k: _index(v, i) for k, v in tree.items()}
+    return tree[i]
+
+
+class SACAgent:
+    """Encoder (shared by the critics, trained by the critic loss), tanh-Gaussian actor on its detached
+    output, batched critic ensemble, EMA targets of encoder and critics, learned temperature.
+
+    `encoder` maps an obs dict of tensors to (B, encoder.out_dim); it may have `preprocess(obs)` (e.g.
+    run a frozen trunk once so online and target encoders share its features). Frozen encoder
+    parameters are shared with the target encoder, not copied."""
+
+    def __init__(
+        self, encoder: nn.Module, action_dim: int, config: SACConfig | None = None, seed: int = 0
+    ) -> None:
+        self.config = cfg = config or SACConfig()
+        self.action_dim = int(action_dim)
+        latent = int(encoder.out_dim)
+        self.encoder = encoder
+        with seeded(seed):
+            self.actor = TanhGaussianActor(
+                latent,
+                action_dim,
+                cfg.actor_hidden,
+                cfg.action_low,
+                cfg.action_high,
+                cfg.log_std_min,
+                cfg.log_std_max,
+            )
+            self.critic = CriticEnsemble(
+                latent + action_dim, cfg.critic_hidden, cfg.num_critics, cfg.critic_layer_norm
+            )
+        self.target_encoder = copy.deepcopy(encoder, memo=_frozen_memo(encoder))
+        self.target_critic = copy.deepcopy(self.critic)
+        for p in [*self.target_encoder.parameters(), *self.target_critic.parameters()]:
+            p.requires_grad_(False)
+        pairs = [
+            (t, o)
+            for tm, om in ((self.target_encoder, self.encoder), (self.target_critic, self.critic))
+            for t, o in zip(tm.parameters(), om.parameters(), strict=True)
+            if o.requires_grad
+        ]
+        self._ema_target, self._ema_online = [t for t, _ in pairs], [o for _, o in pairs]
+        self.log_alpha = torch.tensor(math.log(cfg.init_temperature), requires_grad=True)
+        critic_params = [p for p in [*encoder.parameters(), *self.critic.parameters()] if p.requires_grad]
+        self.critic_opt = torch.optim.Adam(critic_params, lr=cfg.critic_lr, fused=True)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=True)
+        self.temperature_opt = torch.optim.Adam([self.log_alpha], lr=cfg.temperature_lr, fused=True)
+        self.target_entropy = -action_dim / 2 if cfg.target_entropy is None else float(cfg.target_entropy)
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.critic_updates = 0
+        self.actor_updates = 0
+
+    @property
+    def alpha(self) -> float:
+        return float(self.log_alpha.detach().exp())
+
+    def _pre(self, obs: Mapping[str, Tensor]) -> Mapping[str, Tensor]:
+        pre = getattr(self.encoder, "preprocess", None)
+        return pre(obs) if pre is not None else obs
+
+    # --- acting -----------------------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs: Mapping[str, Any], deterministic: bool = False) -> np.ndarray:
+        """An action (action_dim,) for one (unbatched) observation dict of numpy values."""
+        batch = {k: torch.as_tensor(np.asarray(v)[None]) for k, v in obs.items()}
+        return self.act_batch(batch, deterministic)[0]
+
+    @torch.no_grad()
+    def act_batch(self, obs: Mapping[str, Tensor], deterministic: bool = False) -> np.ndarray:
+        z = self.encoder(self._pre(obs))
+        a = self.actor.deterministic(z) if deterministic else self.actor.sample(z, self.generator)[0]
+        return a.numpy()
+
+    # --- learning ---------------------------------------------------------------------------------
+    def critic_step(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        """One critic update on a (B, ...) batch of tensors, then the EMA step of the targets."""
+        cfg = self.config
+        obs, next_obs = self._pre(batch["obs"]), self._pre(batch["next_obs"])
+        alpha = self.log_alpha.detach().exp()
+        with torch.no_grad():
+            next_a, next_logp = self.actor.sample(self.encoder(next_obs), self.generator)
+            members = sample_subset(cfg.num_critics, cfg.num_min_critics, self.generator)
+            zt = self.target_encoder(next_obs)
+            next_q = self.target_critic(torch.cat([zt, next_a], -1), members=members).min(0).values
+            if cfg.backup_entropy:
+                next_q = next_q - alpha * next_logp
+            mask = 1.0 - batch["terminated"].to(torch.float32)
+            target = batch["reward"].to(torch.float32) + cfg.gamma * mask * next_q
+        q = self.critic(torch.cat([self.encoder(obs), batch["action"]], -1))
+        per_critic = (q - target).square().mean(1)
+        loss = per_critic.mean()
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip_norm is not None:
+            nn.utils.clip_grad_norm_(self.critic_opt.param_groups[0]["params"], cfg.grad_clip_norm)
+        self.critic_opt.step()
+        ema_update(self._ema_target, self._ema_online, cfg.tau)
+        self.critic_updates += 1
+        qd = q.detach()
+        return {
+            "critic_loss_per": per_critic.detach(),
+            "q_mean": qd.mean(),
+            "q_ensemble_std": qd.std(0).mean() if cfg.num_critics > 1 else qd.new_zeros(()),
+            "target_q_mean": target.mean(),
+            "target_q_max": target.max(),
+        }
+
+    def actor_step(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        """One actor update and one temperature update on a (B, ...) batch of tensors."""
+        cfg = self.config
+        with torch.no_grad():
+            z = self.encoder(self._pre(batch["obs"]))
+        a, logp = self.actor.sample(z, self.generator)
+        q = self.critic(torch.cat([z, a], -1), detach=True).mean(0)
+        alpha = self.log_alpha.detach().exp()
+        actor_loss = (alpha * logp - q).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        if cfg.grad_clip_norm is not None:
+            nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip_norm)
+        self.actor_opt.step()
+        entropy = -logp.detach().mean()
+        temperature_loss = self.log_alpha.exp() * (entropy - self.target_entropy)
+        self.temperature_opt.zero_grad(set_to_none=True)
+        temperature_loss.backward()
+        self.temperature_opt.step()
+        self.actor_updates += 1
+        return {
+            "actor_loss": actor_loss.detach(),
+            "entropy": entropy,
+            "temperature_loss": temperature_loss.detach(),
+            "actor_q_mean": q.detach().mean(),
+        }
+
+    def update(self, batch: Mapping[str, Any]) -> dict[str, float]:
+        """`utd_ratio` critic updates (one per slice of a (G, B, ...) numpy batch, G = utd_ratio) and one
+        actor + temperature update on the last slice. Returns the learner-health metrics."""
+        G = self.config.utd_ratio
+        tb = to_torch({k: batch[k] for k in ("obs", "action", "reward", "next_obs", "terminated")})
+        if tb["action"].shape[0] != G or tb["action"].dim() != 3:
+            raise ValueError(
+                f"update needs a (utd_ratio={G}, B, ...) batch, got action {tuple(tb['action'].shape)}"
+            )
+        slices = [_index(tb, g) for g in range(G)]
+        last = slices[-1] = {**slices[-1], "obs": self._pre(slices[-1]["obs"])}  # trunk once for both
+        crit = [self.critic_step(b) for b in slices]
+        act = self.actor_step(last)
+        per = torch.stack([c["critic_loss_per"] for c in crit]).mean(0).tolist()
+        out: dict[str, float] = {f"critic_loss/{i}": v for i, v in enumerate(per)}
+        out["critic_loss"] = sum(per) / len(per)
+        for k in ("q_mean", "q_ensemble_std", "target_q_mean", "target_q_max"):
+            out[k] = float(torch.stack([c[k] for c in crit]).mean())
+        out.update({k: float(v) for k, v in act.items()})
+        out["alpha"] = self.alpha
+        out["reward_mean"] = float(last["reward"].to(torch.float32).mean())
+        out["terminal_fraction"] = float(last["terminated"].to(torch.float32).mean())
+        out["critic_updates"] = float(self.critic_updates)
+        out["actor_updates"] = float(self.actor_updates)
+        return out
+
+    # --- state --------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything a resumed run needs: networks, targets, optimizers, temperature, RNG, counters."""
+        return {
+            "format": FORMAT,
+            "config": json.dumps(dataclasses.asdict(self.config), sort_keys=True),
+            "action_dim": self.action_dim,
+            "modules": {name: getattr(self, name).state_dict() for name in _MODULES},
+            "log_alpha": self.log_alpha.detach().clone(),
+            "optimizers": {name: getattr(self, name).state_dict() for name in _OPTIMIZERS},
+            "generator": self.generator.get_state(),
+            "counters": {"critic_updates": self.critic_updates, "actor_updates": self.actor_updates},
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        if state.get("format") != FORMAT:
+            raise CheckpointError(f"agent state has format {state.get('format')!r}, expected {FORMAT!r}")
+        mine = dataclasses.asdict(self.config)
+        theirs = json.loads(state["config"])
+        diff = sorted(
+            k for k in set(mine) | set(theirs) if json.dumps(mine.get(k)) != json.dumps(theirs.get(k))
+        )
+        if diff or state["action_dim"] != self.action_dim:
+            raise CheckpointError(
+                f"checkpoint was written with another SACConfig (fields {diff}, action_dim {state['action_dim']}); "
+                "build the agent with the checkpoint's configuration"
+            )
+        for name in _MODULES:
+            getattr(self, name).load_state_dict(state["modules"][name])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        for name in _OPTIMIZERS:
+            getattr(self, name).load_state_dict(state["optimizers"][name])
+        self.generator.set_state(state["generator"])
+        self.critic_updates = int(state["counters"]["critic_updates"])
+        self.actor_updates = int(state["counters"]["actor_updates"])
+
+
+_MODULES = ("encoder", "target_encoder", "actor", "critic", "target_critic")
+_OPTIMIZERS = ("critic_opt", "actor_opt", "temperature_opt")
+
+
+def train_step(agent: SACAgent, sampler: SymmetricSampler) -> dict[str, float]:
+    """Sample `utd_ratio` symmetric batches and update: one env step's learning, with buffer sizes."""
+    metrics = agent.update(sampler.sample(agent.config.utd_ratio))
+    metrics.update({k: float(v) for k, v in sampler.sizes().items()})
+    return metrics
+
+
+# --- checkpoints ------------------------------------------------------------------------------------
+@dataclass
+class Checkpoint:
+    path: Path
+    buffers: dict[str, ReplayBuffer]
+    sampler_state: dict[str, str] | None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def save_checkpoint(
+    directory: str | os.PathLike[str],
+    agent: SACAgent,
+    buffers: Mapping[str, ReplayBuffer],
+    sampler: SymmetricSampler | None = None,
+    extra: Mapping[str, Any] | None = None,
+    keep: int = 2,
+) -> Path:
+    """Write `directory/step-<critic updates>/` (agent.pt, one npz per buffer, state.json) through a
+    temporary folder renamed into place, then point `directory/latest.json` at it (atomically) and prune
+    all but the newest `keep`. An interrupted save leaves the previous checkpoint as the latest."""
+    root = Path(directory)
+    root.mkdir(parents=True, exist_ok=True)
+    name = f"step-{agent.critic_updates:09d}"
+    tmp = root / f".tmp-{name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    buf = io.BytesIO()
+    torch.save(agent.state_dict(), buf)
+    atomic_write(tmp / "agent.pt", lambda f: f.write(buf.getvalue()))
+    for bname, b in buffers.items():
+        b.save(tmp / f"{bname}.npz")
+    state = {
+        "buffers": sorted(buffers),
+        "sampler": None if sampler is None else sampler.state_dict(),
+        "extra": dict(extra or {}),
+    }
+    atomic_write_json(tmp / "state.json", state)
+    final = root / name
+    if final.exists():  # re-saving the same step (e.g. right after a resume)
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    atomic_write_json(root / LATEST, {"checkpoint": name})
+    steps = sorted(p for p in root.glob("step-*") if p.is_dir())
+    for old in steps[: max(0, len(steps) - max(1, keep))]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def latest_checkpoint(directory: str | os.PathLike[str]) -> Path | None:
+    """The checkpoint `latest.json` names, or None if the directory holds none yet."""
+    pointer = Path(directory) / LATEST
+    if not pointer.is_file():
+        return None
+    path = Path(directory) / json.loads(pointer.read_text())["checkpoint"]
+    if not (path / "state.json").is_file():
+        raise CheckpointError(f"{pointer} names {path.name}, which is missing or incomplete")
+    return path
+
+
+def load_checkpoint(directory: str | os.PathLike[str], agent: SACAgent) -> Checkpoint:
+    """Restore `agent` in place from the latest checkpoint under `directory` (or a `step-*` folder) and
+    return its buffers, the sampler state (for `SymmetricSampler.load_state_dict`) and `extra`."""
+    path = Path(directory)
+    if not (path / "state.json").is_file():
+        found = latest_checkpoint(path)
+        if found is None:
+            raise CheckpointError(f"no checkpoint under {path} (no {LATEST} and no state.json)")
+        path = found
+    state = json.loads((path / "state.json").read_text())
+    agent.load_state_dict(torch.load(path / "agent.pt", weights_only=True))
+    buffers = {name: ReplayBuffer.load(path / f"{name}.npz") for name in state["buffers"]}
+    return Checkpoint(path, buffers, state["sampler"], state["extra"])

@@ -1,0 +1,219 @@
+"""`search`: the classical force-guided finish, the way industrial insertion is done.
+
+From the handoff it descends on the estimated port axis (fast in free space, slow over the last
+millimetres before the mouth). The tared F/T sensor and the measured TCP pose tell it what happened:
+
+- **contact without progress at the mouth** (the axial force rises while the tip stays at the rim): keep
+  a constant, small press force along the axis and move the tip on an Archimedean spiral in the port
+  plane (pitch well under the clearance, so no hole is skipped) until the plug drops in: the measured
+  tip advances along the axis by more than `entry_drop`. The spiral stops at `max_radius`, far short of a
+  neighbouring port (23 mm on a NIC card, 41 mm between SC ports), so it cannot find the wrong port.
+- **inside the port**, the cage walls decide where the plug goes: the commanded lateral position and
+  orientation follow the measured ones (rate `follow_gain`), so a residual tilt is not pressed against
+  the walls (mujoco_notes: rotational stiffness and press force are what jam a plug).
+- **stuck inside short of the seat**: a tilt search (a small conical wobble of the plug axis while
+  pressing), then a short back-off and a retry.
+- **at the seat**: press gently and hold for the 1 s touch event.
+
+Every press is force-limited: the axial overshoot of the commanded target is `press_force / K`, and the
+executor caps the wrench per axis at 10 N whatever is commanded. The force along the insertion axis is
+read as `-f . u`, with `f` the tared force in the sensor frame (TCP axes) and `u` the estimated plug axis
+in the TCP frame (positive when something pushes the plug back).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from insertkit.board.config import Task
+from insertkit.geometry_ctrl.actions import delta_action
+from insertkit.geometry_ctrl.impedance import ImpedanceGains
+from insertkit.geometry_ctrl.standoff import DescentProfile, axis_offset
+from insertkit.lastmile.interface import Handoff, LastMileAction
+from insertkit.transforms import Mat4, inv, make_T, quat_wxyz_to_rot, so3_exp, so3_log, translation
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    profile: DescentProfile = DescentProfile(free_speed=0.03, insert_speed=0.012)
+    contact_force: float = 2.5  # N along the axis that counts as contact
+    stall_lag: float = 0.0025  # m the measured tip may trail the command before it counts as stalled
+    press_force: float = 4.0  # N along the axis while searching
+    seat_press_force: float = 3.0  # N at the seat while waiting for the touch event
+    entry_drop: float = 0.0012  # m the tip must advance past the contact height to count as entered
+    spiral_pitch: float = 0.0006  # m of radius per turn (under the SFP capture window, 0.75 x 1.0 mm)
+    spiral_speed: float = 0.012  # m/s along the spiral
+    max_radius: float = 0.005  # m: give up (re-centre) past this radius
+    seat_zone: float = 0.004  # m before the estimated seat where a stall means "at the bottom"
+    inside_margin: float = 0.005  # m past the estimated mouth that counts as inside without a search
+    follow_gain: float = 0.3  # per step, inside the port: command follows the measured lateral/tilt
+    wobble_angle: float = np.deg2rad(1.5)  # rad, tilt search
+    wobble_rate: float = 1.5  # Hz
+    wobble_time: float = 2.0  # s before backing off
+    backoff: float = 0.002  # m
+    seat_wait: float = 1.2  # s at the seat without an event before the seat tilt search
+    seat_tilt: float = np.deg2rad(1.2)  # rad: the plug face is tilted this way and that at the seat
+    seat_tilt_hold: float = 1.5  # s per tilt direction (the touch event needs 1 s of contact)
+    gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 12.0, 110.0, 1.0)
+
+
+class SpiralSearch:
+    """Force-guided descent with spiral and tilt search; see the module docstring."""
+
+    name = "search"
+
+    def __init__(self, config: SearchConfig | None = None, **overrides: Any) -> None:
+        self.config = dataclasses.replace(config or SearchConfig(), **overrides)
+        self.log: list[tuple[float, str]] = []  # (policy time s, state entered)
+
+    # --- the interface ----------------------------------------------------------------------------
+    def reset(self, task: Task, handoff: Handoff) -> None:
+        self.handoff = h = handoff
+        self._cmd = np.asarray(h.world_T_tcp, float).copy()
+        self._port = np.asarray(h.world_T_port, float)
+        self._tip = np.asarray(h.tcp_T_tip, float)
+        self._u = self._tip[:3, 2].copy()  # insertion axis in the TCP frame
+        self._E = float(h.entrance_depth)
+        self._k_axial = float(self.config.gains.stiffness[2])
+        self.t = 0.0
+        self.log = []
+        # Commanded tip pose relative to the estimated port axis: standoff, lateral offset, tilt.
+        self.s_cmd = float(h.standoff)
+        self.lat = np.zeros(2)
+        self.tilt = np.zeros(3)  # rotation vector of the commanded tip in the port frame
+        self.centre = np.zeros(2)  # spiral centre
+        self.entered = False  # the spiral found the hole, or the tip is well past the mouth
+        self._enter("descend")
+
+    def act(self, obs: Mapping[str, Any]) -> LastMileAction:
+        c, dt = self.config, self.handoff.policy_dt
+        meas = self._measure(obs)
+        f_axial = -float(np.dot(np.asarray(obs["ft"][:3], float), self._u))
+        state = self.state
+        t_in = self.t - self._t_state
+        if state == "descend":
+            self._descend(meas, f_axial, dt)
+        elif state == "spiral":
+            self._spiral(meas, dt)
+        elif state == "seat":
+            self._press(meas, c.seat_press_force)
+            if t_in > c.seat_wait:
+                self._enter("seat_tilt", meas)
+        elif state == "seat_tilt":
+            # Hold the face tilted toward +x, +y, -x, -y of the port in turn, so whichever half of the
+            # face senses comes down on the plate for longer than the 1 s hold.
+            self._press(meas, c.seat_press_force)
+            k = int(t_in // c.seat_tilt_hold) % 4
+            pattern = np.array([(0, 1), (-1, 0), (0, -1), (1, 0)][k], float)
+            self.tilt[:2] = self._base_tilt[:2] + c.seat_tilt * pattern
+        elif state == "wobble":
+            self._wobble(meas, t_in)
+        elif state == "backoff":
+            self.s_cmd = min(self.s_cmd + c.profile.insert_speed * dt, self._backoff_to)
+            if self.s_cmd >= self._backoff_to:
+                self._enter("descend")
+        if self.entered and state in ("descend", "seat", "wobble", "seat_tilt"):
+            self._follow(meas)
+        self.t += dt
+        action, self._cmd = delta_action(self._cmd, self._desired(), self.handoff.action_scale)
+        return LastMileAction(action, c.gains)
+
+    # --- states -----------------------------------------------------------------------------------
+    def _enter(self, state: str, meas: _Measured | None = None) -> None:
+        self.state = state
+        self._t_state = self.t
+        self._state_standoff = meas.standoff if meas is not None else self.s_cmd
+        self._base_tilt = self.tilt.copy()  # wobble and seat tilts are relative to this
+        self.log.append((round(self.t, 3), state))
+
+    def _descend(self, meas: _Measured, f_axial: float, dt: float) -> None:
+        c = self.config
+        stalled = f_axial > c.contact_force and meas.standoff - self.s_cmd > c.stall_lag
+        if not stalled:
+            speed = c.profile.speed(min(self.s_cmd, meas.standoff), self._E)
+            self.s_cmd = max(self.s_cmd - speed * dt, -(self._E + c.backoff + 0.01))
+            if meas.standoff < -c.inside_margin:
+                self.entered = True
+            return
+        if meas.standoff + self._E < c.seat_zone:  # within a few mm of the estimated seat
+            self._enter("seat", meas)
+        elif self.entered:
+            self._enter("wobble", meas)
+        else:
+            self._contact_standoff = meas.standoff
+            self.centre = self.lat.copy()
+            self._theta = 0.0
+            self._enter("spiral", meas)
+        self._press(meas, c.press_force)
+
+    def _spiral(self, meas: _Measured, dt: float) -> None:
+        c = self.config
+        if meas.standoff < self._contact_standoff - c.entry_drop:  # dropped into the hole
+            self.entered = True
+            self._enter("descend", meas)
+            return
+        self._press(meas, c.press_force)
+        self._contact_standoff = max(self._contact_standoff, meas.standoff)
+        # Archimedean spiral r = b theta, b = pitch / 2 pi; advance theta at constant path speed.
+        b = c.spiral_pitch / (2 * np.pi)
+        r = b * self._theta
+        self._theta += c.spiral_speed * dt / max(np.hypot(r, b), 1e-6)
+        r = b * self._theta
+        if r > c.max_radius:
+            self._theta = 0.0
+            r = 0.0
+        self.lat = self.centre + r * np.array([np.cos(self._theta), np.sin(self._theta)])
+
+    def _wobble(self, meas: _Measured, t_in: float) -> None:
+        c = self.config
+        if meas.standoff < self._state_standoff - c.entry_drop:  # it moved on: descend again
+            self.tilt[:] = self._base_tilt
+            self._enter("descend", meas)
+            return
+        self._press(meas, c.press_force)
+        if meas.standoff + self._E < c.seat_zone:
+            self._enter("seat", meas)
+            return
+        phase = 2 * np.pi * c.wobble_rate * t_in
+        self.tilt[:2] = self._base_tilt[:2] + c.wobble_angle * np.array([np.cos(phase), np.sin(phase)])
+        if t_in > c.wobble_time:
+            self.tilt[:] = self._base_tilt
+            self._backoff_to = meas.standoff + c.backoff
+            self._enter("backoff", meas)
+
+    def _press(self, meas: _Measured, force: float) -> None:
+        """Command the axial target `force / K` past where the tip is now."""
+        self.s_cmd = meas.standoff - force / self._k_axial
+
+    def _follow(self, meas: _Measured) -> None:
+        """Inside the port, let the walls set the lateral position and the tilt of the command."""
+        g = self.config.follow_gain
+        self.lat += g * (meas.lateral - self.lat)
+        if self.state not in ("wobble", "seat_tilt"):
+            self.tilt += g * (meas.tilt - self.tilt)
+
+    # --- geometry ---------------------------------------------------------------------------------
+    def _measure(self, obs: Mapping[str, Any]) -> _Measured:
+        p = np.asarray(obs["tcp_pose"], float)
+        world_T_tcp = make_T(quat_wxyz_to_rot(p[3:]), p[:3])
+        world_T_tip = world_T_tcp @ self._tip
+        off = axis_offset(world_T_tip, self._port, self._E)
+        port_T_tip = inv(self._port) @ world_T_tip
+        return _Measured(off.standoff, off.lateral, so3_log(port_T_tip[:3, :3]))
+
+    def _desired(self) -> Mat4:
+        port_T_tip = translation(self.lat[0], self.lat[1], -self._E - self.s_cmd)
+        port_T_tip[:3, :3] = so3_exp(self.tilt)
+        return self._port @ port_T_tip @ inv(self._tip)
+
+
+@dataclass(frozen=True)
+class _Measured:
+    standoff: float  # m, estimated from the measured TCP pose and the plug-in-hand estimate
+    lateral: np.ndarray  # (x, y) m in the estimated port frame
+    tilt: np.ndarray  # rotation vector of the tip in the estimated port frame

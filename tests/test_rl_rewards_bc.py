@@ -1,0 +1,99 @@
+"""Reward relabelling equals the env's reward; the BC probe's relative frame and loss."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import pytest
+import torch
+
+from insertkit.lastmile.bc import (
+    BCConfig,
+    GaussianBCPolicy,
+    bc_loss,
+    bc_update,
+    body_twist,
+    gaussian_nll,
+    pose7_to_T,
+    relative_features,
+    relative_pose,
+)
+from insertkit.lastmile.nets import StateEncoder, StateKey
+from insertkit.lastmile.rewards import label_episode, label_transitions, shaped_rewards, terminal_bonus
+from insertkit.sim.env import LastMileConfig, LastMileEnv
+from insertkit.transforms import make_T, rot_to_quat_wxyz, rpy_to_rot, so3_exp
+
+
+def test_relabelled_rewards_equal_the_env_rewards():
+    cfg = LastMileConfig(image_size=16, max_steps=6, plug_type="sc")
+    env = LastMileEnv(cfg)
+    _, info = env.reset(seed=3)
+    tips, rewards, entrance = [info["tip_in_port"]], [], info["depth_m"] - info["tip_in_port"][2, 3]
+    rng = np.random.default_rng(0)
+    done = False
+    while not done:
+        _, r, term, trunc, info = env.step(rng.uniform(-1, 1, 6) * np.r_[1, 1, 1, 0.2, 0.2, 0.2])
+        tips.append(info["tip_in_port"])
+        rewards.append(r)
+        done = term or trunc
+    env.close()
+    labelled, terminated = label_episode(tips, entrance, info["insertion"], cfg)
+    assert np.allclose(labelled, rewards, atol=1e-5)
+    assert not terminated[:-1].any() and terminated[-1] == (info["insertion"] != "none")
+    n = len(rewards)
+    per_row = label_transitions(
+        tips[:-1], tips[1:], np.ones(n, np.int64), [info["insertion"]] * n, terminated, cfg
+    )
+    assert np.allclose(per_row, rewards, atol=1e-5)
+
+
+def test_terminal_terms():
+    assert np.allclose(shaped_rewards([0.0, 1.0, 3.0], 0.5), [0.5, 1.5])
+    cfg = LastMileConfig()
+    assert terminal_bonus("correct", cfg) == 75.0 and terminal_bonus("wrong", cfg) == -12.0
+    eye = [np.eye(4)] * 3
+    r, d = label_episode(eye, 0.01, "correct", cfg)
+    assert d.tolist() == [False, True] and r[-1] == pytest.approx(75.0 - cfg.step_cost)
+    r, d = label_episode(eye, 0.01, "correct", cfg, terminal_score=60.5)  # Tier 3 score instead
+    assert r[-1] == pytest.approx(60.5 - cfg.step_cost)
+    with pytest.raises(ValueError, match="insertion must be one of"):
+        label_episode(eye, 0.01, "seated", cfg)
+    r = label_transitions(eye[:2], eye[1:], [0, 1], ["none", "wrong"], [False, True], cfg)
+    assert np.allclose(r, [-cfg.step_cost, -cfg.step_cost - 12.0])
+
+
+def _pose7(T):
+    return np.r_[T[:3, 3], rot_to_quat_wxyz(T[:3, :3])]
+
+
+def test_relative_pose_and_body_twist():
+    start = make_T(rpy_to_rot(0.1, 0.2, 0.3), [0.5, 0.0, 0.2])
+    assert np.allclose(relative_pose(_pose7(start), _pose7(start)), 0, atol=1e-7)
+    moved = start @ make_T(so3_exp([0, 0, 0.1]), [0.0, 0.0, 0.01])  # 1 cm along the tool axis
+    assert np.allclose(relative_pose(_pose7(start), _pose7(moved)), [0, 0, 0.01, 0, 0, 0.1], atol=1e-7)
+    R = pose7_to_T(_pose7(start))[:3, :3]
+    v_body = np.array([0.01, -0.02, 0.03, 0.1, 0.0, -0.2])
+    v_world = np.r_[R @ v_body[:3], R @ v_body[3:]]
+    assert np.allclose(body_twist(_pose7(start), v_world), v_body, atol=1e-7)
+    assert relative_features(_pose7(start), _pose7(moved), v_world).shape == (12,)
+
+
+def test_bc_loss_and_a_quick_fit():
+    mean, log_std, target = torch.randn(7, 6), 0.2 * torch.randn(7, 6), torch.randn(7, 6)
+    ref = -torch.distributions.Normal(mean, log_std.exp()).log_prob(target).sum(-1)
+    assert torch.allclose(gaussian_nll(mean, log_std, target), ref, atol=1e-5)
+    loss, m = bc_loss(mean, log_std, target, BCConfig(nll_weight=0.0))
+    assert torch.isclose(loss, (mean - target).square().mean()) and set(m) >= {"nll", "mse"}
+
+    torch.manual_seed(0)
+    W = torch.randn(12, 6) * 0.3
+    x = torch.randn(512, 12)
+    y = torch.tanh(x @ W)
+    policy = GaussianBCPolicy(StateEncoder([StateKey("rel", 12)]), 6, BCConfig(hidden=(64, 64), lr=3e-3))
+    opt = torch.optim.Adam(policy.parameters(), lr=policy.config.lr)
+    first = bc_update(policy, opt, {"obs": {"rel": x}, "action": y})
+    for _ in range(300):
+        last = bc_update(policy, opt, {"obs": {"rel": x}, "action": y})
+    assert last["mse"] < first["mse"] / 10
+    assert policy.act({"rel": x[0].numpy()}).shape == (6,)

@@ -1,0 +1,118 @@
+"""`insertkit calibrate ...`: capture (simulated), run, check. Thin verbs over insertkit.calib."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from insertkit.errors import UsageError
+
+app = typer.Typer(no_args_is_help=True, help="Wrist-camera calibration: intrinsics and tool_T_cam with uncertainty.")
+console = Console()
+
+
+def _cameras(value: str | None) -> tuple[str, ...] | None:
+    return tuple(c.strip() for c in value.split(",") if c.strip()) if value else None
+
+
+@app.command("capture")
+def capture(
+    out: Annotated[Path, typer.Option(help="Capture-set folder to create.")],
+    sim: Annotated[bool, typer.Option("--sim", help="Capture in the simulated workcell (the only source built in).")] = False,
+    seed: Annotated[int, typer.Option(help="Seed of the robot poses (and of the cell unless --cell-seed).")] = 0,
+    cell_seed: Annotated[
+        int | None, typer.Option(help="Seed of the cell: trial, board placement, camera mount errors.")
+    ] = None,
+    views: Annotated[int, typer.Option(help="Number of captures (robot poses).")] = 30,
+    scale: Annotated[float, typer.Option(help="Camera resolution scale (1.0 = the cameras' full 1152 x 1024).")] = 1.0,
+    nominal_mounts: Annotated[bool, typer.Option(help="Cameras exactly at the nominal rig (no mount errors).")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace --out if it exists.")] = False,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write a JSON summary.")] = None,
+) -> None:
+    """Make a capture set: ChArUco board fixed in the cell, robot through planned diverse poses."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from tqdm import tqdm
+
+    from insertkit.atomic import atomic_write_json
+    from insertkit.calib.synth.capture import SimCaptureOptions, capture_sim
+
+    if not sim:
+        raise UsageError(
+            "capture needs --sim (a real cell writes the same folder format itself: see docs/calibrate.md)"
+        )
+    if views < 3:
+        raise UsageError(f"--views {views}: need at least 3 captures")
+    if not 0.1 <= scale <= 1.0:
+        raise UsageError(f"--scale {scale}: use a value in [0.1, 1.0]")
+    bar = tqdm(total=views, desc="capture", unit="view", disable=None)
+    res = capture_sim(
+        out, seed, SimCaptureOptions(n_views=views, scale=scale, mount_error=not nominal_mounts, cell_seed=cell_seed), overwrite, bar.update
+    )
+    bar.close()
+    console.print(f"wrote {res.n_views} captures x 3 cameras to {out} (truth in {out}/truth.yaml)")
+    if json_path is not None:
+        atomic_write_json(json_path, {"out": str(out), "seed": seed, "views": res.n_views, "trial": res.trial})
+
+
+@app.command("run")
+def run(
+    capture_dir: Annotated[Path, typer.Argument(help="Capture-set folder (docs/calibrate.md).")],
+    out: Annotated[Path, typer.Option(help="Calibration YAML to write.")] = Path("cell.yaml"),
+    cameras: Annotated[str | None, typer.Option(help="Comma-separated cameras (default: all in the set).")] = None,
+    min_views: Annotated[int, typer.Option(help="Fewest usable views per camera.")] = 8,
+    min_corners: Annotated[int, typer.Option(help="Fewest detected corners for a view to count.")] = 12,
+    report: Annotated[bool, typer.Option(help="Write <out>.report.txt/.json and residual maps beside --out.")] = True,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the report's JSON here too.")] = None,
+) -> None:
+    """Calibrate every camera of a capture set: intrinsics, tool_T_cam, covariances, and a report."""
+    from tqdm import tqdm
+
+    from insertkit.atomic import atomic_write_json
+    from insertkit.calib.captureset import load_capture_set
+    from insertkit.calib.io import save_calibration
+    from insertkit.calib.pipeline import run_calibration
+    from insertkit.calib.report import build_report, report_text, write_report
+
+    if min_views < 3:
+        raise UsageError(f"--min-views {min_views}: need at least 3")
+    cs = load_capture_set(capture_dir)
+    cams = _cameras(cameras) or cs.cameras
+    bar = tqdm(total=len(cs.views) * len(cams), desc="detect", unit="image", disable=None)
+    result = run_calibration(cs, cams, min_views, min_corners, bar.update)
+    bar.close()
+    rep = build_report(result)
+    # everything is computed before anything is written; each file is written atomically
+    stem = out.with_suffix("") if out.suffix in (".yaml", ".yml") else out
+    written = write_report(result, rep, stem) if report else []
+    save_calibration(out, result.calibration)
+    if json_path is not None:
+        atomic_write_json(json_path, rep)
+    print(report_text(rep), end="")
+    console.print(f"wrote {out}" + (f" and {len(written)} report files beside it" if written else ""))
+
+
+@app.command("check")
+def check(
+    calibration: Annotated[Path, typer.Argument(help="Calibration YAML from `calibrate run`.")],
+    capture_dir: Annotated[Path, typer.Argument(help="A few new captures (same folder format).")],
+    max_shift_mm: Annotated[float, typer.Option(help="Mount shift that counts as drift (mm).")] = 0.3,
+    max_rot_deg: Annotated[float, typer.Option(help="Mount rotation that counts as drift (deg).")] = 0.1,
+    rms_factor: Annotated[float, typer.Option(help="RMS above this times the calibrated RMS is drift.")] = 2.0,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the check as JSON.")] = None,
+) -> None:
+    """Re-score a deployed calibration on new captures; exit code 1 when a camera drifted."""
+    from insertkit.atomic import atomic_write_json
+    from insertkit.calib.check import check_calibration, check_text
+    from insertkit.calib.io import load_calibration
+
+    cal = load_calibration(calibration)
+    res = check_calibration(cal, capture_dir, rms_factor=rms_factor, max_shift_mm=max_shift_mm, max_rot_deg=max_rot_deg)
+    print(check_text(res), end="")
+    if json_path is not None:
+        atomic_write_json(json_path, res.to_json())
+    if res.drifted:
+        raise SystemExit(1)  # click would swallow typer.Exit under standalone_mode=False

@@ -1,0 +1,438 @@
+"""Which detection belongs to which part: component instances and the board pose hypothesis.
+
+Detections carry a keypoint type but no instance, and the eval gives only the task, not the layout, so the
+tracker has to find the cards and the rail each one stands on. The method:
+
+1. **Lift.** The board lies flat at a known height (tight z/roll/pitch priors), and every keypoint's height
+   above the board top is fixed by the CAD whatever the board's x, y, yaw and the rail offsets are. So each
+   detected pixel, in any single view, back-projects to one world point: its ray meets the plane at its
+   type's height.
+2. **Component instances.** Per component kind, a multi-instance RANSAC in the board plane: two lifted
+   detections of different types propose an in-plane rigid pose of one card (or SC port), the pose with the
+   most detections within ``plane_gate`` wins, is refined (2-D Procrustes) and its detections are removed;
+   repeat until nothing has ``min_instance_support`` detections of ``min_instance_types`` types.
+3. **Board pose.** A generalized Hough transform over (yaw, x, y) of the board: for each yaw on a grid
+   over the prior range, every board-feature detection votes for the board origins that put it on a model
+   point of its type (corners are unique, rail-stripe ends repeat on all 7 rails), and every component
+   instance votes along the segment of origins that put it on one of its kind's rails within the translation
+   and yaw limits. The best-voted hypotheses are refined and re-scored by explained detections; the winner
+   fixes the rail of every instance (the rail index is never a continuous variable).
+4. **Cross-view check.** Detections of the same (instance, keypoint) in two or more views are triangulated
+   (``gtsam.triangulatePoint3``); one whose reprojection disagrees by more than the pixel gate is dropped.
+
+The result initializes the GTSAM fit (``graph.py``), which then re-associates by projection.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from insertkit.calib.camera import CameraModel
+from insertkit.tracker.config import TrackerConfig
+from insertkit.tracker.detection import Detection
+from insertkit.tracker.geometry import backproject_to_heights, rigid_2d, rot2, triangulate, wrap_angle
+from insertkit.tracker.keypoints import KIND_RAILS, board_T_component, catalog
+from insertkit.transforms import Mat4, make_T, rot_z
+
+KIND_CODE = {"board": 0, "nic_card": 1, "sc_port": 2}
+KIND_OF_CODE = {v: k for k, v in KIND_CODE.items()}
+
+
+@dataclass(frozen=True)
+class _TypeTables:
+    kind: NDArray[np.int64]  # (T,)
+    height: NDArray[np.float64]  # (T,) above the board frame origin (board z)
+    model_xy: NDArray[np.float64]  # (T, 2) component types: in-plane model point (R0 applied)
+    board_models: dict[int, NDArray[np.float64]]  # board types: (M, 2) model points in the board frame
+
+
+def _tables() -> _TypeTables:
+    cat = catalog()
+    kind = np.array([KIND_CODE[t.kind] for t in cat])
+    height = np.zeros(len(cat))
+    model_xy = np.full((len(cat), 2), np.nan)
+    board_models: dict[int, NDArray[np.float64]] = {}
+    for t in cat:
+        if t.kind == "board":
+            height[t.index] = t.model[0, 2]
+            board_models[t.index] = t.model[:, :2].copy()
+            continue
+        T0 = board_T_component(t.kind, 0, 0.0, 0.0)
+        m = T0[:3, :3] @ t.model[0]
+        height[t.index] = T0[2, 3] + m[2]
+        model_xy[t.index] = m[:2]
+    return _TypeTables(kind, height, model_xy, board_models)
+
+
+TABLES = _tables()
+
+
+@dataclass
+class Lifted:
+    """All detections of one frame, flattened, with their back-projected world points."""
+
+    cam: NDArray[np.int64]
+    det: NDArray[np.int64]
+    type_id: NDArray[np.int64]
+    kind: NDArray[np.int64]
+    p: NDArray[np.float64]  # (N, 3) world, NaN where the ray misses the plane
+    uv: NDArray[np.float64]
+    sigma: NDArray[np.float64]
+    camera_names: tuple[str, ...]
+
+    @property
+    def valid(self) -> NDArray[np.bool_]:
+        return np.isfinite(self.p[:, 0])
+
+
+def lift(
+    detections: Mapping[str, Detection],
+    cameras: Mapping[str, CameraModel],
+    world_T_cams: Mapping[str, Mat4],
+    board_z: float,
+) -> Lifted:
+    names = tuple(c for c in detections if c in cameras)
+    cams, dets, tids, ps, uvs, sig = [], [], [], [], [], []
+    for ci, name in enumerate(names):
+        d = detections[name]
+        if len(d) == 0:
+            continue
+        tid = d.type_ids
+        p, _ = backproject_to_heights(cameras[name], world_T_cams[name], d.uv, board_z + TABLES.height[tid])
+        cams.append(np.full(len(d), ci))
+        dets.append(np.arange(len(d)))
+        tids.append(tid)
+        ps.append(p)
+        uvs.append(d.uv)
+        sig.append(d.sigma_px)
+    if not cams:
+        z = np.zeros(0, np.int64)
+        return Lifted(z, z, z, z, np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0), names)
+    tid = np.concatenate(tids)
+    return Lifted(
+        np.concatenate(cams),
+        np.concatenate(dets),
+        tid,
+        TABLES.kind[tid],
+        np.concatenate(ps),
+        np.concatenate(uvs),
+        np.concatenate(sig),
+        names,
+    )
+
+
+@dataclass
+class Instance:
+    """One component found in the board plane: in-plane pose and the lifted detections that support it."""
+
+    kind: str
+    phi: float  # world yaw of the component (model_xy axes)
+    c: NDArray[np.float64]  # world xy of the component origin
+    members: NDArray[np.int64]  # indices into Lifted
+    rail: int | None = None
+    t: float = 0.0
+    psi: float = 0.0
+
+    @property
+    def support(self) -> int:
+        return len(self.members)
+
+
+def find_instances(lifted: Lifted, kind: str, config: TrackerConfig, seed: int = 0) -> list[Instance]:
+    """Multi-instance RANSAC of one component kind's rigid in-plane pose (see the module docstring)."""
+    code = KIND_CODE[kind]
+    rng = np.random.default_rng(seed)
+    pool = np.flatnonzero((lifted.kind == code) & lifted.valid)
+    out: list[Instance] = []
+    gate = config.plane_gate
+    while len(pool) >= config.min_instance_support:
+        P = lifted.p[pool, :2]
+        M = TABLES.model_xy[lifted.type_id[pool]]
+        tp = lifted.type_id[pool]
+        dP = np.linalg.norm(P[:, None] - P[None], axis=2)
+        dM = np.linalg.norm(M[:, None] - M[None], axis=2)
+        ok = (tp[:, None] != tp[None]) & (dM > 0.004) & (np.abs(dP - dM) < gate) & (dP < 0.1)
+        ii, jj = np.nonzero(np.triu(ok, 1))
+        if len(ii) == 0:
+            break
+        if len(ii) > config.ransac_pairs:
+            pick = rng.choice(len(ii), config.ransac_pairs, replace=False)
+            ii, jj = ii[pick], jj[pick]
+        vp, vm = P[jj] - P[ii], M[jj] - M[ii]
+        phi = np.arctan2(vp[:, 1], vp[:, 0]) - np.arctan2(vm[:, 1], vm[:, 0])
+        cs, sn = np.cos(phi), np.sin(phi)
+        # c = P_i - R(phi) M_i
+        cx = P[ii, 0] - (cs * M[ii, 0] - sn * M[ii, 1])
+        cy = P[ii, 1] - (sn * M[ii, 0] + cs * M[ii, 1])
+        px = cx[:, None] + cs[:, None] * M[None, :, 0] - sn[:, None] * M[None, :, 1]
+        py = cy[:, None] + sn[:, None] * M[None, :, 0] + cs[:, None] * M[None, :, 1]
+        res = np.hypot(px - P[None, :, 0], py - P[None, :, 1])
+        best = int(np.argmax((res < gate).sum(1)))
+        inl = res[best] < gate
+        ang, c = float(phi[best]), np.array([cx[best], cy[best]])
+        for _ in range(3):
+            if inl.sum() < 2:
+                break
+            ang, c = rigid_2d(M[inl], P[inl])
+            r = np.linalg.norm(M @ rot2(ang).T + c - P, axis=1)
+            inl = r < gate
+        if inl.sum() < config.min_instance_support or len(set(tp[inl])) < config.min_instance_types:
+            break
+        out.append(Instance(kind, float(wrap_angle(ang)), c, pool[inl]))
+        pool = pool[~inl]
+    return out
+
+
+@dataclass
+class BoardHypothesis:
+    yaw: float
+    origin: NDArray[np.float64]  # world xy of the board frame origin
+    score: float = 0.0
+    board_members: dict[int, int] = field(default_factory=dict)  # lifted index -> model point index
+    instances: list[Instance] = field(default_factory=list)
+    dropped: list[Instance] = field(default_factory=list)
+
+    def world_T_board(self, z: float) -> Mat4:
+        return make_T(rot_z(self.yaw), (self.origin[0], self.origin[1], z))
+
+
+@cache
+def _rail_origin_t(kind: str, rail: int) -> tuple[float, float]:
+    T = board_T_component(kind, rail, 0.0, 0.0)
+    return float(T[0, 3]), float(T[1, 3])
+
+
+def _rail_origin(kind: str, rail: int) -> NDArray[np.float64]:
+    return np.array(_rail_origin_t(kind, rail))
+
+
+def _yaw_limit(kind: str, config: TrackerConfig) -> float:
+    return config.nic_yaw_limit if kind == "nic_card" else 3.0 * config.sc_yaw_sigma
+
+
+def place_on_rail(inst: Instance, yaw: float, origin: NDArray[np.float64], config: TrackerConfig):
+    """(rail, t, psi, ok) of an instance under a board pose: its nearest rail of the kind."""
+    R = rot2(yaw)
+    q = R.T @ (inst.c - origin)
+    psi = float(wrap_angle(inst.phi - yaw))
+    rails = KIND_RAILS[inst.kind]
+    ys = np.array([_rail_origin(inst.kind, i)[1] for i in range(len(rails))])
+    i = int(np.argmin(np.abs(q[1] - ys)))
+    t = float(q[0] - _rail_origin(inst.kind, i)[0])
+    lim = config.limits.for_rail(rails[i])
+    ok = (
+        abs(q[1] - ys[i]) < config.rail_gate
+        and lim.min_translation - config.limit_margin <= t <= lim.max_translation + config.limit_margin
+        and abs(psi) <= _yaw_limit(inst.kind, config) + config.yaw_margin
+    )
+    return i, t, psi, ok
+
+
+def _board_pairs(lifted: Lifted) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
+    """Every (board detection, candidate model point) pair: lifted index, model xy, model index."""
+    idx = np.flatnonzero((lifted.kind == 0) & lifted.valid)
+    ks, ms, js = [], [], []
+    for k in idx:
+        m = TABLES.board_models[int(lifted.type_id[k])]
+        ks.append(np.full(len(m), k))
+        ms.append(m)
+        js.append(np.arange(len(m)))
+    if not ks:
+        return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.int64)
+    return np.concatenate(ks), np.concatenate(ms), np.concatenate(js)
+
+
+def _rail_segments(kind: str, config: TrackerConfig, step: float) -> NDArray[np.float64]:
+    """Board-frame origins of a component of ``kind`` on each of its rails over the translation limits."""
+    out = []
+    for i, rail in enumerate(KIND_RAILS[kind]):
+        lim = config.limits.for_rail(rail)
+        ts = np.arange(lim.min_translation - config.limit_margin, lim.max_translation + config.limit_margin, step)
+        out.append(_rail_origin(kind, i)[None] + np.column_stack([ts, np.zeros_like(ts)]))
+    return np.concatenate(out)
+
+
+INSTANCE_VOTE = 3.0  # Hough weight of one component instance, in board-feature detections
+
+
+def _hough(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig, top: int = 8):
+    """Peaks of the (yaw, x, y) vote array for the board origin (see the module docstring)."""
+    b = config.hough_bin
+    m = config.hough_margin
+    x0, x1 = config.board_x_range[0] - m, config.board_x_range[1] + m
+    y0, y1 = config.board_y_range[0] - m, config.board_y_range[1] + m
+    nx, ny = int(np.ceil((x1 - x0) / b)), int(np.ceil((y1 - y0) / b))
+    yaws = np.arange(
+        config.board_yaw_range[0] - config.yaw_margin,
+        config.board_yaw_range[1] + config.yaw_margin + 1e-9,
+        config.hough_yaw_step,
+    )
+    ny_, cs, sn = len(yaws), np.cos(yaws), np.sin(yaws)
+    size = ny_ * nx * ny
+
+    def cells(P: NDArray[np.float64], M: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        # votes o = P - R(yaw) M for every yaw: (Y, K, 2)
+        vx = P[None, :, 0] - (cs[:, None] * M[None, :, 0] - sn[:, None] * M[None, :, 1])
+        vy = P[None, :, 1] - (sn[:, None] * M[None, :, 0] + cs[:, None] * M[None, :, 1])
+        ix = np.floor((vx - x0) / b).astype(np.int64)
+        iy = np.floor((vy - y0) / b).astype(np.int64)
+        ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        flat = (np.arange(ny_)[:, None] * nx + ix) * ny + iy
+        return flat, ok
+
+    H = np.zeros(size)
+    ks, ms, _ = _board_pairs(lifted)
+    if len(ks):
+        flat, ok = cells(lifted.p[ks, :2], ms)
+        H += np.bincount(flat[ok], minlength=size)
+    H = H.reshape(ny_, nx, ny)
+    S = H[:, :-1, :-1] + H[:, 1:, :-1] + H[:, :-1, 1:] + H[:, 1:, 1:]
+    segs = {kind: _rail_segments(kind, config, b / 2) for kind in KIND_RAILS}
+    for inst in instances:
+        seg = segs[inst.kind]
+        flat, ok = cells(np.repeat(inst.c[None], len(seg), 0), seg)
+        psi = wrap_angle(inst.phi - yaws)
+        ok &= (np.abs(psi) <= _yaw_limit(inst.kind, config) + config.yaw_margin)[:, None]
+        yi, rem = np.divmod(flat[ok], nx * ny)
+        ix, iy = np.divmod(rem, ny)
+        # a vote in bin (a, b) lies in the boxes (a-1..a, b-1..b); count each instance once per box
+        boxes = []
+        for da in (0, -1):
+            for db in (0, -1):
+                a, c = ix + da, iy + db
+                good = (a >= 0) & (a < nx - 1) & (c >= 0) & (c < ny - 1)
+                boxes.append((yi[good] * (nx - 1) + a[good]) * (ny - 1) + c[good])
+        mark = np.zeros(S.size, bool)
+        for bx in boxes:
+            mark[bx] = True
+        S.reshape(-1)[mark] += INSTANCE_VOTE
+    # best yaw per origin cell, then the strongest distinct cells
+    yaw_best = S.argmax(0)
+    S2 = np.take_along_axis(S, yaw_best[None], 0)[0].reshape(-1)
+    n_top = min(20 * top, S2.size)
+    best = np.argpartition(S2, -n_top)[-n_top:]
+    order = best[np.argsort(S2[best])[::-1]]
+    kept: list[tuple[float, float, NDArray[np.float64]]] = []
+    for f in order:
+        i, j = np.unravel_index(f, S2.shape if S2.ndim > 1 else (nx - 1, ny - 1))
+        s = float(S2[f])
+        if s <= 0:
+            break
+        yaw, o = float(yaws[yaw_best[i, j]]), np.array([x0 + (i + 1) * b, y0 + (j + 1) * b])
+        if all(np.linalg.norm(o - k[2]) > 0.006 for k in kept):
+            kept.append((s, yaw, o))
+        if len(kept) >= top:
+            break
+    return kept
+
+
+def _score_hypothesis(
+    lifted: Lifted, instances: Sequence[Instance], yaw: float, origin: NDArray[np.float64], config: TrackerConfig
+) -> BoardHypothesis:
+    """Refine (yaw, origin) on the detections it explains and count them."""
+    hyp = BoardHypothesis(yaw, origin.copy())
+    ks, ms, js = _board_pairs(lifted)
+    P = lifted.p[ks, :2] if len(ks) else np.zeros((0, 2))
+    members: dict[int, int] = {}
+    placed: list[Instance] = []
+    dropped: list[Instance] = []
+    for _ in range(4):
+        R = rot2(hyp.yaw)
+        members = {}
+        src, dst = [], []
+        if len(ks):
+            d = np.linalg.norm(ms @ R.T + hyp.origin - P, axis=1)
+            order = np.lexsort((d, ks))  # per detection, nearest candidate first
+            first = np.ones(len(order), bool)
+            first[1:] = ks[order][1:] != ks[order][:-1]
+            for o in order[first]:
+                if d[o] < config.plane_gate * 1.5:
+                    members[int(ks[o])] = int(js[o])
+                    src.append(ms[o])
+                    dst.append(P[o])
+        placed, dropped = [], []
+        for inst in instances:
+            rail, t, psi, ok = place_on_rail(inst, hyp.yaw, hyp.origin, config)
+            if ok:
+                placed.append(Instance(inst.kind, inst.phi, inst.c, inst.members, rail, t, psi))
+                # the component origin sits on the rail line (its t read off the current estimate)
+                for _ in range(max(1, inst.support // 4)):
+                    src.append(_rail_origin(inst.kind, rail) + np.array([t, 0.0]))
+                    dst.append(inst.c)
+            else:
+                dropped.append(inst)
+        if len(src) >= 2 and (len(members) >= 2 or len({(i.kind, i.rail) for i in placed}) >= 2):
+            ang, o = rigid_2d(np.array(src), np.array(dst))
+            hyp.yaw, hyp.origin = float(ang), o
+        elif len(src) >= 1:  # one correspondence: shift only
+            hyp.origin = hyp.origin + np.mean(np.array(dst) - (np.array(src) @ R.T + hyp.origin), axis=0)
+    # two instances on one rail: keep the better supported
+    by_rail: dict[tuple[str, int | None], Instance] = {}
+    for inst in sorted(placed, key=lambda i: -i.support):
+        key = (inst.kind, inst.rail)
+        if key in by_rail:
+            dropped.append(inst)
+        else:
+            by_rail[key] = inst
+    hyp.board_members = members
+    hyp.instances = list(by_rail.values())
+    hyp.dropped = dropped
+    penalty = sum(i.support for i in dropped)
+    hyp.score = len(members) + sum(i.support for i in hyp.instances) - 0.5 * penalty
+    return hyp
+
+
+def board_hypothesis(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig) -> BoardHypothesis | None:
+    cands = _hough(lifted, instances, config)
+    best: BoardHypothesis | None = None
+    for _, yaw, o in cands:
+        h = _score_hypothesis(lifted, instances, yaw, o, config)
+        if best is None or h.score > best.score:
+            best = h
+    return best
+
+
+def cross_view_outliers(
+    lifted: Lifted,
+    groups: Mapping[tuple, Sequence[int]],
+    cameras: Sequence[CameraModel],
+    world_T_cams: Sequence[Mat4],
+    cam_T_worlds: Sequence[Mat4],
+    gate_px: float,
+) -> set[int]:
+    """Lifted indices whose view disagrees with the triangulation of the same keypoint's other views."""
+    from insertkit.tracker.geometry import project_world
+
+    bad: set[int] = set()
+    for members in groups.values():
+        if len(members) < 3:  # two views cannot say which one is wrong
+            continue
+        cams = [int(lifted.cam[k]) for k in members]
+        try:
+            X = triangulate(
+                [cameras[c] for c in cams], [world_T_cams[c] for c in cams], [lifted.uv[k] for k in members]
+            )
+        except RuntimeError:
+            continue
+        for k, c in zip(members, cams, strict=True):
+            uv = project_world(cameras[c], cam_T_worlds[c], X[None])[0]
+            if not np.all(np.isfinite(uv)) or np.linalg.norm(uv - lifted.uv[k]) > gate_px * lifted.sigma[k]:
+                bad.add(int(k))
+    return bad
+
+
+__all__ = [
+    "BoardHypothesis",
+    "Instance",
+    "Lifted",
+    "board_hypothesis",
+    "cross_view_outliers",
+    "find_instances",
+    "lift",
+    "place_on_rail",
+]

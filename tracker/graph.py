@@ -1,0 +1,250 @@
+"""The CAD-constrained factor graph (GTSAM) of the board, its components and their keypoints.
+
+Variables (one set per board; frames follow ``board/cad.py``):
+
+* ``b0``: ``board_T_world`` (``gtsam.Pose3``), the inverse of the board pose;
+* ``c<s>``: ``comp_T_world`` of the component in slot ``s`` (NIC rail i: s = i; SC rail j: s = 5 + j);
+* ``r<s>``: its rail offset ``[t, yaw]`` (a 2-vector: translation along the rail in m, yaw in rad);
+* ``p<n>``: the CAD keypoints in their component frame, held by tight priors (constants).
+
+Poses are stored inverted (object-to-world as ``object_T_world``) so that every keypoint can use GTSAM's
+C++ ``GenericProjectionFactorCal3DS2`` with ``body_P_sensor = world_T_cam``: the factor's camera pose is
+``object_T_world * world_T_cam = object_T_cam`` and it projects the CAD point in the object frame. Python
+callbacks are needed only for the few structural factors:
+
+* the board prior (``CustomFactor``): x, y, yaw soft (the randomization range), z, roll, pitch tight;
+* one rail constraint per component (``CustomFactor``): ``board_T_world == board_T_comp(rail, r) *
+  comp_T_world`` within ``cad_sigma`` (the CAD tolerance);
+* the rail-offset prior (``PriorFactorVector``): the translation and yaw limits as soft priors.
+
+Projection factors carry a robust loss (Huber by default) over the detector's pixel sigma. Covariances
+come from ``gtsam.Marginals`` (batch) or ``ISAM2.marginalCovariance`` in GTSAM's convention: 6x6 over
+[rotation; translation] of a right (body-frame) perturbation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from insertkit.board.config import NIC_RAILS
+from insertkit.tracker.config import TrackerConfig
+from insertkit.tracker.geometry import wrap_angle
+from insertkit.tracker.keypoints import KIND_RAILS, board_T_component, catalog
+from insertkit.transforms import Mat4
+
+B_KEY = gtsam.symbol("b", 0)
+N_NIC = len(NIC_RAILS)
+
+
+def slot_of(kind: str, rail: int) -> int:
+    return rail if kind == "nic_card" else N_NIC + rail
+
+
+def kind_rail_of(slot: int) -> tuple[str, int]:
+    return ("nic_card", slot) if slot < N_NIC else ("sc_port", slot - N_NIC)
+
+
+def comp_key(slot: int) -> int:
+    return gtsam.symbol("c", slot)
+
+
+def rail_key(slot: int) -> int:
+    return gtsam.symbol("r", slot)
+
+
+def point_key(type_id: int, model_index: int) -> int:
+    return gtsam.symbol("p", type_id * 8 + model_index)
+
+
+def _perturb(v, d):
+    return v.retract(d) if isinstance(v, gtsam.Pose3) else v + d
+
+
+def _dim(v) -> int:
+    return 6 if isinstance(v, gtsam.Pose3) else len(v)
+
+
+def _read(values: gtsam.Values, key: int, pose: bool):
+    return values.atPose3(key) if pose else values.atVector(key)
+
+
+def numeric_custom_factor(
+    keys: Sequence[int],
+    is_pose: Sequence[bool],
+    error: Callable[..., NDArray[np.float64]],
+    noise: gtsam.noiseModel.Base,
+    step: float = 1e-6,
+) -> gtsam.CustomFactor:
+    """A CustomFactor whose Jacobians are central differences in each key's tangent space (retract)."""
+
+    def fn(this: gtsam.CustomFactor, values: gtsam.Values, H) -> NDArray[np.float64]:
+        args = [_read(values, k, p) for k, p in zip(keys, is_pose, strict=True)]
+        e0 = np.asarray(error(*args), float)
+        if H is not None:
+            for i, a in enumerate(args):
+                n = _dim(a)
+                J = np.zeros((len(e0), n))
+                for d in range(n):
+                    delta = np.zeros(n)
+                    delta[d] = step
+                    ap = list(args)
+                    ap[i] = _perturb(a, delta)
+                    ep = np.asarray(error(*ap), float)
+                    ap[i] = _perturb(a, -delta)
+                    em = np.asarray(error(*ap), float)
+                    J[:, d] = (ep - em) / (2 * step)
+                H[i] = J
+        return e0
+
+    return gtsam.CustomFactor(noise, list(keys), fn)
+
+
+def rpy_of(R: NDArray[np.float64]) -> tuple[float, float, float]:
+    """ROS roll, pitch, yaw of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    pitch = float(np.arcsin(np.clip(-R[2, 0], -1.0, 1.0)))
+    return float(np.arctan2(R[2, 1], R[2, 2])), pitch, float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+class Factors:
+    """Builds the graph's factors for one camera rig and one set of priors."""
+
+    def __init__(self, config: TrackerConfig, calibrations: dict[str, gtsam.Cal3DS2]) -> None:
+        self.config = config
+        self.cal = calibrations
+        self._noise: dict[float, gtsam.noiseModel.Base] = {}
+
+    # --- priors and structure -------------------------------------------------------------------
+    def board_prior(self) -> gtsam.CustomFactor:
+        c = self.config
+        x0, y0 = np.mean(c.board_x_range), np.mean(c.board_y_range)
+        yaw0 = float(np.mean(c.board_yaw_range))
+        sig = [
+            (c.board_x_range[1] - c.board_x_range[0]) / 2,
+            (c.board_y_range[1] - c.board_y_range[0]) / 2,
+            c.board_z_sigma,
+            c.board_tilt_sigma,
+            c.board_tilt_sigma,
+            (c.board_yaw_range[1] - c.board_yaw_range[0]) / 2,
+        ]
+
+        def error(Vb: gtsam.Pose3) -> NDArray[np.float64]:
+            M = Vb.inverse().matrix()
+            roll, pitch, yaw = rpy_of(M[:3, :3])
+            return np.array(
+                [M[0, 3] - x0, M[1, 3] - y0, M[2, 3] - c.board_z, roll, pitch, float(wrap_angle(yaw - yaw0))]
+            )
+
+        return numeric_custom_factor([B_KEY], [True], error, gtsam.noiseModel.Diagonal.Sigmas(np.array(sig)))
+
+    def rail_prior(self, kind: str, rail: int) -> gtsam.PriorFactorVector:
+        c = self.config
+        lim = c.limits.for_rail(KIND_RAILS[kind][rail])
+        mid = (lim.min_translation + lim.max_translation) / 2
+        half = (lim.max_translation - lim.min_translation) / 2
+        yaw_sigma = c.nic_yaw_limit if kind == "nic_card" else c.sc_yaw_sigma
+        return gtsam.PriorFactorVector(
+            rail_key(slot_of(kind, rail)),
+            np.array([mid, 0.0]),
+            gtsam.noiseModel.Diagonal.Sigmas(np.array([half, yaw_sigma])),
+        )
+
+    def rail_constraint(self, kind: str, rail: int) -> gtsam.CustomFactor:
+        """``Log(inv(Vc) * inv(F(r)) * Vb)`` with analytic Jacobians (``F = board_T_comp``)."""
+        s = slot_of(kind, rail)
+        keys = [B_KEY, rail_key(s), comp_key(s)]
+
+        def fn(this: gtsam.CustomFactor, values: gtsam.Values, H) -> NDArray[np.float64]:
+            Vb, r, Vc = values.atPose3(keys[0]), values.atVector(keys[1]), values.atPose3(keys[2])
+            Fm = board_T_component(kind, rail, float(r[0]), float(r[1]))
+            F = gtsam.Pose3(Fm)
+            Y = F.inverse().compose(Vb)
+            X = Vc.inverse().compose(Y)
+            J = np.zeros((6, 6), order="F")
+            e = gtsam.Pose3.Logmap(X, J)
+            if H is not None:
+                R = Fm[:3, :3]
+                D = np.zeros((6, 2))
+                D[3:, 0] = R.T[:, 0]  # d/dt: along board x, in F's body frame
+                D[:3, 1] = R.T[:, 2]  # d/dyaw: about board z
+                H[0] = J
+                H[1] = -J @ Y.inverse().AdjointMap() @ D
+                H[2] = -J @ X.inverse().AdjointMap()
+            return e
+
+        return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(6, self.config.cad_sigma), keys, fn)
+
+    def point_prior(self, type_id: int, model_index: int) -> gtsam.PriorFactorPoint3:
+        p = catalog()[type_id].model[model_index]
+        return gtsam.PriorFactorPoint3(
+            point_key(type_id, model_index), p, gtsam.noiseModel.Isotropic.Sigma(3, 1e-7)
+        )
+
+    # --- measurements ---------------------------------------------------------------------------
+    def _pixel_noise(self, sigma: float) -> gtsam.noiseModel.Base:
+        key = round(float(sigma), 4)
+        if key not in self._noise:
+            base = gtsam.noiseModel.Isotropic.Sigma(2, key)
+            c = self.config
+            est = {
+                "huber": lambda: gtsam.noiseModel.mEstimator.Huber.Create(c.robust_k),
+                "cauchy": lambda: gtsam.noiseModel.mEstimator.Cauchy.Create(c.robust_k),
+                "tukey": lambda: gtsam.noiseModel.mEstimator.Tukey.Create(max(c.robust_k, 4.685)),
+            }
+            if c.robust == "none":
+                self._noise[key] = base
+            elif c.robust in est:
+                self._noise[key] = gtsam.noiseModel.Robust.Create(est[c.robust](), base)
+            else:
+                raise ValueError(f"robust loss {c.robust!r} is not known; use huber, cauchy, tukey or none")
+        return self._noise[key]
+
+    def projection(
+        self,
+        camera: str,
+        world_T_cam: gtsam.Pose3,
+        uv: NDArray[np.float64],
+        sigma: float,
+        pose_key: int,
+        pt_key: int,
+    ) -> gtsam.GenericProjectionFactorCal3DS2:
+        return gtsam.GenericProjectionFactorCal3DS2(
+            np.asarray(uv, float), self._pixel_noise(sigma), pose_key, pt_key, self.cal[camera], False, False, world_T_cam
+        )
+
+
+def world_T_component(values: gtsam.Values, slot: int) -> Mat4:
+    return values.atPose3(comp_key(slot)).inverse().matrix()
+
+
+def world_T_board(values: gtsam.Values) -> Mat4:
+    return values.atPose3(B_KEY).inverse().matrix()
+
+
+def inverse_cov(comp_T_world: Mat4, cov_V: NDArray[np.float64], comp_T_x: Mat4) -> NDArray[np.float64]:
+    """Covariance of ``world_T_x = inv(comp_T_world) @ comp_T_x`` from that of ``comp_T_world``.
+
+    With ``V' = V Exp(xi)``: ``inv(V') C = P Exp(-Ad(P^-1) xi)`` where ``P = inv(V) C``; both in GTSAM's
+    [rotation; translation] body-frame convention.
+    """
+    P = gtsam.Pose3(np.linalg.inv(comp_T_world) @ comp_T_x)
+    A = P.inverse().AdjointMap()
+    return A @ cov_V @ A.T
+
+
+__all__ = [
+    "B_KEY",
+    "Factors",
+    "comp_key",
+    "inverse_cov",
+    "kind_rail_of",
+    "numeric_custom_factor",
+    "point_key",
+    "rail_key",
+    "slot_of",
+    "world_T_board",
+    "world_T_component",
+]

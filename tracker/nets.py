@@ -1,0 +1,158 @@
+"""The keypoint network: a ResNet18 trunk with GroupNorm (written here; no pretrained weights) and a
+CenterNet-style head (per-type heatmaps plus sub-cell offsets at stride 4).
+
+* :class:`ResNet18GN` is the perception trunk. Its weights are saved on their own
+  (``save_trunk``/``load_trunk``) because the multimodal RLPD policy reuses it frozen; it returns the
+  four stage outputs (strides 4, 8, 16, 32; 64, 128, 256, 512 channels).
+* :class:`KeypointNet` adds a light top-down neck (FPN-style, 64 channels) to stride 4 and a head with one
+  heatmap logit and two offsets (x, y, in cells) per keypoint type.
+* :func:`decode` turns the head's maps into keypoints: local maxima of the sigmoid heatmap above a
+  threshold, each moved by its offset, in input-image pixels (OpenCV convention, pixel centres at integers).
+
+Input images are RGB uint8 converted by :func:`to_input` (mean 0.5, scale 0.25 per channel).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+STRIDE = 4
+
+
+def group_norm(channels: int) -> nn.GroupNorm:
+    return nn.GroupNorm(min(32, max(1, channels // 16)), channels)
+
+
+class BasicBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, stride: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.gn1 = group_norm(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.gn2 = group_norm(cout)
+        self.down = (
+            None
+            if cin == cout and stride == 1
+            else nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), group_norm(cout))
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.relu(self.gn1(self.conv1(x)))
+        y = self.gn2(self.conv2(y))
+        return F.relu(y + (x if self.down is None else self.down(x)))
+
+
+class ResNet18GN(nn.Module):
+    """ResNet18 (2-2-2-2 basic blocks) with GroupNorm in place of BatchNorm: batch-size independent, so
+    it trains with small CPU batches and runs frozen inside an RL learner."""
+
+    channels = (64, 128, 256, 512)
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stem = nn.Sequential(
+            nn.Conv2d(3, 64, 7, 2, 3, bias=False), group_norm(64), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1)
+        )
+        layers = []
+        cin = 64
+        for i, c in enumerate(self.channels):
+            layers.append(nn.Sequential(BasicBlock(cin, c, 1 if i == 0 else 2), BasicBlock(c, c, 1)))
+            cin = c
+        self.layer1, self.layer2, self.layer3, self.layer4 = layers
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+        for m in self.modules():  # zero-init the last norm of each residual branch (Goyal et al.)
+            if isinstance(m, BasicBlock):
+                nn.init.zeros_(m.gn2.weight)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        x = self.stem(x)
+        c1 = self.layer1(x)
+        c2 = self.layer2(c1)
+        c3 = self.layer3(c2)
+        c4 = self.layer4(c3)
+        return c1, c2, c3, c4
+
+
+class KeypointNet(nn.Module):
+    def __init__(self, n_types: int, neck: int = 64) -> None:
+        super().__init__()
+        self.n_types = n_types
+        self.trunk = ResNet18GN()
+        self.lateral = nn.ModuleList(nn.Conv2d(c, neck, 1) for c in ResNet18GN.channels)
+        self.smooth = nn.Sequential(nn.Conv2d(neck, neck, 3, 1, 1, bias=False), group_norm(neck), nn.ReLU(inplace=True))
+        self.head = nn.Sequential(
+            nn.Conv2d(neck, neck, 3, 1, 1), nn.ReLU(inplace=True), nn.Conv2d(neck, 3 * n_types, 1)
+        )
+        nn.init.constant_(self.head[-1].bias[:n_types], -4.6)  # heatmaps start near p = 0.01
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        feats = self.trunk(x)
+        y = self.lateral[3](feats[3])
+        for i in (2, 1, 0):
+            lat = self.lateral[i](feats[i])
+            y = lat + F.interpolate(y, size=lat.shape[-2:], mode="bilinear", align_corners=False)
+        out = self.head(self.smooth(y))
+        n = self.n_types
+        heat = out[:, :n]
+        offset = out[:, n:].reshape(out.shape[0], n, 2, *out.shape[-2:])
+        return heat, offset
+
+
+def to_input(images: torch.Tensor) -> torch.Tensor:
+    """uint8 (B, H, W, 3) -> float (B, 3, H, W), centred and scaled."""
+    return (images.permute(0, 3, 1, 2).float() / 255.0 - 0.5) / 0.25
+
+
+@torch.no_grad()
+def decode(
+    heat: torch.Tensor, offset: torch.Tensor, threshold: float = 0.3, max_per_type: int = 8
+) -> list[list[tuple[int, float, float, float]]]:
+    """Per image, ``(type, u, v, score)`` for every local maximum of the heatmap above ``threshold``.
+
+    ``u, v`` are input-image pixels: the cell's centre plus its offset, times the stride.
+    """
+    prob = torch.sigmoid(heat)
+    peak = prob == F.max_pool2d(prob, 3, 1, 1)
+    keep = peak & (prob > threshold)
+    out: list[list[tuple[int, float, float, float]]] = []
+    for b in range(prob.shape[0]):
+        t, i, j = torch.nonzero(keep[b], as_tuple=True)
+        s = prob[b, t, i, j]
+        order = torch.argsort(s, descending=True)
+        t, i, j, s = t[order], i[order], j[order], s[order]
+        counts: dict[int, int] = {}
+        dets = []
+        for tt, ii, jj, ss in zip(t.tolist(), i.tolist(), j.tolist(), s.tolist(), strict=True):
+            if counts.get(tt, 0) >= max_per_type:
+                continue
+            counts[tt] = counts.get(tt, 0) + 1
+            ox, oy = offset[b, tt, 0, ii, jj].item(), offset[b, tt, 1, ii, jj].item()
+            u = (jj + 0.5 + ox) * STRIDE - 0.5
+            v = (ii + 0.5 + oy) * STRIDE - 0.5
+            dets.append((tt, u, v, ss))
+        out.append(dets)
+    return out
+
+
+def save_trunk(net: KeypointNet, path: str | Path) -> None:
+    """The trunk alone (``ResNet18GN`` state dict, float16 to halve the file), for reuse frozen."""
+    from insertkit.atomic import atomic_write
+
+    state = {k: v.half() for k, v in net.trunk.state_dict().items()}
+    atomic_write(path, lambda f: torch.save({"arch": "ResNet18GN", "state": state}, f))
+
+
+def load_trunk(path: str | Path) -> ResNet18GN:
+    blob = torch.load(path, map_location="cpu", weights_only=True)
+    trunk = ResNet18GN()
+    trunk.load_state_dict({k: v.float() for k, v in blob["state"].items()})
+    return trunk
+
+
+__all__ = ["STRIDE", "KeypointNet", "ResNet18GN", "decode", "load_trunk", "save_trunk", "to_input"]
