@@ -70,8 +70,19 @@ def print_set(res: dict) -> None:
             v = res["cameras"][c]["opencv"][m]
             row += f"{'failed':>24}" if v is None else f"{v['mm']:>12.4f}{v['deg']:>12.5f}"
         print(row)
-    print(f"{'refined':<12}" + "".join(f"{res['cameras'][c]['refined']['mm']:>12.4f}{res['cameras'][c]['refined']['deg']:>12.5f}" for c in cams))
-    print(f"{'ratio':<12}" + "".join(f"{res['cameras'][c]['ratio_mm']:>12.3f}{res['cameras'][c]['ratio_deg']:>12.3f}" for c in cams))
+    print(
+        f"{'refined':<12}"
+        + "".join(
+            f"{res['cameras'][c]['refined']['mm']:>12.4f}{res['cameras'][c]['refined']['deg']:>12.5f}"
+            for c in cams
+        )
+    )
+    print(
+        f"{'ratio':<12}"
+        + "".join(
+            f"{res['cameras'][c]['ratio_mm']:>12.3f}{res['cameras'][c]['ratio_deg']:>12.3f}" for c in cams
+        )
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,7 +101,10 @@ def main(argv: list[str] | None = None) -> int:
                 p = Path(tmp) / f"seed{s}"
                 t0 = time.perf_counter()
                 capture_sim(p, s, SimCaptureOptions(n_views=args.views, scale=args.scale))
-                print(f"captured seed {s}: {args.views} views at scale {args.scale} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+                print(
+                    f"captured seed {s}: {args.views} views at scale {args.scale} in {time.perf_counter() - t0:.1f} s",
+                    file=sys.stderr,
+                )
                 sets.append(p)
         for p in sets:
             res = bench_set(p)
@@ -115,7 +129,15 @@ def main(argv: list[str] | None = None) -> int:
         f"median translation error {summary['refined_mm_median'] * 1000:.1f} um refined vs {summary['best_opencv_mm_median'] * 1000:.1f} um best OpenCV"
     )
     if args.json:
-        atomic_write_json(args.json, {"args": vars(args) | {"capture": [str(p) for p in args.capture or []], "json": str(args.json)}, "sets": results, "summary": summary})
+        atomic_write_json(
+            args.json,
+            {
+                "args": vars(args)
+                | {"capture": [str(p) for p in args.capture or []], "json": str(args.json)},
+                "sets": results,
+                "summary": summary,
+            },
+        )
     return 0
 
 

@@ -86,21 +86,14 @@ def nominal_camera(name: str, scale: float = 1.0) -> CameraModel:
     """The ideal pinhole camera the workcell renders (principal point at the image centre).
 
     Pixel centres are at integer coordinates (OpenCV), so the centre of a W-wide image is (W - 1) / 2.
+    MuJoCo derives fx = fy from the vertical field of view and the rendered height, so a scale whose
+    rounding changes the aspect ratio still gets square pixels here (CameraModel.scaled would not).
     """
     if name not in CAMERA_NAMES:
         raise ValueError(f"camera {name!r} is not known; use one of {CAMERA_NAMES}")
-    f = (FULL_HEIGHT / 2) / np.tan(np.deg2rad(FOVY_DEG) / 2)
-    cam = CameraModel(
-        name,
-        FULL_WIDTH,
-        FULL_HEIGHT,
-        f,
-        f,
-        (FULL_WIDTH - 1) / 2,
-        (FULL_HEIGHT - 1) / 2,
-        tool_T_cam=nominal_tool_T_cam(name),
-    )
-    return cam if scale == 1.0 else cam.scaled(scale)
+    w, h = round(FULL_WIDTH * scale), round(FULL_HEIGHT * scale)
+    f = (h / 2) / np.tan(np.deg2rad(FOVY_DEG) / 2)
+    return CameraModel(name, w, h, f, f, (w - 1) / 2, (h - 1) / 2, tool_T_cam=nominal_tool_T_cam(name))
 
 
 def nominal_rig(scale: float = 1.0) -> dict[str, CameraModel]:

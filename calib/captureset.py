@@ -77,7 +77,9 @@ def _parse_pose(d: Any, where: str) -> Mat4:
     if xyz.shape != (3,) or q.shape != (4,) or not (np.isfinite(xyz).all() and np.isfinite(q).all()):
         raise CaptureSetError(f"{where}: xyz needs 3 finite numbers and quat_wxyz 4, got {d!r}")
     if abs(np.linalg.norm(q) - 1.0) > 1e-3:
-        raise CaptureSetError(f"{where}.quat_wxyz {q.tolist()} is not a unit quaternion (norm {np.linalg.norm(q):.4f})")
+        raise CaptureSetError(
+            f"{where}.quat_wxyz {q.tolist()} is not a unit quaternion (norm {np.linalg.norm(q):.4f})"
+        )
     return pose_from_dict(d)
 
 
@@ -102,15 +104,21 @@ def load_capture_set(root: str | os.PathLike[str]) -> CaptureSet:
         try:
             sizes[str(name)] = (int(c["width"]), int(c["height"]))
         except (TypeError, KeyError, ValueError):
-            raise CaptureSetError(f"capture.yaml cameras.{name}: expected {{width: W, height: H}}, got {c!r}") from None
+            raise CaptureSetError(
+                f"capture.yaml cameras.{name}: expected {{width: W, height: H}}, got {c!r}"
+            ) from None
     poses = _read_yaml(root / "poses.yaml", "poses.yaml (the robot's base_T_tcp per capture)")
     entries = poses.get("poses") if isinstance(poses, dict) else None
     if not isinstance(entries, list):
-        raise CaptureSetError(f"{root / 'poses.yaml'}: expected `poses: [{{id: ..., base_T_tcp: {{...}}}}, ...]`")
+        raise CaptureSetError(
+            f"{root / 'poses.yaml'}: expected `poses: [{{id: ..., base_T_tcp: {{...}}}}, ...]`"
+        )
     views, seen = [], set()
     for i, e in enumerate(entries):
         if not isinstance(e, dict) or "id" not in e or "base_T_tcp" not in e:
-            raise CaptureSetError(f"poses.yaml poses[{i}]: expected {{id: ..., base_T_tcp: {{xyz, quat_wxyz}}}}")
+            raise CaptureSetError(
+                f"poses.yaml poses[{i}]: expected {{id: ..., base_T_tcp: {{xyz, quat_wxyz}}}}"
+            )
         vid = str(e["id"])
         if vid in seen:
             raise CaptureSetError(f"poses.yaml poses[{i}]: id {vid!r} appears twice")
@@ -154,11 +162,15 @@ class CaptureWriter:
         import cv2
 
         if set(images) != set(self.image_sizes):
-            raise ValueError(f"view {view_id}: images for {sorted(images)}, expected {sorted(self.image_sizes)}")
+            raise ValueError(
+                f"view {view_id}: images for {sorted(images)}, expected {sorted(self.image_sizes)}"
+            )
         for cam, img in images.items():
             w, h = self.image_sizes[cam]
             if img.shape[:2] != (h, w):
-                raise ValueError(f"view {view_id} camera {cam}: image {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
+                raise ValueError(
+                    f"view {view_id} camera {cam}: image {img.shape[1]}x{img.shape[0]}, expected {w}x{h}"
+                )
             bgr = img[..., ::-1] if img.ndim == 3 else img
             if not cv2.imwrite(str(self.dir / "images" / cam / f"{view_id}{IMAGE_EXT}"), bgr):
                 raise OSError(f"could not write image {view_id} of camera {cam}")

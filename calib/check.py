@@ -94,11 +94,22 @@ def check_calibration(
             continue
         m = cal.cameras[c]
         sigma = cal.sigma_px.get(c, 0.3)
-        problems.append(CameraProblem(c, (m.width, m.height), ds, cal9_from_model(m.fx, m.fy, m.cx, m.cy, m.dist), m.tool_T_cam, sigma))
+        problems.append(
+            CameraProblem(
+                c,
+                (m.width, m.height),
+                ds,
+                cal9_from_model(m.fx, m.fy, m.cx, m.cy, m.dist),
+                m.tool_T_cam,
+                sigma,
+            )
+        )
         for d in ds:  # board guesses from a PnP per image with the file's model
             ok, rv, tv = cv2.solvePnP(d.object_points, d.image_points, m.K, np.r_[m.dist, 0.0])
             if ok:
-                guesses.append(base_T_tcp[d.view_id] @ m.tool_T_cam @ make_T(cv2.Rodrigues(rv)[0], np.ravel(tv)))
+                guesses.append(
+                    base_T_tcp[d.view_id] @ m.tool_T_cam @ make_T(cv2.Rodrigues(rv)[0], np.ravel(tv))
+                )
     n_views = len({d.view_id for p in problems for d in p.detections})
     if n_views < min_views:
         skipped = ", ".join(f"{s.camera}/{s.view_id} ({s.reason})" for s in dets.skipped) or "none"
@@ -125,7 +136,9 @@ def check_calibration(
             maha = float("nan")
         reasons = []
         if rms > limit:
-            reasons.append(f"RMS {rms:.3f} px > limit {limit:.3f} px (calibrated {cal_rms if cal_rms is not None else float('nan'):.3f})")
+            reasons.append(
+                f"RMS {rms:.3f} px > limit {limit:.3f} px (calibrated {cal_rms if cal_rms is not None else float('nan'):.3f})"
+            )
         if (mm > max_shift_mm or deg > max_rot_deg) and maha > 3:
             reasons.append(f"mount moved {mm:.3f} mm / {deg:.4f} deg ({maha:.1f} sigma)")
         out[c] = CameraCheck(c, len(p.detections), rms, cal_rms, limit, mm, deg, maha, bool(reasons), reasons)
@@ -135,7 +148,10 @@ def check_calibration(
 
 
 def check_text(res: CheckResult) -> str:
-    lines = [f"check of {res.capture}", f"{'camera':<8} {'views':>5} {'RMS px':>7} {'limit':>7} {'shift mm':>9} {'deg':>7} {'sigmas':>7}  verdict"]
+    lines = [
+        f"check of {res.capture}",
+        f"{'camera':<8} {'views':>5} {'RMS px':>7} {'limit':>7} {'shift mm':>9} {'deg':>7} {'sigmas':>7}  verdict",
+    ]
     for n, c in res.cameras.items():
         lines.append(
             f"{n:<8} {c.views:>5} {c.rms_px:>7.3f} {c.rms_limit_px:>7.3f} {c.shift_mm:>9.3f} {c.shift_deg:>7.4f} "
@@ -144,6 +160,8 @@ def check_text(res: CheckResult) -> str:
     for n in res.not_checked:
         lines.append(f"{n:<8} not checked: the board was not found in its images")
     if res.skipped:
-        lines.append("skipped: " + ", ".join(f"{s['camera']}/{s['view']} ({s['reason']})" for s in res.skipped))
+        lines.append(
+            "skipped: " + ", ".join(f"{s['camera']}/{s['view']} ({s['reason']})" for s in res.skipped)
+        )
     lines.append("verdict: " + ("DRIFTED" if res.drifted else "ok"))
     return "\n".join(lines) + "\n"

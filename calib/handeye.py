@@ -99,7 +99,11 @@ def opencv_seeds(
     for name, method in ROBOT_WORLD_METHODS.items():
         try:
             R_b2w, t_b2w, R_g2c, t_g2c = cv2.calibrateRobotWorldHandEye(
-                R_t2c, t_t2c, [T[:3, :3] for T in tcp_T_base], [T[:3, 3].reshape(3, 1) for T in tcp_T_base], method=method
+                R_t2c,
+                t_t2c,
+                [T[:3, :3] for T in tcp_T_base],
+                [T[:3, 3].reshape(3, 1) for T in tcp_T_base],
+                method=method,
             )
             X = inv(make_T(R_g2c, np.ravel(t_g2c)))  # gripper->cam maps tool points into the camera
             B = inv(make_T(R_b2w, np.ravel(t_b2w)))  # base->world(= target)

@@ -64,7 +64,9 @@ def calibrate_intrinsics(
     for _ in range(rounds):
         obj = [d.object_points.astype(np.float32) for d in dets]
         img = [d.image_points.astype(np.float32) for d in dets]
-        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, image_size, None, None, flags=FLAGS, criteria=criteria)
+        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
+            obj, img, image_size, None, None, flags=FLAGS, criteria=criteria
+        )
         res = _residuals(dets, K, dist, rvecs, tvecs)
         sigma = robust_sigma(np.concatenate(res))
         thr = max(reject_sigma * sigma, min_threshold_px)
@@ -80,7 +82,9 @@ def calibrate_intrinsics(
             if good.sum() < max(6, len(good) // 2):
                 rejected_views[d.view_id] = f"{(~good).sum()} of {len(good)} corners beyond {thr:.2f} px"
                 continue
-            kept.append(Detection(d.camera, d.view_id, d.ids[good], d.image_points[good], d.object_points[good]))
+            kept.append(
+                Detection(d.camera, d.view_id, d.ids[good], d.image_points[good], d.object_points[good])
+            )
         dets = kept
         _require(camera, dets, min_views, rejected_views)
         if not changed:
@@ -88,11 +92,14 @@ def calibrate_intrinsics(
     else:
         obj = [d.object_points.astype(np.float32) for d in dets]
         img = [d.image_points.astype(np.float32) for d in dets]
-        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, image_size, None, None, flags=FLAGS, criteria=criteria)
+        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
+            obj, img, image_size, None, None, flags=FLAGS, criteria=criteria
+        )
         sigma = robust_sigma(np.concatenate(_residuals(dets, K, dist, rvecs, tvecs)))
     dist = np.asarray(dist, dtype=float).ravel()
     cam_T_target = {
-        d.view_id: make_T(cv2.Rodrigues(rv)[0], np.ravel(tv)) for d, rv, tv in zip(dets, rvecs, tvecs, strict=True)
+        d.view_id: make_T(cv2.Rodrigues(rv)[0], np.ravel(tv))
+        for d, rv, tv in zip(dets, rvecs, tvecs, strict=True)
     }
     return IntrinsicsResult(
         camera,

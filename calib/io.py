@@ -103,7 +103,10 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
     if cal.base_T_target is not None:
         out["base_T_target"] = pose_to_dict(cal.base_T_target)
     if cal.base_T_target_cov is not None:
-        out["base_T_target_covariance"] = {"order": list(POSE_ORDER), "matrix": _matrix(cal.base_T_target_cov)}
+        out["base_T_target_covariance"] = {
+            "order": list(POSE_ORDER),
+            "matrix": _matrix(cal.base_T_target_cov),
+        }
     if cal.info:
         out["info"] = cal.info
     return out
@@ -160,7 +163,9 @@ def load_calibration(
     ImageSizeMismatchError instead of silently projecting to the wrong pixels."""
     path = Path(path)
     if not path.is_file():
-        raise CalibrationFileError(f"{path}: no such calibration file; make one with `insertkit calibrate run`")
+        raise CalibrationFileError(
+            f"{path}: no such calibration file; make one with `insertkit calibrate run`"
+        )
     try:
         d = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
@@ -198,7 +203,9 @@ def load_calibration(
             cv = c["covariance"]
             if not isinstance(cv, dict) or tuple(cv.get("order", ())) != COV_ORDER:
                 raise CalibrationFileError(f"{path}: {w}.covariance.order must be {list(COV_ORDER)}")
-            covs[name] = CameraCovariance(_square(cv.get("matrix"), len(COV_ORDER), f"{path}: {w}.covariance.matrix"))
+            covs[name] = CameraCovariance(
+                _square(cv.get("matrix"), len(COV_ORDER), f"{path}: {w}.covariance.matrix")
+            )
         if "rms_px" in c:
             rms[name] = _get(c, "rms_px", w, float)
         if "sigma_px" in c:
@@ -207,7 +214,9 @@ def load_calibration(
     B = _pose(d["base_T_target"], f"{path}: base_T_target") if "base_T_target" in d else None
     B_cov = None
     if "base_T_target_covariance" in d:
-        B_cov = _square(d["base_T_target_covariance"].get("matrix"), 6, f"{path}: base_T_target_covariance.matrix")
+        B_cov = _square(
+            d["base_T_target_covariance"].get("matrix"), 6, f"{path}: base_T_target_covariance.matrix"
+        )
     return Calibration(cameras, covs, B, B_cov, sig, rms, d.get("info") or {})
 
 

@@ -135,13 +135,17 @@ def _graph(problems, base_T_tcp, sigmas, huber_k, values):
     for p in problems:
         keys = (kK[p.name], kX[p.name], kB)
         for d in p.detections:
-            graph.add(_image_factor(keys, (None, None, None), base_T_tcp[d.view_id], d, sigmas[p.name], huber_k))
+            graph.add(
+                _image_factor(keys, (None, None, None), base_T_tcp[d.view_id], d, sigmas[p.name], huber_k)
+            )
         # skew is held at 0 (its column is zeroed above); this prior only keeps the system full rank
         cal = values.atCal3DS2(kK[p.name]).vector().copy()
         cal[_SKEW] = 0.0
         sig = np.full(9, 1e6)
         sig[_SKEW] = 1e-3
-        graph.add(gtsam.PriorFactorCal3DS2(kK[p.name], gtsam.Cal3DS2(cal), gtsam.noiseModel.Diagonal.Sigmas(sig)))
+        graph.add(
+            gtsam.PriorFactorCal3DS2(kK[p.name], gtsam.Cal3DS2(cal), gtsam.noiseModel.Diagonal.Sigmas(sig))
+        )
     return graph
 
 
@@ -183,7 +187,12 @@ def refine(
         iterations += opt.iterations()
         residuals = _residuals(problems, base_T_tcp, values, sigmas, huber_k)
         sigmas = {
-            c: max(robust_sigma(np.concatenate([np.linalg.norm(r.residual, axis=1) for r in residuals if r.camera == c])), 1e-3)
+            c: max(
+                robust_sigma(
+                    np.concatenate([np.linalg.norm(r.residual, axis=1) for r in residuals if r.camera == c])
+                ),
+                1e-3,
+            )
             for c in names
         }
     graph = _graph(problems, base_T_tcp, sigmas, huber_k, values)
@@ -194,7 +203,10 @@ def refine(
         for c in names:
             joint = marg.jointMarginalCovariance(gtsam.KeyVector([kK[c], kX[c]]))
             cov[c] = np.block(
-                [[joint.at(kK[c], kK[c]), joint.at(kK[c], kX[c])], [joint.at(kX[c], kK[c]), joint.at(kX[c], kX[c])]]
+                [
+                    [joint.at(kK[c], kK[c]), joint.at(kK[c], kX[c])],
+                    [joint.at(kX[c], kK[c]), joint.at(kX[c], kX[c])],
+                ]
             )
         cov_b = marg.marginalCovariance(kB)
     except RuntimeError as exc:
@@ -266,14 +278,19 @@ def solve_board_and_mounts(
             f"the check captures do not constrain the camera mounts ({exc.__class__.__name__}); use views "
             "with different tilts"
         ) from None
-    mounts = {c: values.atPose3(kX[c]).matrix().copy() for c in names} if free_mounts else {
-        p.name: p.tool_T_cam for p in problems
-    }
+    mounts = (
+        {c: values.atPose3(kX[c]).matrix().copy() for c in names}
+        if free_mounts
+        else {p.name: p.tool_T_cam for p in problems}
+    )
     B = values.atPose3(kB).matrix().copy()
     residuals = []
     for p in problems:
         for d in p.detections:
-            r = project_chain(p.cal9, mounts[p.name], B, base_T_tcp[d.view_id], d.object_points).uv - d.image_points
+            r = (
+                project_chain(p.cal9, mounts[p.name], B, base_T_tcp[d.view_id], d.object_points).uv
+                - d.image_points
+            )
             n = np.linalg.norm(r, axis=1) / p.sigma_px
             w = np.where(n > huber_k, huber_k / np.maximum(n, 1e-12), 1.0)
             residuals.append(ImageResidual(p.name, d.view_id, d.ids, d.image_points, r, w))

@@ -78,7 +78,9 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
         entry = {
             "image_size": [cam.width, cam.height],
             "views_used": len(rs),
-            "views_skipped": [{"view": s.view_id, "reason": s.reason} for s in run.detections.skipped if s.camera == name],
+            "views_skipped": [
+                {"view": s.view_id, "reason": s.reason} for s in run.detections.skipped if s.camera == name
+            ],
             "views_rejected": [{"view": v, "reason": why} for v, why in intr.rejected_views.items()],
             "corners_used": len(norms),
             "corners_rejected": intr.rejected_corners,
@@ -90,7 +92,13 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
             "max_px": float(norms.max()),
             "sigma_px": cal.sigma_px[name],
             "opencv_rms_px": intr.rms_px,
-            "intrinsics": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "dist_k1_k2_p1_p2": list(cam.dist)},
+            "intrinsics": {
+                "fx": cam.fx,
+                "fy": cam.fy,
+                "cx": cam.cx,
+                "cy": cam.cy,
+                "dist_k1_k2_p1_p2": list(cam.dist),
+            },
             "sigmas": {
                 "fx_px": sig["fx"],
                 "fy_px": sig["fy"],
@@ -177,7 +185,10 @@ def report_text(rep: dict[str, Any]) -> str:
             f"  {n:<8} f {s['fx_px']:.3f}/{s['fy_px']:.3f}  pp {s['cx_px']:.3f}/{s['cy_px']:.3f}  rot "
             f"{max(s['tool_T_cam_rot_deg']):.4f}  trans {max(s['tool_T_cam_trans_mm']):.4f}"
         )
-    lines += ["", "projection uncertainty of a tool-frame point (1-sigma worst axis, median / max over the image)"]
+    lines += [
+        "",
+        "projection uncertainty of a tool-frame point (1-sigma worst axis, median / max over the image)",
+    ]
     for n, c in rep["cameras"].items():
         parts = [
             f"{k}: {u['median_px']:.3f}/{u['max_px']:.3f} px = {u['median_mm']:.4f}/{u['max_mm']:.4f} mm"
@@ -188,14 +199,20 @@ def report_text(rep: dict[str, Any]) -> str:
     for n, c in rep["cameras"].items():
         parts = []
         for m, v in c["seeds"].items():
-            parts.append(f"{m} FAILED" if "failed" in v else f"{m} {v['vs_refined_mm']:.3f}/{v['vs_refined_deg']:.4f} ({v['seed_rms_px']:.2f})")
+            parts.append(
+                f"{m} FAILED"
+                if "failed" in v
+                else f"{m} {v['vs_refined_mm']:.3f}/{v['vs_refined_deg']:.4f} ({v['seed_rms_px']:.2f})"
+            )
         lines.append(f"  {n:<8} " + ", ".join(parts))
     if rep["skipped"]:
         lines += ["", f"skipped images ({len(rep['skipped'])}):"]
         lines += [f"  {s['camera']}/{s['view']}: {s['reason']}" for s in rep["skipped"]]
     rejected = [(n, v) for n, c in rep["cameras"].items() for v in c["views_rejected"]]
     if rejected:
-        lines += ["", "views rejected as outliers:"] + [f"  {n}/{v['view']}: {v['reason']}" for n, v in rejected]
+        lines += ["", "views rejected as outliers:"] + [
+            f"  {n}/{v['view']}: {v['reason']}" for n, v in rejected
+        ]
     lines += ["", "warnings:" if rep["warnings"] else "warnings: none"]
     lines += [f"  - {w}" for w in rep["warnings"]]
     return "\n".join(lines) + "\n"
@@ -252,5 +269,7 @@ def write_report(run: CalibrationRun, rep: dict[str, Any], stem: str | os.PathLi
     ]
     for cam in run.calibration.cameras:
         png = residual_map_png(run, cam)
-        paths.append(atomic_write(stem.with_name(f"{stem.name}.residuals_{cam}.png"), lambda f, b=png: f.write(b)))
+        paths.append(
+            atomic_write(stem.with_name(f"{stem.name}.residuals_{cam}.png"), lambda f, b=png: f.write(b))
+        )
     return paths

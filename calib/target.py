@@ -103,7 +103,5 @@ class CharucoTarget:
                 try:
                     fields[key] = typ(fields[key])
                 except (TypeError, ValueError):
-                    raise TargetDefinitionError(
-                        f"{where}.{key}: {fields[key]!r} is not a number"
-                    ) from None
+                    raise TargetDefinitionError(f"{where}.{key}: {fields[key]!r} is not a number") from None
         return cls(**fields)

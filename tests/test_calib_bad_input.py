@@ -60,7 +60,10 @@ def test_board_not_found_is_skipped_and_listed(copy, tmp_path, capsys):
 def test_too_few_views_names_the_camera_and_the_skipped_images(copy, tmp_path, capsys):
     for i in range(4):
         _blank(copy / "images" / "center" / f"{i:04d}.png")
-    with pytest.raises(TooFewViewsError, match=r"camera 'center': board found in 6 of 10 views, need at least 8.*0000 \(board not found\)"):
+    with pytest.raises(
+        TooFewViewsError,
+        match=r"camera 'center': board found in 6 of 10 views, need at least 8.*0000 \(board not found\)",
+    ):
         run_calibration(copy)
     with pytest.raises(SystemExit) as exc:
         main(["calibrate", "run", str(copy), "--out", str(tmp_path / "cell.yaml")])
@@ -78,7 +81,9 @@ def test_image_without_pose(copy):
     poses = yaml.safe_load((copy / "poses.yaml").read_text())
     poses["poses"] = [p for p in poses["poses"] if p["id"] != "0004"]
     (copy / "poses.yaml").write_text(yaml.safe_dump(poses))
-    with pytest.raises(PoseImageMismatchError, match=r"camera 'left': image\(s\) 0004 have no entry in poses.yaml"):
+    with pytest.raises(
+        PoseImageMismatchError, match=r"camera 'left': image\(s\) 0004 have no entry in poses.yaml"
+    ):
         load_capture_set(copy)
 
 
@@ -98,10 +103,12 @@ def test_malformed_pose_and_files(copy):
     poses = yaml.safe_load((copy / "poses.yaml").read_text())
     poses["poses"][1]["base_T_tcp"]["quat_wxyz"] = [1, 1, 0, 0]
     (copy / "poses.yaml").write_text(yaml.safe_dump(poses))
-    with pytest.raises(CaptureSetError, match=r"poses\[1\] \(id 0001\).base_T_tcp.quat_wxyz .* not a unit quaternion"):
+    with pytest.raises(
+        CaptureSetError, match=r"poses\[1\] \(id 0001\).base_T_tcp.quat_wxyz .* not a unit quaternion"
+    ):
         load_capture_set(copy)
     (copy / "poses.yaml").unlink()
-    with pytest.raises(CaptureSetError, match="poses.yaml: no such file"):
+    with pytest.raises(CaptureSetError, match=r"poses\.yaml: no such file"):
         load_capture_set(copy)
     with pytest.raises(CaptureSetError, match="no such capture-set folder"):
         load_capture_set(copy / "nope")
@@ -110,7 +117,9 @@ def test_malformed_pose_and_files(copy):
 def test_wrong_image_size_in_the_set(copy):
     p = copy / "images" / "left" / "0001.png"
     cv2.imwrite(str(p), cv2.resize(cv2.imread(str(p)), (100, 80)))
-    with pytest.raises(CaptureSetError, match=r"0001.png: image is 100x80 but capture.yaml says camera 'left' is 576x512"):
+    with pytest.raises(
+        CaptureSetError, match=r"0001.png: image is 100x80 but capture.yaml says camera 'left' is 576x512"
+    ):
         run_calibration(copy)
 
 

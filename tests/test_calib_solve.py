@@ -12,8 +12,8 @@ import pytest
 import yaml
 
 from insertkit.calib.camera import nominal_rig
-from insertkit.calib.detect import detect_capture_set
 from insertkit.calib.captureset import load_capture_set
+from insertkit.calib.detect import detect_capture_set
 from insertkit.calib.io import load_calibration, save_calibration
 from insertkit.calib.pipeline import run_calibration
 from insertkit.calib.synth.capture import SimCaptureOptions, capture_sim
@@ -94,7 +94,9 @@ def test_refinement_is_at_least_as_good_as_the_seeds(solved, small_set):
     truth, _ = load_truth(small_set)
     for cam, seeds in solved.seeds.items():
         assert len(seeds) == 7 and sum(s.tool_T_cam is not None for s in seeds) >= 5
-        best_seed_mm = min(pose_error(s.tool_T_cam, truth[cam].tool_T_cam)[0] for s in seeds if s.tool_T_cam is not None)
+        best_seed_mm = min(
+            pose_error(s.tool_T_cam, truth[cam].tool_T_cam)[0] for s in seeds if s.tool_T_cam is not None
+        )
         refined_mm = pose_error(solved.calibration.cameras[cam].tool_T_cam, truth[cam].tool_T_cam)[0]
         assert refined_mm <= max(2 * best_seed_mm, 0.05), cam
 
@@ -110,7 +112,9 @@ def test_file_round_trip_and_wrong_size(solved, tmp_path):
         assert (b.width, b.height) == (c.width, c.height)
         assert np.allclose([b.fx, b.fy, b.cx, b.cy], [c.fx, c.fy, c.cx, c.cy], rtol=1e-12)
         assert np.allclose(b.dist, c.dist, atol=1e-15) and np.allclose(b.tool_T_cam, c.tool_T_cam, atol=1e-12)
-        assert np.allclose(back.covariances[cam].matrix, solved.calibration.covariances[cam].matrix, rtol=1e-8)
+        assert np.allclose(
+            back.covariances[cam].matrix, solved.calibration.covariances[cam].matrix, rtol=1e-8
+        )
     with pytest.raises(ImageSizeMismatchError, match=r"576x512 images, not 1152x1024"):
         load_calibration(path, expect_size=(1152, 1024))
     d = yaml.safe_load(path.read_text())
@@ -148,7 +152,15 @@ def test_cli_run_and_check(small_set, tmp_path, capsys):
     # the left camera's mount moved by 1 mm and 0.2 deg: drift, exit code 1
     cal = load_calibration(out)
     left = cal.cameras["left"]
-    moved = {**cal.cameras, "left": type(left)(**{**left.__dict__, "tool_T_cam": left.tool_T_cam @ make_T(so3_exp([0, 0.0035, 0]), (0.001, 0, 0))})}
+    moved = {
+        **cal.cameras,
+        "left": type(left)(
+            **{
+                **left.__dict__,
+                "tool_T_cam": left.tool_T_cam @ make_T(so3_exp([0, 0.0035, 0]), (0.001, 0, 0)),
+            }
+        ),
+    }
     cal.cameras = moved
     save_calibration(tmp_path / "moved.yaml", cal)
     with pytest.raises(SystemExit) as exc:
@@ -170,3 +182,21 @@ def test_figures_on_a_full_resolution_capture(tmp_path):
         assert e["pp_err_px"] <= 0.5, (cam, e)
         assert e["tool_T_cam_err_mm"] <= 0.2 and e["tool_T_cam_err_deg"] <= 0.05, (cam, e)
         assert run.calibration.rms_px[cam] <= 0.3
+
+
+def test_docs_sequence(tmp_path, monkeypatch, capsys):
+    """The four commands of docs/calibrate.md's `bash` block, run in order in one folder."""
+    import re
+    import shlex
+
+    from tests.conftest import REPO
+
+    page = (REPO / "docs" / "calibrate.md").read_text()
+    block = re.search(r"```bash\n(.*?)```", page, re.S).group(1)
+    lines = [ln for ln in block.splitlines() if ln.startswith("insertkit calibrate")]
+    assert len(lines) == 4
+    monkeypatch.chdir(tmp_path)
+    for line in lines:
+        main(shlex.split(line)[1:])
+    assert json.loads((tmp_path / "out" / "calib_check.json").read_text())["drifted"] is False
+    assert (tmp_path / "out" / "cell.yaml").is_file()

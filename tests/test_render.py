@@ -74,3 +74,14 @@ def test_reference_projection_of_port_and_tip_at_home(sample_trials):
         q = (cam_T_world @ p)[:3]
         assert np.allclose(cam.project(q[None])[0], uv, atol=12)
         assert q[2] == pytest.approx(depth, abs=0.01)
+
+
+def test_nominal_camera_has_square_pixels_at_any_scale():
+    """MuJoCo renders fx = fy from the height; an aspect-changing rounding (scale 0.3: 346 x 307) must not
+    change that."""
+    from insertkit.calib.camera import nominal_camera
+
+    cam = nominal_camera("center", 0.3)
+    assert (cam.width, cam.height) == (346, 307)
+    assert cam.fx == cam.fy == (307 / 2) / np.tan(np.deg2rad(44.982) / 2)
+    assert (cam.cx, cam.cy) == (172.5, 153.0)

@@ -11,7 +11,9 @@ from rich.console import Console
 
 from insertkit.errors import UsageError
 
-app = typer.Typer(no_args_is_help=True, help="Wrist-camera calibration: intrinsics and tool_T_cam with uncertainty.")
+app = typer.Typer(
+    no_args_is_help=True, help="Wrist-camera calibration: intrinsics and tool_T_cam with uncertainty."
+)
 console = Console()
 
 
@@ -22,14 +24,22 @@ def _cameras(value: str | None) -> tuple[str, ...] | None:
 @app.command("capture")
 def capture(
     out: Annotated[Path, typer.Option(help="Capture-set folder to create.")],
-    sim: Annotated[bool, typer.Option("--sim", help="Capture in the simulated workcell (the only source built in).")] = False,
-    seed: Annotated[int, typer.Option(help="Seed of the robot poses (and of the cell unless --cell-seed).")] = 0,
+    sim: Annotated[
+        bool, typer.Option("--sim", help="Capture in the simulated workcell (the only source built in).")
+    ] = False,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the robot poses (and of the cell unless --cell-seed).")
+    ] = 0,
     cell_seed: Annotated[
         int | None, typer.Option(help="Seed of the cell: trial, board placement, camera mount errors.")
     ] = None,
     views: Annotated[int, typer.Option(help="Number of captures (robot poses).")] = 30,
-    scale: Annotated[float, typer.Option(help="Camera resolution scale (1.0 = the cameras' full 1152 x 1024).")] = 1.0,
-    nominal_mounts: Annotated[bool, typer.Option(help="Cameras exactly at the nominal rig (no mount errors).")] = False,
+    scale: Annotated[
+        float, typer.Option(help="Camera resolution scale (1.0 = the cameras' full 1152 x 1024).")
+    ] = 1.0,
+    nominal_mounts: Annotated[
+        bool, typer.Option(help="Cameras exactly at the nominal rig (no mount errors).")
+    ] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace --out if it exists.")] = False,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write a JSON summary.")] = None,
 ) -> None:
@@ -50,23 +60,35 @@ def capture(
         raise UsageError(f"--scale {scale}: use a value in [0.1, 1.0]")
     bar = tqdm(total=views, desc="capture", unit="view", disable=None)
     res = capture_sim(
-        out, seed, SimCaptureOptions(n_views=views, scale=scale, mount_error=not nominal_mounts, cell_seed=cell_seed), overwrite, bar.update
+        out,
+        seed,
+        SimCaptureOptions(n_views=views, scale=scale, mount_error=not nominal_mounts, cell_seed=cell_seed),
+        overwrite,
+        bar.update,
     )
     bar.close()
     console.print(f"wrote {res.n_views} captures x 3 cameras to {out} (truth in {out}/truth.yaml)")
     if json_path is not None:
-        atomic_write_json(json_path, {"out": str(out), "seed": seed, "views": res.n_views, "trial": res.trial})
+        atomic_write_json(
+            json_path, {"out": str(out), "seed": seed, "views": res.n_views, "trial": res.trial}
+        )
 
 
 @app.command("run")
 def run(
     capture_dir: Annotated[Path, typer.Argument(help="Capture-set folder (docs/calibrate.md).")],
     out: Annotated[Path, typer.Option(help="Calibration YAML to write.")] = Path("cell.yaml"),
-    cameras: Annotated[str | None, typer.Option(help="Comma-separated cameras (default: all in the set).")] = None,
+    cameras: Annotated[
+        str | None, typer.Option(help="Comma-separated cameras (default: all in the set).")
+    ] = None,
     min_views: Annotated[int, typer.Option(help="Fewest usable views per camera.")] = 8,
     min_corners: Annotated[int, typer.Option(help="Fewest detected corners for a view to count.")] = 12,
-    report: Annotated[bool, typer.Option(help="Write <out>.report.txt/.json and residual maps beside --out.")] = True,
-    json_path: Annotated[Path | None, typer.Option("--json", help="Write the report's JSON here too.")] = None,
+    report: Annotated[
+        bool, typer.Option(help="Write <out>.report.txt/.json and residual maps beside --out.")
+    ] = True,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="Write the report's JSON here too.")
+    ] = None,
 ) -> None:
     """Calibrate every camera of a capture set: intrinsics, tool_T_cam, covariances, and a report."""
     from tqdm import tqdm
@@ -101,7 +123,9 @@ def check(
     capture_dir: Annotated[Path, typer.Argument(help="A few new captures (same folder format).")],
     max_shift_mm: Annotated[float, typer.Option(help="Mount shift that counts as drift (mm).")] = 0.3,
     max_rot_deg: Annotated[float, typer.Option(help="Mount rotation that counts as drift (deg).")] = 0.1,
-    rms_factor: Annotated[float, typer.Option(help="RMS above this times the calibrated RMS is drift.")] = 2.0,
+    rms_factor: Annotated[
+        float, typer.Option(help="RMS above this times the calibrated RMS is drift.")
+    ] = 2.0,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the check as JSON.")] = None,
 ) -> None:
     """Re-score a deployed calibration on new captures; exit code 1 when a camera drifted."""
@@ -110,7 +134,9 @@ def check(
     from insertkit.calib.io import load_calibration
 
     cal = load_calibration(calibration)
-    res = check_calibration(cal, capture_dir, rms_factor=rms_factor, max_shift_mm=max_shift_mm, max_rot_deg=max_rot_deg)
+    res = check_calibration(
+        cal, capture_dir, rms_factor=rms_factor, max_shift_mm=max_shift_mm, max_rot_deg=max_rot_deg
+    )
     print(check_text(res), end="")
     if json_path is not None:
         atomic_write_json(json_path, res.to_json())

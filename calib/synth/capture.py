@@ -62,11 +62,15 @@ def _truth_cameras(cell, scale_sizes: dict[str, tuple[int, int]]) -> dict[str, C
         world_T_opt = make_T(d.cam_xmat[cid].reshape(3, 3) @ _OPT_FLIP, d.cam_xpos[cid])
         w, h = scale_sizes[name]
         f = (h / 2) / np.tan(np.deg2rad(m.cam_fovy[cid]) / 2)  # MuJoCo: square pixels, vertical fov
-        cams[name] = CameraModel(name, w, h, f, f, (w - 1) / 2, (h - 1) / 2, tool_T_cam=inv(world_T_tcp) @ world_T_opt)
+        cams[name] = CameraModel(
+            name, w, h, f, f, (w - 1) / 2, (h - 1) / 2, tool_T_cam=inv(world_T_tcp) @ world_T_opt
+        )
     return cams
 
 
-def _visible(cams: dict[str, CameraModel], world_T_tcp: Mat4, world_T_target: Mat4, target: CharucoTarget, frac: float) -> bool:
+def _visible(
+    cams: dict[str, CameraModel], world_T_tcp: Mat4, world_T_target: Mat4, target: CharucoTarget, frac: float
+) -> bool:
     pts = target.corners @ world_T_target[:3, :3].T + world_T_target[:3, 3]
     normal = world_T_target[:3, 2]
     for cam in cams.values():
@@ -85,7 +89,13 @@ def _visible(cams: dict[str, CameraModel], world_T_tcp: Mat4, world_T_target: Ma
 
 def _sample_tcp(rng, opt: SimCaptureOptions, world_T_target: Mat4, home_R: np.ndarray, closeup: bool) -> Mat4:
     W, H = opt.target.size_m
-    aim_t = np.array([W / 2 + rng.uniform(-1, 1) * opt.board_offset[0], H / 2 + rng.uniform(-1, 1) * opt.board_offset[1], 0.0])
+    aim_t = np.array(
+        [
+            W / 2 + rng.uniform(-1, 1) * opt.board_offset[0],
+            H / 2 + rng.uniform(-1, 1) * opt.board_offset[1],
+            0.0,
+        ]
+    )
     aim = world_T_target[:3, :3] @ aim_t + world_T_target[:3, 3]
     tilt = np.deg2rad(opt.max_tilt_deg) * np.sqrt(rng.uniform())  # more samples at large tilts
     az = rng.uniform(0, 2 * np.pi)
@@ -129,7 +139,10 @@ def capture_sim(
     if opt.mount_error:
         extras.append(CameraMountError.sample(cell_rng, CAMERA_NAMES))
     cell = Workcell(
-        trial, seed=cell_seed, options=WorldOptions(camera_scale=opt.scale, extras=tuple(extras)), grasp_noise=False
+        trial,
+        seed=cell_seed,
+        options=WorldOptions(camera_scale=opt.scale, extras=tuple(extras)),
+        grasp_noise=False,
     )
     m, d = cell.model, cell.data
     body = m.body(PLATE_BODY).id
@@ -176,11 +189,23 @@ def capture_sim(
             if progress is not None:
                 progress(1)
         writer.write_meta(
-            {"source": {"kind": "sim", "seed": int(seed), "cell_seed": int(cell_seed), "trial": trial.name, "scale": float(opt.scale)}}
+            {
+                "source": {
+                    "kind": "sim",
+                    "seed": int(seed),
+                    "cell_seed": int(cell_seed),
+                    "trial": trial.name,
+                    "scale": float(opt.scale),
+                }
+            }
         )
         base_T_target = base_T_world @ world_T_target
         (staging / "truth.yaml").write_text(
-            yaml.safe_dump(truth_dict(truth, base_T_target, {"seed": int(seed), "cell_seed": int(cell_seed)}), sort_keys=False), encoding="utf-8"
+            yaml.safe_dump(
+                truth_dict(truth, base_T_target, {"seed": int(seed), "cell_seed": int(cell_seed)}),
+                sort_keys=False,
+            ),
+            encoding="utf-8",
         )
         import cv2
 

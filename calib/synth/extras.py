@@ -69,10 +69,56 @@ class CharucoPlate:
             for x, y in ((0, 0), (W, 0), (W, H), (0, H)):
                 verts += [x, y, z]
                 uv += [x / W, y / H]  # texture row 0 at target y = 0 (checked against renders)
-        faces = [0, 2, 1, 0, 3, 2, 4, 5, 6, 4, 6, 7, 0, 1, 5, 0, 5, 4, 1, 2, 6, 1, 6, 5, 2, 3, 7, 2, 7, 6, 3, 0, 4, 3, 4, 7]
-        ET.SubElement(asset, "mesh", name="calib_target", vertex=_fmt(verts), texcoord=_fmt(uv), face=" ".join(map(str, faces)))
+        faces = [
+            0,
+            2,
+            1,
+            0,
+            3,
+            2,
+            4,
+            5,
+            6,
+            4,
+            6,
+            7,
+            0,
+            1,
+            5,
+            0,
+            5,
+            4,
+            1,
+            2,
+            6,
+            1,
+            6,
+            5,
+            2,
+            3,
+            7,
+            2,
+            7,
+            6,
+            3,
+            0,
+            4,
+            3,
+            4,
+            7,
+        ]
+        ET.SubElement(
+            asset,
+            "mesh",
+            name="calib_target",
+            vertex=_fmt(verts),
+            texcoord=_fmt(uv),
+            face=" ".join(map(str, faces)),
+        )
         T = self.pose
-        body = ET.SubElement(worldbody, "body", name=PLATE_BODY, pos=_fmt(T[:3, 3]), quat=_fmt(rot_to_quat_wxyz(T[:3, :3])))
+        body = ET.SubElement(
+            worldbody, "body", name=PLATE_BODY, pos=_fmt(T[:3, 3]), quat=_fmt(rot_to_quat_wxyz(T[:3, :3]))
+        )
         ET.SubElement(
             body, "geom", name="calib_target/plate", type="mesh", mesh="calib_target", material="calib_target",
             contype="0", conaffinity="0", group="0",
@@ -96,7 +142,13 @@ class CameraMountError:
     errors: tuple[tuple[str, tuple[float, float, float, float, float, float], float], ...]
 
     @staticmethod
-    def sample(rng: np.random.Generator, cameras, rot_deg: float = 0.5, trans_m: float = 0.002, fovy_rel: float = 0.004):
+    def sample(
+        rng: np.random.Generator,
+        cameras,
+        rot_deg: float = 0.5,
+        trans_m: float = 0.002,
+        fovy_rel: float = 0.004,
+    ):
         errs = []
         for name in cameras:
             r = rng.normal(0.0, np.deg2rad(rot_deg), 3)

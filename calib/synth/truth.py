@@ -49,7 +49,15 @@ def load_truth(capture_dir: str | Path) -> tuple[dict[str, CameraModel], Mat4]:
         raise CaptureSetError(f"{path}: format {d.get('format')!r}, expected {TRUTH_FORMAT!r}")
     cams = {
         n: CameraModel(
-            n, c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"], tuple(c["dist"]), pose_from_dict(c["tool_T_cam"])
+            n,
+            c["width"],
+            c["height"],
+            c["fx"],
+            c["fy"],
+            c["cx"],
+            c["cy"],
+            tuple(c["dist"]),
+            pose_from_dict(c["tool_T_cam"]),
         )
         for n, c in d["cameras"].items()
     }
