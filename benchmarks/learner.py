@@ -175,14 +175,14 @@ def main(argv: list[str] | None = None) -> int:
         f"obs {args.obs_dim}-D, action {ACTION_DIM}-D, MLPs {HIDDEN}, batch {args.batch}, "
         f"{args.rounds} rounds x {args.seconds:g} s, medians"
     )
-    print(f"{'learner':<34}{'critic updates/s':>18}{'x critics':>11}{'critic-updates/s':>18}")
+    print(f"{'learner':<40}{'critic updates/s':>18}{'x critics':>11}{'critic-updates/s':>18}")
     rows = [
         (f"ours, {args.critics} LN critics, UTD {args.utd}", f"ours_utd{args.utd}", args.critics),
         (f"ours, {args.critics} LN critics, UTD 1", "ours_utd1", args.critics),
         ("SB3 SAC, 2 critics (1 actor step each)", "sb3", 2),
     ]
     for label, key, n in rows:
-        print(f"{label:<34}{med[key]:>18.1f}{n:>11d}{per_critic[key]:>18.1f}")
+        print(f"{label:<40}{med[key]:>18.1f}{n:>11d}{per_critic[key]:>18.1f}")
     print(f"per-critic throughput ratio, ours UTD {args.utd} / SB3: {ratio:.2f}x (goal >= {GOAL_RATIO:g}x)")
     print(f"per-critic throughput ratio, ours UTD 1 / SB3 (same actor cadence): {ratio1:.2f}x")
     print(f"goal {'met' if ratio >= GOAL_RATIO else 'NOT met'}")

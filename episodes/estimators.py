@@ -144,8 +144,63 @@ class TruthPlugPose:
         return np.asarray(cell.tcp_T_tip_true, float).copy()
 
 
+def gripper_occluders(cell: Any) -> list[Any]:
+    """The gripper's CAD (F/T body, hand, fingers) as convex parts in the TCP frame: what can hide the
+    plug from a wrist camera. Read from the cell's model, the way a real cell reads its hand's CAD."""
+    import mujoco
+
+    from insertkit.geometry_ctrl.inhand import box_vertices, convex_part
+    from insertkit.transforms import inv
+
+    m, d = cell.model, cell.data
+    tcp_T_world = inv(cell.world_T_tcp())
+    parts = []
+    for g in range(m.ngeom):
+        name = m.geom(g).name
+        if not (name.startswith("gripper/") or name.startswith("ft/")):
+            continue
+        world_T_geom = make_T(d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g])
+        size = m.geom_size[g]
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            full = 2 * size
+        elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            full = np.array([2 * size[0], 2 * size[0], 2 * size[1]])
+        else:
+            continue
+        parts.append(convex_part(name, box_vertices(full, tcp_T_world @ world_T_geom)))
+    return parts
+
+
+@dataclass(frozen=True)
+class VisionPlugPose:
+    """Fit the plug's pose in the gripper to the wrist images (`geometry_ctrl.inhand`), starting from the
+    configured grasp, at the pose the cell is in (the start pose: the plug is in view of all three
+    cameras). Cameras are the cell's calibrated models at `scale` of the full 1152 x 1024. A fit that
+    does not converge falls back to the nominal grasp."""
+
+    scale: float = 1.0
+    rounds: int = 4
+    name: str = "vision"
+
+    def estimate(self, cell: Any) -> Mat4:
+        fit = self.fit(cell)
+        return fit.tcp_T_tip if fit.converged else cell.tcp_T_tip_nominal.copy()
+
+    def fit(self, cell: Any) -> Any:
+        from insertkit.geometry_ctrl.inhand import fit_inhand_pose
+
+        cams = {
+            name: cam.scaled(self.scale / cell.options.camera_scale)
+            for name, cam in cell.spec.cameras.items()
+        }
+        images = {name: cell.render(name, cam.width, cam.height) for name, cam in cams.items()}
+        return fit_inhand_pose(
+            images, cams, cell.plug_type, cell.tcp_T_tip_nominal, gripper_occluders(cell), rounds=self.rounds
+        )
+
+
 def _vision(**kwargs: Any) -> PlugPoseEstimator:
-    raise EstimatorUnavailableError("plug-pose estimator 'vision' is not built yet; use nominal or truth")
+    return VisionPlugPose(**kwargs)
 
 
 PORT_ESTIMATORS = {"truth": TruthPortEstimator, "noisy": NoisyPortEstimator, "tracker": TrackerPortEstimator}

@@ -54,7 +54,9 @@ class StagedConfig:
     image_size: int = 64  # px of the last-mile observation images
     policy_dt: float = 0.05  # s
     approach: ApproachConfig = ApproachConfig()
-    travel_gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 40.0, 110.0, 3.0)
+    # Stiffer and better damped than the last-mile gains: the wrist turns 20-27 deg on the way and
+    # must arrive on the axis (lower gains leave a slow, underdamped residual of 1-3 mm / 1-3 deg).
+    travel_gains: ImpedanceGains = ImpedanceGains.uniform(1200.0, 80.0, 140.0, 6.0)
     lastmile_gains: ImpedanceGains = DEFAULT_GAINS
     lastmile_options: tuple[tuple[str, Any], ...] = ()
     estimator_options: tuple[tuple[str, Any], ...] = ()
@@ -135,13 +137,12 @@ class StagedPolicy:
             if seg_name != stage:
                 stage = seg_name
                 cell.mark_stage(stage)
-            gains = c.travel_gains if seg_name == "approach" else c.lastmile_gains
-            cell.move(target, gains, c.policy_dt)
+            cell.move(target, c.travel_gains, c.policy_dt)
             if cell.event is not None:
                 break
         settled = 0.0
         while cell.event is None and settled < c.max_settle and not self._tracking(cell, plan):
-            cell.move(plan.world_T_tcp_handoff, c.lastmile_gains, c.policy_dt)
+            cell.move(plan.world_T_tcp_handoff, c.travel_gains, c.policy_dt)
             settled += c.policy_dt
         diag["plan"]["settle_s"] = settled
         wall["approach"] = time.perf_counter() - w0

@@ -141,12 +141,22 @@ def _project(cam: CameraModel, cam_T_x: Mat4, pts: NDArray[np.float64]) -> tuple
 
 
 def _inside(poly: NDArray[np.float64], pts: NDArray[np.float64], margin: float) -> NDArray[np.bool_]:
-    """Points strictly inside a convex polygon (counter-clockwise or clockwise) by more than `margin`."""
-    if len(poly) < 3:
+    """Points inside the convex hull of `poly` by more than `margin` px (negative: within -margin
+    outside it)."""
+    if len(poly) < 3 or not len(pts):
         return np.zeros(len(pts), bool)
-    hull = cv2.convexHull(poly.astype(np.float32)).reshape(-1, 2).astype(float)
-    d = np.array([cv2.pointPolygonTest(hull.astype(np.float32), (float(x), float(y)), True) for x, y in pts])
-    return d > margin
+    hull = cv2.convexHull(poly.astype(np.float32)).reshape(-1, 2).astype(float)  # clockwise in image
+    a, b = hull, np.roll(hull, -1, axis=0)
+    edge = b - a
+    length = np.maximum(np.linalg.norm(edge, axis=1), 1e-9)
+    # Signed distance of every point to every edge line, positive on the hull's inner side.
+    cross = edge[None, :, 0] * (pts[:, None, 1] - a[None, :, 1]) - edge[None, :, 1] * (
+        pts[:, None, 0] - a[None, :, 0]
+    )
+    d = cross / length[None, :]
+    centre = hull.mean(axis=0)
+    sign = np.sign(edge[:, 0] * (centre[1] - a[:, 1]) - edge[:, 1] * (centre[0] - a[:, 0]))
+    return np.all(d * sign[None, :] > margin, axis=1)
 
 
 def visible_samples(
@@ -267,4 +277,4 @@ def fit_inhand_pose(
         np.linalg.norm(d[:3, 3]) <= max_correction[0]
         and np.linalg.norm(so3_log(d[:3, :3])) <= max_correction[1]
     )
-    return InHandFit(T, d, med, int(len(res)), bool(small and med <= 2.5))
+    return InHandFit(T, d, med, len(res), bool(small and med <= 2.5))

@@ -126,7 +126,7 @@ class ApproachConfig:
     clearance: float = 0.03  # m the tip keeps above the board's tallest part while it moves sideways
     approach_height: float = 0.03  # m above the mouth: the lowest point of the sideways leg
     travel_speed: float = 0.15  # m/s, mean over the sideways leg
-    min_travel_time: float = 1.0  # s
+    min_travel_time: float = 1.5  # s
     angular_speed: float = 0.8  # rad/s, mean, for the wrist re-orientation
     descent_speed: float = 0.05  # m/s, mean, on the axis down to the handoff standoff
     min_descent_time: float = 0.4  # s

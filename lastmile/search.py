@@ -8,9 +8,10 @@ millimetres before the mouth). The tared F/T sensor and the measured TCP pose te
   plane (pitch well under the clearance, so no hole is skipped) until the plug drops in: the measured
   tip advances along the axis by more than `entry_drop`. The spiral stops at `max_radius`, far short of a
   neighbouring port (23 mm on a NIC card, 41 mm between SC ports), so it cannot find the wrong port.
-- **inside the port**, the cage walls decide where the plug goes: the commanded lateral position and
-  orientation follow the measured ones (rate `follow_gain`), so a residual tilt is not pressed against
-  the walls (mujoco_notes: rotational stiffness and press force are what jam a plug).
+- **inside the port**, the cage walls decide where the plug goes: the commanded orientation follows the
+  measured one (rate `follow_gain`), and so does the lateral position while the plug pushes against
+  something, so a residual tilt is not pressed against the walls (mujoco_notes: rotational stiffness and
+  press force are what jam a plug). In free sliding the lateral command stays on the estimated axis.
 - **stuck inside short of the seat**: a tilt search (a small conical wobble of the plug axis while
   pressing), then a short back-off and a retry.
 - **at the seat**: press gently and hold for the 1 s touch event.
@@ -56,9 +57,11 @@ class SearchConfig:
     wobble_rate: float = 1.5  # Hz
     wobble_time: float = 2.0  # s before backing off
     backoff: float = 0.002  # m
-    seat_wait: float = 1.2  # s at the seat without an event before the seat tilt search
+    seat_wait: float = 1.6  # s at the seat without an event before the seat tilt search
     seat_tilt: float = np.deg2rad(1.2)  # rad: the plug face is tilted this way and that at the seat
     seat_tilt_hold: float = 1.5  # s per tilt direction (the touch event needs 1 s of contact)
+    seat_realign: bool = False  # at the seat, bring the command's tilt back onto the estimated axis
+    jam_repeats: int = 2  # stalls at the same depth (within entry_drop) that mean "this is the seat"
     gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 12.0, 110.0, 1.0)
 
 
@@ -88,6 +91,7 @@ class SpiralSearch:
         self.tilt = np.zeros(3)  # rotation vector of the commanded tip in the port frame
         self.centre = np.zeros(2)  # spiral centre
         self.entered = False  # the spiral found the hole, or the tip is well past the mouth
+        self._jams: list[float] = []  # standoffs of the stalls inside the port
         self._enter("descend")
 
     def act(self, obs: Mapping[str, Any]) -> LastMileAction:
@@ -118,7 +122,7 @@ class SpiralSearch:
             if self.s_cmd >= self._backoff_to:
                 self._enter("descend")
         if self.entered and state in ("descend", "seat", "wobble", "seat_tilt"):
-            self._follow(meas)
+            self._follow(meas, lateral=f_axial > c.contact_force)
         self.t += dt
         action, self._cmd = delta_action(self._cmd, self._desired(), self.handoff.action_scale)
         return LastMileAction(action, c.gains)
@@ -140,7 +144,12 @@ class SpiralSearch:
             if meas.standoff < -c.inside_margin:
                 self.entered = True
             return
-        if meas.standoff + self._E < c.seat_zone:  # within a few mm of the estimated seat
+        same = [j for j in self._jams if abs(j - meas.standoff) < c.entry_drop]
+        if self.entered:
+            self._jams.append(meas.standoff)
+        if meas.standoff + self._E < c.seat_zone or (len(same) + 1 >= c.jam_repeats > 0 and self.entered):
+            # Within a few mm of the estimated seat, or stuck at the same depth again after a tilt
+            # search and a back-off: the plug-pose estimate is off along the axis and this is the seat.
             self._enter("seat", meas)
         elif self.entered:
             self._enter("wobble", meas)
@@ -190,11 +199,15 @@ class SpiralSearch:
         """Command the axial target `force / K` past where the tip is now."""
         self.s_cmd = meas.standoff - force / self._k_axial
 
-    def _follow(self, meas: _Measured) -> None:
-        """Inside the port, let the walls set the lateral position and the tilt of the command."""
+    def _follow(self, meas: _Measured, lateral: bool) -> None:
+        """Inside the port, let the walls set the tilt of the command, and its lateral position while
+        the plug pushes against something (in free sliding a small bias would walk it to a wall)."""
         g = self.config.follow_gain
-        self.lat += g * (meas.lateral - self.lat)
-        if self.state not in ("wobble", "seat_tilt"):
+        if lateral:
+            self.lat += g * (meas.lateral - self.lat)
+        if self.state == "seat" and self.config.seat_realign:
+            self.tilt *= 1.0 - g
+        elif self.state not in ("wobble", "seat_tilt"):
             self.tilt += g * (meas.tilt - self.tilt)
 
     # --- geometry ---------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """A short RLPD run (prior + online, UTD > 1, 10 critics, subset-2 targets) measurably improves a small task."""
 
 import numpy as np
+import pytest
 import torch
 
 from insertkit.lastmile.nets import StateEncoder, StateKey
@@ -10,6 +11,15 @@ from insertkit.lastmile.samplers import SamplerConfig, SymmetricSampler
 
 HORIZON, STEP = 10, 0.25
 SPECS = {"s": FieldSpec((4,), "float32"), "plug_type": FieldSpec((), "int64")}
+
+
+@pytest.fixture
+def one_thread():
+    """One torch thread: a shared 2-core machine makes two OpenMP threads spin against other work."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 class PointReach:
@@ -59,8 +69,7 @@ def demonstrations(rng: np.random.Generator, n_episodes: int) -> ReplayBuffer:
     return prior
 
 
-def test_short_rlpd_run_improves_point_reaching():
-    torch.set_num_threads(1)
+def test_short_rlpd_run_improves_point_reaching(one_thread):
     rng = np.random.default_rng(0)
     cfg = SACConfig(
         actor_hidden=(64, 64),

@@ -25,6 +25,15 @@ from insertkit.sim.env import LastMileConfig, LastMileEnv
 from insertkit.transforms import make_T, rot_to_quat_wxyz, rpy_to_rot, so3_exp
 
 
+@pytest.fixture
+def one_thread():
+    """One torch thread: a shared 2-core machine makes two OpenMP threads spin against other work."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def test_relabelled_rewards_equal_the_env_rewards():
     cfg = LastMileConfig(image_size=16, max_steps=6, plug_type="sc")
     env = LastMileEnv(cfg)
@@ -79,7 +88,7 @@ def test_relative_pose_and_body_twist():
     assert relative_features(_pose7(start), _pose7(moved), v_world).shape == (12,)
 
 
-def test_bc_loss_and_a_quick_fit():
+def test_bc_loss_and_a_quick_fit(one_thread):
     mean, log_std, target = torch.randn(7, 6), 0.2 * torch.randn(7, 6), torch.randn(7, 6)
     ref = -torch.distributions.Normal(mean, log_std.exp()).log_prob(target).sum(-1)
     assert torch.allclose(gaussian_nll(mean, log_std, target), ref, atol=1e-5)

@@ -140,19 +140,64 @@ def decode(
     return out
 
 
-def save_trunk(net: KeypointNet, path: str | Path) -> None:
-    """The trunk alone (``ResNet18GN`` state dict, float16 to halve the file), for reuse frozen."""
+def save_trunk(net: KeypointNet | ResNet18GN, path: str | Path) -> None:
+    """The trunk alone (``ResNet18GN`` weights, int8 per channel: ~11 MB), for reuse frozen."""
     from insertkit.atomic import atomic_write
 
-    state = {k: v.half() for k, v in net.trunk.state_dict().items()}
-    atomic_write(path, lambda f: torch.save({"arch": "ResNet18GN", "state": state}, f))
+    trunk = net.trunk if isinstance(net, KeypointNet) else net
+    blob = {"arch": "ResNet18GN", "format": "int8-per-channel", "state": quantize_state(trunk.state_dict())}
+    atomic_write(path, lambda f: torch.save(blob, f))
 
 
 def load_trunk(path: str | Path) -> ResNet18GN:
+    """A ``ResNet18GN`` with the saved weights (``requires_grad`` left on; freeze it as you need)."""
     blob = torch.load(path, map_location="cpu", weights_only=True)
+    if blob.get("arch") != "ResNet18GN":
+        raise ValueError(f"{path}: not a ResNet18GN trunk file (arch {blob.get('arch')!r})")
     trunk = ResNet18GN()
-    trunk.load_state_dict({k: v.float() for k, v in blob["state"].items()})
+    trunk.load_state_dict(dequantize_state(blob["state"]))
     return trunk
 
 
-__all__ = ["STRIDE", "KeypointNet", "ResNet18GN", "decode", "load_trunk", "save_trunk", "to_input"]
+
+
+def quantize_state(state: dict[str, torch.Tensor]) -> dict[str, dict]:
+    """Conv/linear weights as int8 per output channel (symmetric) with float16 scales; the rest float16.
+
+    A ResNet18 is 11 M parameters: 45 MB in float32, 22 MB in float16, ~11 MB this way.
+    """
+    out: dict[str, dict] = {}
+    for k, v in state.items():
+        v = v.detach().float()
+        if v.ndim >= 2:
+            flat = v.reshape(v.shape[0], -1)
+            scale = flat.abs().amax(1).clamp(min=1e-12) / 127.0
+            q = torch.round(flat / scale[:, None]).clamp(-127, 127).to(torch.int8)
+            out[k] = {"q": q.reshape(v.shape), "scale": scale.half()}
+        else:
+            out[k] = {"f": v.half()}
+    return out
+
+
+def dequantize_state(blob: dict[str, dict]) -> dict[str, torch.Tensor]:
+    out = {}
+    for k, v in blob.items():
+        if "q" in v:
+            q = v["q"].float()
+            out[k] = (q.reshape(q.shape[0], -1) * v["scale"].float()[:, None]).reshape(q.shape)
+        else:
+            out[k] = v["f"].float()
+    return out
+
+
+__all__ = [
+    "STRIDE",
+    "KeypointNet",
+    "ResNet18GN",
+    "decode",
+    "dequantize_state",
+    "load_trunk",
+    "quantize_state",
+    "save_trunk",
+    "to_input",
+]

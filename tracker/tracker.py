@@ -157,6 +157,7 @@ class Tracker:
         self.cameras = dict(cameras)
         self.config = config or TrackerConfig()
         self.detector = detector
+        self.focus: tuple[str, str] | None = None
         self.factors = G.Factors(self.config, {n: cal3ds2(c) for n, c in self.cameras.items()})
         self.reset()
 
@@ -168,6 +169,13 @@ class Tracker:
         self.isam: gtsam.ISAM2 | None = None
         self.values = gtsam.Values()
         self.last: TrackResult | None = None
+        self.last_detections: dict[str, Detection] | None = None
+
+    def set_focus(self, module: str, port: str) -> None:
+        """The task's target: a learned detector refines it with full-resolution crops."""
+        self.focus = (module, port)
+        if self.detector is not None and hasattr(self.detector, "set_focus"):
+            self.detector.set_focus(module, port)
 
     @property
     def initialized(self) -> bool:
@@ -226,6 +234,7 @@ class Tracker:
             timings["detect"] = time.perf_counter() - td
         self._check_detections(obs)
         dets = {n: d for n, d in obs.items() if n in self.cameras}
+        self.last_detections = dets
         wTc = {n: world_T_tcp @ c.tool_T_cam for n, c in self.cameras.items()}
         self.frame += 1
         tg = time.perf_counter()

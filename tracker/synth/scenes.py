@@ -63,6 +63,13 @@ def teleport(cell: Workcell, world_T_tcp: Mat4) -> Mat4:
     return cell.world_T_tcp()
 
 
+def go_home(cell: Workcell) -> Mat4:
+    cell.data.qpos[:6] = cell.home_q
+    cell.data.qvel[:] = 0.0
+    mujoco.mj_forward(cell.model, cell.data)
+    return cell.world_T_tcp()
+
+
 def render_views(
     cell: Workcell,
     depth: bool = False,
@@ -76,4 +83,4 @@ def render_views(
     return Views(rgb, d, cell.world_T_tcp())
 
 
-__all__ = ["Views", "jittered", "make_cell", "render_views", "standoff_tcp", "teleport"]
+__all__ = ["Views", "go_home", "jittered", "make_cell", "render_views", "standoff_tcp", "teleport"]

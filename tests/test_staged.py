@@ -1,0 +1,201 @@
+"""The staged runner end to end on the workcell: the handoff at each standoff, the built-in finishes on a
+few trials, parallel equals serial, the estimators, and the `episode` verb with --json and --report."""
+
+import json
+
+import numpy as np
+import pytest
+
+from insertkit.episodes.estimators import (
+    EstimatorUnavailableError,
+    NoisyPortEstimator,
+    UnknownEstimatorError,
+    plug_pose_estimator,
+    port_estimator,
+)
+from insertkit.episodes.runner import run_episode
+from insertkit.episodes.staged import StagedConfig, StagedPolicy, run_staged_batch, staged_factory
+from insertkit.lastmile import registry
+from insertkit.sim.workcell import Workcell
+from insertkit.tools.cli import main
+from insertkit.transforms import inv, so3_log
+
+
+class Probe:
+    """A last-mile policy that records its handoff and holds still."""
+
+    name = "probe"
+    seen: list = []  # noqa: RUF012
+
+    def reset(self, task, handoff):
+        Probe.seen.append((task, handoff))
+
+    def act(self, obs):
+        return np.zeros(6)
+
+
+@pytest.fixture
+def probe(monkeypatch):
+    monkeypatch.setitem(registry.BUILTIN, "probe", "tests.test_staged:Probe")
+    Probe.seen = []
+    return Probe
+
+
+@pytest.mark.parametrize("standoff", [0.04, 0.01, 0.0])
+@pytest.mark.parametrize("index", [0, 2])  # SFP and SC trials of the engine's sample
+def test_handoff_at_each_standoff(probe, sample_trials, standoff, index):
+    """With exact estimates the geometry hands over with the true tip on the axis at the standoff."""
+    trial = sample_trials.trials[index]
+    cfg = StagedConfig(lastmile="probe", estimator="truth", plug_pose="truth", handoff=standoff, time_cap=0.1)
+    policy = StagedPolicy(cfg)
+    cell = Workcell(trial, seed=4)
+    assert policy.insert(cell) is True
+    ((task, handoff),) = probe.seen
+    assert task.plug_type == cell.plug_type and handoff.standoff == standoff
+    assert handoff.entrance_depth == cell.entrance_depth()
+    true = policy.diagnostics["handoff_true"]
+    assert true["standoff_mm"] == pytest.approx(standoff * 1e3, abs=0.6)
+    assert true["lateral_mm"] < 0.6 and true["axis_angle_deg"] < 0.5
+    assert list(cell.stage_times) == [
+        "estimate",
+        "approach",
+        *(["descend"] if "descend" in cell.stage_times else []),
+        "lastmile",
+    ]
+    # No contact with the board on the way, and no insertion yet.
+    assert not cell.offlimit_contacts and cell.event is None
+    cell.close()
+
+
+@pytest.mark.parametrize("lastmile", ["search", "geometric"])
+def test_finishes_seat_sample_trials_with_noisy_estimates(sample_trials, lastmile):
+    plug_pose = "nominal" if lastmile == "search" else "truth"
+    factory = staged_factory(lastmile, estimator="noisy", plug_pose=plug_pose)
+    results = run_staged_batch(sample_trials.trials[1:3], factory, seed=21)
+    for res in results:
+        rec, diag = res.record, res.diagnostics
+        assert rec.status == "ok" and rec.policy == lastmile
+        assert rec.full_insertion and rec.insertion_correct
+        assert not rec.offlimit_contacts and rec.score["force_penalty"] == 0.0
+        assert rec.score["total"] > 90.0
+        assert set(rec.stage_times_s) >= {"estimate", "approach", "lastmile"}
+        for key in ("port_estimate", "plug_estimate", "plan", "handoff_true", "lastmile"):
+            assert key in diag
+        assert 0 < diag["port_estimate"]["pos_err_mm"] < 1.0
+        assert not diag["lastmile"]["capped"]
+
+
+def test_parallel_equals_serial(sample_trials):
+    trials = sample_trials.trials[:2]
+    factory = staged_factory("search", estimator="noisy", plug_pose="truth", handoff=0.01)
+    serial = run_staged_batch(trials, factory, seed=5, workers=1)
+    parallel = run_staged_batch(trials, factory, seed=5, workers=2)
+    for a, b in zip(serial, parallel, strict=True):
+        assert a.record.score == b.record.score
+        assert a.record.tip_in_port_final == b.record.tip_in_port_final
+        for key in a.record.arrays:
+            assert np.array_equal(a.record.arrays[key], b.record.arrays[key])
+        strip = lambda d: {k: v for k, v in d.items() if k != "wall_s"}
+        assert strip(a.diagnostics) == strip(b.diagnostics)
+
+
+def test_noisy_estimator_is_seeded_and_leaves_the_cell_stream_alone(sample_trials):
+    trial = sample_trials.trials[0]
+    est = NoisyPortEstimator(pos_sigma=1e-3, rot_sigma=0.01)
+    a, b = Workcell(trial, seed=9), Workcell(trial, seed=9)
+    Ta, cov = est.estimate(a)
+    Tb, _ = est.estimate(b)
+    assert np.array_equal(Ta, Tb) and cov.shape == (6, 6) and cov[0, 0] == pytest.approx(1e-6)
+    assert a.rng.random() == b.rng.random()  # estimating drew nothing from the cell's own generator
+    Tc, _ = est.estimate(Workcell(trial, seed=10))
+    assert not np.array_equal(Ta, Tc)
+    d = inv(a.port().world_T_port) @ Ta
+    assert 0 < np.linalg.norm(d[:3, 3]) < 0.006 and 0 < np.linalg.norm(so3_log(d[:3, :3])) < 0.06
+    truth, zero = port_estimator("truth").estimate(a)
+    assert np.array_equal(truth, a.port().world_T_port) and not zero.any()
+    assert np.array_equal(plug_pose_estimator("truth").estimate(a), a.tcp_T_tip_true)
+    assert np.array_equal(plug_pose_estimator("nominal").estimate(a), a.tcp_T_tip_nominal)
+    a.close()
+    b.close()
+
+
+def test_tracker_estimator_says_it_is_not_built_yet_and_unknown_names_list_the_known():
+    import importlib.util
+
+    if importlib.util.find_spec("insertkit.tracker") and hasattr(
+        importlib.import_module("insertkit.tracker"), "Tracker"
+    ):
+        pytest.skip("the tracker is built")
+    with pytest.raises(EstimatorUnavailableError, match="--estimator noisy"):
+        port_estimator("tracker")
+    with pytest.raises(UnknownEstimatorError, match="truth, noisy, tracker"):
+        port_estimator("oracle")
+    with pytest.raises(UnknownEstimatorError, match="nominal, truth, vision"):
+        plug_pose_estimator("guess")
+
+
+def test_cli_staged_episode_json_and_report(tmp_path):
+    out, rep = tmp_path / "run.json", tmp_path / "report"
+    main(
+        [
+            "episode",
+            "--policy",
+            "geometric",
+            "--trials",
+            "2",
+            "--plug",
+            "balanced",
+            "--seed",
+            "3",
+            "--estimator",
+            "truth",
+            "--plug-pose",
+            "truth",
+            "--handoff",
+            "0.01",
+            "--json",
+            str(out),
+            "--report",
+            str(rep),
+        ]
+    )
+    doc = json.loads(out.read_text())
+    assert doc["pipeline"]["lastmile"] == "geometric" and doc["pipeline"]["handoff"] == 0.01
+    assert doc["summary"]["all"]["trials"] == 2 and set(doc["summary"]) == {"all", "sfp", "sc"}
+    assert {"estimate", "approach", "lastmile"} <= set(doc["summary"]["all"]["stage_s"])
+    rec = doc["records"][0]
+    assert set(rec["tip_in_port_final"]) == {"xyz", "quat_wxyz"} and "staged" in rec
+    assert rec["staged"]["pipeline"]["estimator"] == "truth"
+    assert "handoff_lateral_mm_median" in doc["handoff_stats"]["all"]
+    for name in ("score_distribution.png", "tip_offsets.png", "handoff_offsets.png", "summary.md"):
+        assert (rep / name).stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--estimator", "tracker"], "insertkit.tracker"),
+        (["--estimator", "oracle"], "--estimator 'oracle'"),
+        (["--plug-pose", "guess"], "--plug-pose 'guess'"),
+        (["--handoff", "-0.01"], "--handoff"),
+    ],
+)
+def test_cli_bad_staged_options_exit_2(tmp_path, capsys, args, needle):
+    import importlib
+
+    if args[1] == "tracker" and hasattr(importlib.import_module("insertkit.tracker"), "Tracker"):
+        pytest.skip("the tracker is built")
+    out = tmp_path / "run.json"
+    with pytest.raises(SystemExit) as exc:
+        main(["episode", "--policy", "search", "--trials", "1", *args, "--json", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("insertkit: error:") and needle in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_staged_policy_works_with_the_plain_runner(sample_trials):
+    rec = run_episode(
+        sample_trials.trials[2], staged_factory("geometric", estimator="truth", plug_pose="truth"), seed=2
+    )
+    assert rec.full_insertion and rec.policy == "geometric"

@@ -1,0 +1,197 @@
+"""The learned keypoint detector: the trained :class:`~insertkit.tracker.nets.KeypointNet` on wrist images.
+
+Two passes of the same network:
+
+* **coarse** (no usable prior: the first frame, or the focus module not found yet): each whole view
+  downscaled to 1/8 (144 x 128 for the cell's 1152 x 1024), every heatmap peak a detection; used for the
+  association and the first fit (``sigma_coarse_px`` in full-resolution pixels);
+* **fine** (a prior that has the focus module): per view one full-resolution ``fine_crop`` window centred
+  on where the prior puts the focus port's keypoints; the sub-pixel keypoints found there refine the
+  target (``sigma_fine_px``).
+
+Weights: ``tracker/weights/keypoint_trunk.pt`` (the ResNet18-GN trunk, saved apart for the RL policy) and
+``tracker/weights/keypoint_head.pt`` (neck, head and the catalogue they were trained on), both int8 per
+channel; or a training checkpoint (``runs/.../last.pt``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from insertkit.calib.camera import CameraModel
+from insertkit.tracker.detection import Detection
+from insertkit.tracker.errors import CheckpointError
+from insertkit.tracker.geometry import project_world
+from insertkit.tracker.keypoints import catalog, parse_module
+from insertkit.tracker.nets import KeypointNet, decode, dequantize_state, load_trunk, to_input
+from insertkit.transforms import Mat4, inv
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+TRUNK_FILE = "keypoint_trunk.pt"
+HEAD_FILE = "keypoint_head.pt"
+
+
+@dataclass(frozen=True)
+class LearnedConfig:
+    coarse_scale: float = 1 / 8
+    fine_crop: int = 128
+    threshold: float = 0.3
+    sigma_coarse_px: float = 4.0  # full-resolution pixels (measured: benchmarks/tracker.py --calibrate)
+    sigma_fine_px: float = 0.5
+    threads: int = 2
+
+
+def load_net(path: str | Path | None = None) -> KeypointNet:
+    """The network from ``tracker/weights`` (default), a weights folder, or a training checkpoint."""
+    path = Path(path) if path is not None else WEIGHTS_DIR
+    names = [t.name for t in catalog()]
+    net = KeypointNet(len(names))
+    if path.is_dir():
+        trunk_p, head_p = path / TRUNK_FILE, path / HEAD_FILE
+        if not trunk_p.exists() or not head_p.exists():
+            raise CheckpointError(
+                f"{path} has no {TRUNK_FILE} + {HEAD_FILE}; train with `insertkit track train-keypoints` "
+                "and export, or pass --weights PATH"
+            )
+        head = torch.load(head_p, map_location="cpu", weights_only=True)
+        if head.get("catalog") != names:
+            raise CheckpointError(f"{head_p} was trained on another keypoint catalogue; retrain or re-export")
+        net.trunk.load_state_dict(load_trunk(trunk_p).state_dict())
+        missing = net.load_state_dict(dequantize_state(head["state"]), strict=False)
+        if missing.unexpected_keys or any(not k.startswith("trunk.") for k in missing.missing_keys):
+            raise CheckpointError(f"{head_p} does not match KeypointNet: {missing}")
+    elif path.is_file():
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+        if blob.get("catalog") != names:
+            raise CheckpointError(f"{path} was trained on another keypoint catalogue")
+        net.load_state_dict(blob["model"])
+    else:
+        raise CheckpointError(f"no detector weights at {path}")
+    return net.eval()
+
+
+def export_weights(checkpoint: str | Path, out_dir: str | Path = WEIGHTS_DIR) -> tuple[Path, Path]:
+    """Write ``keypoint_trunk.pt`` and ``keypoint_head.pt`` (int8) from a training checkpoint."""
+    from insertkit.atomic import atomic_write
+    from insertkit.tracker.nets import quantize_state, save_trunk
+
+    net = load_net(checkpoint)
+    out_dir = Path(out_dir)
+    save_trunk(net, out_dir / TRUNK_FILE)
+    head = {k: v for k, v in net.state_dict().items() if not k.startswith("trunk.")}
+    blob = {"catalog": [t.name for t in catalog()], "state": quantize_state(head)}
+    atomic_write(out_dir / HEAD_FILE, lambda f: torch.save(blob, f))
+    return out_dir / TRUNK_FILE, out_dir / HEAD_FILE
+
+
+def focus_type_ids(module: str, port: str) -> NDArray[np.int64]:
+    """Keypoint types of one port: the SFP port's mouth and cage corners, or all of an SC port's."""
+    kind, _ = parse_module(module)
+    if kind == "nic_card":
+        return np.array([t.index for t in catalog() if t.kind == kind and f"/{port}_" in t.name])
+    return np.array([t.index for t in catalog() if t.kind == kind])
+
+
+class LearnedDetector:
+    def __init__(
+        self,
+        cameras: Mapping[str, CameraModel],
+        weights: str | Path | None = None,
+        config: LearnedConfig | None = None,
+        net: KeypointNet | None = None,
+    ) -> None:
+        self.cameras = dict(cameras)
+        self.config = config or LearnedConfig()
+        self.net = net if net is not None else load_net(weights)
+        self.net.eval()
+        self.focus: tuple[str, str] | None = None
+        self.names = [t.name for t in catalog()]
+        torch.set_num_threads(self.config.threads)
+
+    def set_focus(self, module: str, port: str) -> None:
+        self.focus = (module, port)
+
+    # --- passes ---------------------------------------------------------------------------------
+    @torch.inference_mode()
+    def _run(self, batch: list[NDArray[np.uint8]]):
+        x = to_input(torch.from_numpy(np.stack(batch)))
+        heat, off = self.net(x)
+        return decode(heat, off, self.config.threshold)
+
+    def coarse(self, images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Detection]:
+        s = self.config.coarse_scale
+        names = list(images)
+        small = []
+        for n in names:
+            h, w = images[n].shape[:2]
+            small.append(cv2.resize(images[n], (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA))
+        shapes = {im.shape for im in small}
+        runs = self._run(small) if len(shapes) == 1 else [self._run([im])[0] for im in small]
+        out = {}
+        for n, dets in zip(names, runs, strict=True):
+            uv = np.array([[(u + 0.5) / s - 0.5, (v + 0.5) / s - 0.5] for _, u, v, _ in dets]).reshape(-1, 2)
+            out[n] = Detection(
+                n,
+                tuple(self.names[t] for t, *_ in dets),
+                uv,
+                np.array([c for *_, c in dets]),
+                np.full(len(dets), self.config.sigma_coarse_px),
+            )
+        return out
+
+    def fine_windows(self, world_T_tcp: Mat4, world_T_comp: Mat4, module: str, port: str) -> dict[str, tuple[int, int]]:
+        """Top-left corner of each camera's fine window around the predicted focus-port keypoints."""
+        tids = focus_type_ids(module, port)
+        cat = catalog()
+        pts = np.array([world_T_comp[:3, :3] @ cat[t].model[0] + world_T_comp[:3, 3] for t in tids])
+        size = self.config.fine_crop
+        out = {}
+        for n, cam in self.cameras.items():
+            uv = project_world(cam, inv(world_T_tcp @ cam.tool_T_cam), pts)
+            ok = np.all(np.isfinite(uv), axis=1)
+            ok &= (uv[:, 0] > 0) & (uv[:, 0] < cam.width - 1) & (uv[:, 1] > 0) & (uv[:, 1] < cam.height - 1)
+            if ok.sum() < 2:
+                continue
+            c = uv[ok].mean(0)
+            x0 = int(np.clip(round(c[0] - size / 2), 0, cam.width - size))
+            y0 = int(np.clip(round(c[1] - size / 2), 0, cam.height - size))
+            out[n] = (x0, y0)
+        return out
+
+    def fine(self, images: Mapping[str, NDArray[np.uint8]], windows: Mapping[str, tuple[int, int]]) -> dict[str, Detection]:
+        size = self.config.fine_crop
+        names = [n for n in images if n in windows]
+        out = {n: Detection.empty(n) for n in images}
+        if not names:
+            return out
+        crops = [images[n][windows[n][1] : windows[n][1] + size, windows[n][0] : windows[n][0] + size] for n in names]
+        for n, dets in zip(names, self._run(crops), strict=True):
+            x0, y0 = windows[n]
+            uv = np.array([[u + x0, v + y0] for _, u, v, _ in dets]).reshape(-1, 2)
+            out[n] = Detection(
+                n,
+                tuple(self.names[t] for t, *_ in dets),
+                uv,
+                np.array([c for *_, c in dets]),
+                np.full(len(dets), self.config.sigma_fine_px),
+            )
+        return out
+
+    # --- the Detector protocol ------------------------------------------------------------------
+    def detect(self, images: Mapping[str, NDArray[np.uint8]], world_T_tcp: Mat4, prior) -> dict[str, Detection]:
+        if self.focus is not None and prior is not None and prior.ok and self.focus[0] in prior.components:
+            module, port = self.focus
+            windows = self.fine_windows(world_T_tcp, prior.components[module].world_T_component, module, port)
+            if windows:
+                return self.fine(images, windows)
+        return self.coarse(images)
+
+
+__all__ = ["LearnedConfig", "LearnedDetector", "export_weights", "focus_type_ids", "load_net"]
