@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import sys
 import time
@@ -118,13 +117,14 @@ def build_sb3(obs_dim: int, batch: int, seed: int):
     return model
 
 
-def rate(fn: Callable[[], None], units: float, seconds: float) -> float:
-    """units per second of `fn`, repeated until `seconds` have passed (at least twice)."""
-    n, t0 = 0, time.perf_counter()
+def rate(fn: Callable[[], None], units: float, seconds: float) -> tuple[float, float]:
+    """(units per wall second, units per CPU second of this process) of `fn`, repeated until `seconds`
+    of wall time have passed (at least twice). CPU time is robust to other load on a shared machine."""
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
     while n < 2 or time.perf_counter() - t0 < seconds:
         fn()
         n += 1
-    return n * units / (time.perf_counter() - t0)
+    return n * units / (time.perf_counter() - t0), n * units / (time.process_time() - c0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -154,38 +154,55 @@ def main(argv: list[str] | None = None) -> int:
     for fn, _ in runs.values():  # warm-up
         for _ in range(3):
             fn()
-    samples: dict[str, list[float]] = {k: [] for k in runs}
+    load_before = os.getloadavg()[0]
+    samples: dict[str, dict[str, list[float]]] = {k: {"wall": [], "cpu": []} for k in runs}
     for _ in range(args.rounds):
         for k, (fn, units) in runs.items():
-            samples[k].append(rate(fn, units, args.seconds))
-    med = {k: statistics.median(v) for k, v in samples.items()}
-    per_critic = {
-        f"ours_utd{args.utd}": med[f"ours_utd{args.utd}"] * args.critics,
-        "ours_utd1": med["ours_utd1"] * args.critics,
-        "sb3": med["sb3"] * 2,
-    }
-    ratio = per_critic[f"ours_utd{args.utd}"] / per_critic["sb3"]
-    ratio1 = per_critic["ours_utd1"] / per_critic["sb3"]
+            wall, cpu = rate(fn, units, args.seconds)
+            samples[k]["wall"].append(wall)
+            samples[k]["cpu"].append(cpu)
+    load_after = os.getloadavg()[0]
+    n_critics = {f"ours_utd{args.utd}": args.critics, "ours_utd1": args.critics, "sb3": 2}
+    med = {clock: {k: statistics.median(v[clock]) for k, v in samples.items()} for clock in ("wall", "cpu")}
+    per_critic = {clock: {k: med[clock][k] * n_critics[k] for k in runs} for clock in med}
+    ratio = {clock: per_critic[clock][f"ours_utd{args.utd}"] / per_critic[clock]["sb3"] for clock in med}
+    ratio1 = {clock: per_critic[clock]["ours_utd1"] / per_critic[clock]["sb3"] for clock in med}
 
     print(
         f"learner throughput | torch {torch.__version__}, stable-baselines3 {stable_baselines3.__version__}, "
-        f"{args.threads} threads, {platform.processor() or platform.machine()}, python {sys.version.split()[0]}"
+        f"{args.threads} threads, {os.cpu_count()} CPUs, load average {load_before:.1f} -> {load_after:.1f}, "
+        f"python {sys.version.split()[0]}"
     )
     print(
         f"obs {args.obs_dim}-D, action {ACTION_DIM}-D, MLPs {HIDDEN}, batch {args.batch}, "
-        f"{args.rounds} rounds x {args.seconds:g} s, medians"
+        f"{args.rounds} rounds x {args.seconds:g} s interleaved, medians"
     )
-    print(f"{'learner':<40}{'critic updates/s':>18}{'x critics':>11}{'critic-updates/s':>18}")
+    print(
+        f"{'learner':<40}{'critic updates/s':>18}{'x critics':>11}{'critic-updates/s':>18}{'per CPU-s':>12}"
+    )
     rows = [
-        (f"ours, {args.critics} LN critics, UTD {args.utd}", f"ours_utd{args.utd}", args.critics),
-        (f"ours, {args.critics} LN critics, UTD 1", "ours_utd1", args.critics),
-        ("SB3 SAC, 2 critics (1 actor step each)", "sb3", 2),
+        (f"ours, {args.critics} LN critics, UTD {args.utd}", f"ours_utd{args.utd}"),
+        (f"ours, {args.critics} LN critics, UTD 1", "ours_utd1"),
+        ("SB3 SAC, 2 critics (1 actor step each)", "sb3"),
     ]
-    for label, key, n in rows:
-        print(f"{label:<40}{med[key]:>18.1f}{n:>11d}{per_critic[key]:>18.1f}")
-    print(f"per-critic throughput ratio, ours UTD {args.utd} / SB3: {ratio:.2f}x (goal >= {GOAL_RATIO:g}x)")
-    print(f"per-critic throughput ratio, ours UTD 1 / SB3 (same actor cadence): {ratio1:.2f}x")
-    print(f"goal {'met' if ratio >= GOAL_RATIO else 'NOT met'}")
+    for label, key in rows:
+        print(
+            f"{label:<40}{med['wall'][key]:>18.1f}{n_critics[key]:>11d}{per_critic['wall'][key]:>18.1f}"
+            f"{per_critic['cpu'][key]:>12.1f}"
+        )
+    print(
+        f"per-critic throughput ratio, ours UTD {args.utd} / SB3: {ratio['wall']:.2f}x wall, "
+        f"{ratio['cpu']:.2f}x CPU time (goal >= {GOAL_RATIO:g}x)"
+    )
+    print(
+        f"per-critic throughput ratio, ours UTD 1 / SB3 (same actor cadence): {ratio1['wall']:.2f}x wall, "
+        f"{ratio1['cpu']:.2f}x CPU time"
+    )
+    print(f"goal {'met' if ratio['wall'] >= GOAL_RATIO else 'NOT met'} (wall clock)")
+    if load_before > os.cpu_count() * 0.5:
+        print(
+            f"note: load average {load_before:.1f} on {os.cpu_count()} CPUs; wall-clock rates are unreliable"
+        )
     if args.json:
         from insertkit.atomic import atomic_write_json
 
@@ -198,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                 "per_critic": per_critic,
                 "ratio": ratio,
                 "ratio_utd1": ratio1,
+                "load_average": [load_before, load_after],
                 "torch": torch.__version__,
                 "sb3": stable_baselines3.__version__,
             },

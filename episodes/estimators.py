@@ -9,8 +9,10 @@ Port estimators (`PortEstimator.estimate(cell) -> (world_T_port, cov)`, cov 6x6 
   `pos_sigma` (default 0.1 mm) and `rot_sigma` (default 0.1 deg). That is a tracker-like error: the
   cable-insertion seed's tracker measured 0.10 mm median position and 0.096 deg median yaw error at a
   2 cm standoff; with 0.1 mm per axis the median 3-D error is 0.15 mm, a little worse than that.
-- `tracker`: insertkit's learned tracker (`insertkit.tracker.Tracker`), imported when first used.
-  Until it is built this raises `EstimatorUnavailableError` with the names that work.
+- `tracker`: insertkit's tracker (`insertkit.tracker`), imported when first used, with its learned
+  keypoint detector (`detector="oracle"`: true keypoints plus pixel noise, a privileged diagnostic of the
+  tracker's geometry). While the tracker or its trained weights are missing this raises
+  `EstimatorUnavailableError` saying so and naming the estimators that work.
 
 Plug-pose estimators (`PlugPoseEstimator.estimate(cell) -> tcp_T_tip`):
 
@@ -24,7 +26,6 @@ the same seed gives the same estimate and estimating never changes the cell's ow
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -99,32 +100,76 @@ class NoisyPortEstimator:
 
 
 class TrackerPortEstimator:
-    """The learned tracker, behind the same protocol. Assumed API (tracker issue):
-    `Tracker(cameras, config).update(images, world_T_tcp) -> TrackResult` with
-    `TrackResult.port(module, port) -> (world_T_port, cov)`; `images` maps camera name -> RGB uint8."""
+    """insertkit's tracker (`insertkit.tracker`) behind the same protocol: `Tracker(cameras, config,
+    detector)`, focused on the task's target, fed `frames` renders of the wrist cameras at the cell's
+    current pose; `TrackResult.port(module, port)` gives the pose and covariance (reordered here from
+    GTSAM's [rotation; translation] to [translation; rotation]).
+
+    `detector="learned"` uses the trained keypoint detector (`tracker/weights`, or `weights`);
+    `detector="oracle"` projects the true keypoints with pixel noise (privileged: a diagnostic of the
+    tracker's geometry, not a deployable estimate). Missing pieces raise EstimatorUnavailableError with
+    what to do."""
 
     name = "tracker"
 
-    def __init__(self, config: Any = None, frames: int = 1, scale: float = 0.5) -> None:
+    def __init__(
+        self, detector: str = "learned", weights: str | None = None, frames: int = 2, scale: float = 1.0
+    ) -> None:
+        if detector not in ("learned", "oracle"):
+            raise UnknownEstimatorError(f"tracker detector {detector!r} is not known; use learned or oracle")
         try:
-            module = importlib.import_module("insertkit.tracker")
-            self._tracker_cls = module.Tracker
-        except (ImportError, AttributeError) as e:
+            from insertkit.tracker.config import TrackerConfig
+            from insertkit.tracker.tracker import Tracker
+        except ImportError as e:
             raise EstimatorUnavailableError(
                 "port estimator 'tracker' needs insertkit.tracker.Tracker, which is not built yet "
                 f"({type(e).__name__}: {e}); use --estimator noisy (tracker-like noise) or truth"
             ) from None
-        self.config, self.frames, self.scale = config, int(frames), float(scale)
+        self._tracker_cls, self._config_cls = Tracker, TrackerConfig
+        self.detector, self.frames, self.scale = detector, int(frames), float(scale)
+        self._net = None
+        if detector == "learned":
+            try:
+                from insertkit.tracker.learned import load_net
+
+                self._net = load_net(weights)
+            except ImportError as e:
+                raise EstimatorUnavailableError(f"the tracker's learned detector cannot load: {e}") from None
+            except (OSError, ValueError) as e:  # CheckpointError is a ValueError
+                raise EstimatorUnavailableError(
+                    f"port estimator 'tracker' has no trained keypoint detector: {e}; "
+                    "or use --estimator noisy (tracker-like noise) or truth"
+                ) from None
 
     def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]:
-        cams = {name: cam.scaled(self.scale) for name, cam in cell.spec.cameras.items()}
-        tracker = self._tracker_cls(cams, self.config)
+        cams = {n: c.scaled(self.scale / cell.options.camera_scale) for n, c in cell.spec.cameras.items()}
+        module, port = cell.task.target_module_name, cell.task.port_name
+        if self.detector == "learned":
+            from insertkit.tracker.learned import LearnedDetector
+
+            tracker = self._tracker_cls(
+                cams, self._config_cls(), detector=LearnedDetector(cams, net=self._net)
+            )
+        else:
+            from insertkit.tracker.oracle import OracleDetector
+
+            oracle, rng = OracleDetector(cams), trial_stream(cell, self.stream)
+            tracker = self._tracker_cls(cams, self._config_cls())
+        tracker.set_focus(module, port)
         result = None
-        for _ in range(self.frames):
-            images = {name: cell.render(name, cam.width, cam.height) for name, cam in cams.items()}
-            result = tracker.update(images, cell.world_T_tcp())
-        world_T_port, cov = result.port(cell.task.target_module_name, cell.task.port_name)
-        return np.asarray(world_T_port, float), np.asarray(cov, float)
+        for _ in range(max(1, self.frames)):
+            world_T_tcp = cell.world_T_tcp()
+            if self.detector == "learned":
+                obs = {n: cell.render(n, c.width, c.height) for n, c in cams.items()}
+            else:
+                obs = oracle.detect(cell.trial.board, world_T_tcp, rng)
+            result = tracker.update(obs, world_T_tcp)
+        world_T_port, cov = result.port(module, port)
+        order = [3, 4, 5, 0, 1, 2]
+        cov = np.asarray(cov, float)[np.ix_(order, order)]
+        return np.asarray(world_T_port, float), cov
+
+    stream = 0x5452434B  # "TRCK"
 
 
 # --- plug in the hand ------------------------------------------------------------------------------

@@ -180,7 +180,7 @@ class StateEncoder(nn.Module):
 
 
 def freeze(module: nn.Module) -> nn.Module:
-    """No gradients and eval mode (GroupNorm/BatchNorm statistics fixed): a frozen feature trunk."""
+    """No gradients and eval mode (BatchNorm statistics, if any, fixed): a frozen feature trunk."""
     for p in module.parameters():
         p.requires_grad_(False)
     return module.eval()

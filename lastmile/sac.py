@@ -63,7 +63,9 @@ class SACConfig:
     critic_lr: float = 3e-4
     temperature_lr: float = 3e-4
     init_temperature: float = 1.0
-    target_entropy: float | None = None  # None: -|A| / 2 (RLPD, HIL-SERL)
+    # None: -|A| / 2 (RLPD, HIL-SERL). Entropy is measured in the scaled action space, so action bounds
+    # with half-ranges h_i shift it by sum(log h_i) against [-1, 1].
+    target_entropy: float | None = None
     backup_entropy: bool = True
     log_std_min: float = -20.0
     log_std_max: float = 2.0

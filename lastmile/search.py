@@ -8,13 +8,19 @@ millimetres before the mouth). The tared F/T sensor and the measured TCP pose te
   plane (pitch well under the clearance, so no hole is skipped) until the plug drops in: the measured
   tip advances along the axis by more than `entry_drop`. The spiral stops at `max_radius`, far short of a
   neighbouring port (23 mm on a NIC card, 41 mm between SC ports), so it cannot find the wrong port.
+  If the plug catches on a lead-in without going in (sinks `engage_drop` but not `entry_drop` for
+  `engage_time`), the misalignment is a tilt the spiral cannot fix, and the tilt search takes over.
 - **inside the port**, the cage walls decide where the plug goes: the commanded orientation follows the
   measured one (rate `follow_gain`), and so does the lateral position while the plug pushes against
   something, so a residual tilt is not pressed against the walls (mujoco_notes: rotational stiffness and
   press force are what jam a plug). In free sliding the lateral command stays on the estimated axis.
 - **stuck inside short of the seat**: a tilt search (a small conical wobble of the plug axis while
   pressing), then a short back-off and a retry.
-- **at the seat**: press gently and hold for the 1 s touch event.
+- **at the seat**: press gently and hold for the 1 s touch event. The SFP senses on one half of its
+  face only, so a face that sits a fraction of a degree tilted never fires: after `seat_wait` the face
+  is held on the estimated axis, then tilted `seat_tilt` toward each side in turn, `seat_tilt_hold` each.
+  A stall at the same depth `jam_repeats` times also counts as the seat (the estimate of the plug along
+  its axis can be millimetres off).
 
 Every press is force-limited: the axial overshoot of the commanded target is `press_force / K`, and the
 executor caps the wrench per axis at 10 N whatever is commanded. The force along the insertion axis is
@@ -50,6 +56,8 @@ class SearchConfig:
     spiral_pitch: float = 0.0006  # m of radius per turn (under the SFP capture window, 0.75 x 1.0 mm)
     spiral_speed: float = 0.012  # m/s along the spiral
     max_radius: float = 0.005  # m: give up (re-centre) past this radius
+    engage_drop: float = 0.0004  # m below the contact height that means "caught on the lead-in"
+    engage_time: float = 0.3  # s caught before the spiral stops and a tilt search starts
     seat_zone: float = 0.004  # m before the estimated seat where a stall means "at the bottom"
     inside_margin: float = 0.005  # m past the estimated mouth that counts as inside without a search
     follow_gain: float = 0.3  # per step, inside the port: command follows the measured lateral/tilt
@@ -60,7 +68,6 @@ class SearchConfig:
     seat_wait: float = 1.6  # s at the seat without an event before the seat tilt search
     seat_tilt: float = np.deg2rad(1.2)  # rad: the plug face is tilted this way and that at the seat
     seat_tilt_hold: float = 1.5  # s per tilt direction (the touch event needs 1 s of contact)
-    seat_realign: bool = False  # at the seat, bring the command's tilt back onto the estimated axis
     jam_repeats: int = 2  # stalls at the same depth (within entry_drop) that mean "this is the seat"
     gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 12.0, 110.0, 1.0)
 
@@ -109,12 +116,16 @@ class SpiralSearch:
             if t_in > c.seat_wait:
                 self._enter("seat_tilt", meas)
         elif state == "seat_tilt":
-            # Hold the face tilted toward +x, +y, -x, -y of the port in turn, so whichever half of the
-            # face senses comes down on the plate for longer than the 1 s hold.
+            # Hold the face on the estimated axis, then tilted toward +x, +y, -x, -y of the port in
+            # turn, so whichever half of the face senses comes down on the plate for longer than the
+            # 1 s hold.
             self._press(meas, c.seat_press_force)
-            k = int(t_in // c.seat_tilt_hold) % 4
-            pattern = np.array([(0, 1), (-1, 0), (0, -1), (1, 0)][k], float)
-            self.tilt[:2] = self._base_tilt[:2] + c.seat_tilt * pattern
+            k = int(t_in // c.seat_tilt_hold) % 5
+            if k == 0:
+                self.tilt[:] = 0.0
+            else:
+                pattern = np.array([(0, 1), (-1, 0), (0, -1), (1, 0)][k - 1], float)
+                self.tilt[:2] = self._base_tilt[:2] + c.seat_tilt * pattern
         elif state == "wobble":
             self._wobble(meas, t_in)
         elif state == "backoff":
@@ -157,6 +168,7 @@ class SpiralSearch:
             self._contact_standoff = meas.standoff
             self.centre = self.lat.copy()
             self._theta = 0.0
+            self._engaged_steps = 0
             self._enter("spiral", meas)
         self._press(meas, c.press_force)
 
@@ -168,6 +180,14 @@ class SpiralSearch:
             return
         self._press(meas, c.press_force)
         self._contact_standoff = max(self._contact_standoff, meas.standoff)
+        # Caught on a lead-in but not going in (a tilt the spiral cannot fix, e.g. an SC plug more
+        # than its 2.6 deg off): stop moving sideways and search in tilt instead.
+        engaged = meas.standoff < self._contact_standoff - c.engage_drop
+        self._engaged_steps = self._engaged_steps + 1 if engaged else 0
+        if self._engaged_steps * dt >= c.engage_time:
+            self.entered = True
+            self._enter("wobble", meas)
+            return
         # Archimedean spiral r = b theta, b = pitch / 2 pi; advance theta at constant path speed.
         b = c.spiral_pitch / (2 * np.pi)
         r = b * self._theta
@@ -205,9 +225,7 @@ class SpiralSearch:
         g = self.config.follow_gain
         if lateral:
             self.lat += g * (meas.lateral - self.lat)
-        if self.state == "seat" and self.config.seat_realign:
-            self.tilt *= 1.0 - g
-        elif self.state not in ("wobble", "seat_tilt"):
+        if self.state not in ("wobble", "seat_tilt"):
             self.tilt += g * (meas.tilt - self.tilt)
 
     # --- geometry ---------------------------------------------------------------------------------

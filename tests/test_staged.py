@@ -119,19 +119,35 @@ def test_noisy_estimator_is_seeded_and_leaves_the_cell_stream_alone(sample_trial
     b.close()
 
 
-def test_tracker_estimator_says_it_is_not_built_yet_and_unknown_names_list_the_known():
-    import importlib.util
+def _tracker_weights() -> bool:
+    try:
+        from insertkit.tracker.learned import WEIGHTS_DIR
+    except ImportError:
+        return False
+    return WEIGHTS_DIR.is_dir() and any(WEIGHTS_DIR.iterdir())
 
-    if importlib.util.find_spec("insertkit.tracker") and hasattr(
-        importlib.import_module("insertkit.tracker"), "Tracker"
-    ):
-        pytest.skip("the tracker is built")
+
+def test_tracker_estimator_says_what_is_missing_and_unknown_names_list_the_known():
+    if _tracker_weights():
+        pytest.skip("the tracker's trained detector is installed")
     with pytest.raises(EstimatorUnavailableError, match="--estimator noisy"):
         port_estimator("tracker")
     with pytest.raises(UnknownEstimatorError, match="truth, noisy, tracker"):
         port_estimator("oracle")
     with pytest.raises(UnknownEstimatorError, match="nominal, truth, vision"):
         plug_pose_estimator("guess")
+
+
+def test_tracker_estimator_with_oracle_keypoints(sample_trials):
+    """The tracker's CAD fit behind the estimator protocol (oracle keypoints: a diagnostic)."""
+    pytest.importorskip("insertkit.tracker.tracker")
+    est = port_estimator("tracker", detector="oracle")
+    cell = Workcell(sample_trials.trials[0], seed=3)
+    T, cov = est.estimate(cell)
+    d = inv(cell.port().world_T_port) @ T
+    assert np.linalg.norm(d[:3, 3]) < 5e-4 and np.linalg.norm(so3_log(d[:3, :3])) < np.deg2rad(0.5)
+    assert cov.shape == (6, 6) and np.all(np.diag(cov)[:3] < (1e-3) ** 2)  # translation block first
+    cell.close()
 
 
 def test_cli_staged_episode_json_and_report(tmp_path):
@@ -174,17 +190,15 @@ def test_cli_staged_episode_json_and_report(tmp_path):
 @pytest.mark.parametrize(
     "args, needle",
     [
-        (["--estimator", "tracker"], "insertkit.tracker"),
+        (["--estimator", "tracker"], "'tracker'"),
         (["--estimator", "oracle"], "--estimator 'oracle'"),
         (["--plug-pose", "guess"], "--plug-pose 'guess'"),
         (["--handoff", "-0.01"], "--handoff"),
     ],
 )
 def test_cli_bad_staged_options_exit_2(tmp_path, capsys, args, needle):
-    import importlib
-
-    if args[1] == "tracker" and hasattr(importlib.import_module("insertkit.tracker"), "Tracker"):
-        pytest.skip("the tracker is built")
+    if args[1] == "tracker" and _tracker_weights():
+        pytest.skip("the tracker's trained detector is installed")
     out = tmp_path / "run.json"
     with pytest.raises(SystemExit) as exc:
         main(["episode", "--policy", "search", "--trials", "1", *args, "--json", str(out)])

@@ -62,6 +62,7 @@ def _staged_options(
     port_noise_mm: float,
     port_noise_deg: float,
     time_cap: float,
+    tracker_detector: str = "learned",
 ) -> dict:
     import numpy as np
 
@@ -79,11 +80,13 @@ def _staged_options(
         raise UsageError("--port-noise-mm and --port-noise-deg must be >= 0")
     if not time_cap > 0:
         raise UsageError(f"--time-cap {time_cap}: must be > 0 s")
-    est_opts = (
-        {"pos_sigma": port_noise_mm * 1e-3, "rot_sigma": float(np.deg2rad(port_noise_deg))}
-        if estimator == "noisy"
-        else {}
-    )
+    if tracker_detector not in ("learned", "oracle"):
+        raise UsageError(f"--tracker-detector {tracker_detector!r} is not known; use learned or oracle")
+    est_opts: dict = {}
+    if estimator == "noisy":
+        est_opts = {"pos_sigma": port_noise_mm * 1e-3, "rot_sigma": float(np.deg2rad(port_noise_deg))}
+    elif estimator == "tracker":
+        est_opts = {"detector": tracker_detector}
     return {
         "handoff": handoff,
         "estimator": estimator,
@@ -126,6 +129,13 @@ def episode(
     port_noise_deg: Annotated[
         float, typer.Option(help="Staged, --estimator noisy: port rotation noise per axis, deg.")
     ] = 0.1,
+    tracker_detector: Annotated[
+        str,
+        typer.Option(
+            help="Staged, --estimator tracker: learned (trained keypoints) or oracle (true keypoints + "
+            "pixel noise; a privileged diagnostic)."
+        ),
+    ] = "learned",
     time_cap: Annotated[float, typer.Option(help="Staged: seconds the last-mile policy has.")] = 30.0,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="Write per-trial records and the summary.")
@@ -154,7 +164,9 @@ def episode(
         raise UsageError(f"--workers {workers}: need at least 1")
     staged = kind(policy) == "lastmile"
     options = (
-        _staged_options(handoff, estimator, plug_pose, port_noise_mm, port_noise_deg, time_cap)
+        _staged_options(
+            handoff, estimator, plug_pose, port_noise_mm, port_noise_deg, time_cap, tracker_detector
+        )
         if staged
         else {}
     )
@@ -162,7 +174,7 @@ def episode(
     if staged and estimator == "tracker":
         from insertkit.episodes.estimators import port_estimator
 
-        port_estimator("tracker")  # fails here, with the fix, if the tracker is not built yet
+        port_estimator("tracker", **options["estimator_options"])  # fails here, saying why, if not ready
     trial_list = _episode_trials(config, trials, seed, plug)
     bar = tqdm(total=len(trial_list), desc="episodes", unit="trial", disable=None)
 
@@ -182,8 +194,10 @@ def episode(
         if staged
         else ""
     )
-    console.print(summary_table(summary, title))
-    console.print(stage_table(summary))
+    # Piped output (a log file) gets a width that fits the table instead of rich's 80 columns.
+    table_console = console if console.is_terminal else Console(width=110)
+    table_console.print(summary_table(summary, title))
+    table_console.print(stage_table(summary))
     for rec in records:
         kind_ = rec.score["tier3_kind"] if rec.score else rec.status
         total = f"{rec.total:6.2f}" if rec.score else "  void"

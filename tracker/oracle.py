@@ -110,6 +110,11 @@ class OracleDetector:
                 ang = rng.uniform(0, 2 * np.pi, bad.sum())
                 mag = rng.uniform(*c.outlier_px, bad.sum())
                 pix[bad] += np.column_stack([np.cos(ang), np.sin(ang)]) * mag[:, None]
+            # a detector reports pixels inside its image: an outlier pushed outside is lost
+            keep = (
+                (pix[:, 0] >= -0.5) & (pix[:, 0] <= cam.width - 0.5) & (pix[:, 1] >= -0.5) & (pix[:, 1] <= cam.height - 0.5)
+            )
+            idx, pix = idx[keep], pix[keep]
             out[name] = Detection(
                 name,
                 tuple(scene.names[i] for i in idx),

@@ -170,6 +170,7 @@ class Tracker:
         self.values = gtsam.Values()
         self.last: TrackResult | None = None
         self.last_detections: dict[str, Detection] | None = None
+        self._last_assocs: list[_Assoc] = []
 
     def set_focus(self, module: str, port: str) -> None:
         """The task's target: a learned detector refines it with full-resolution crops."""
@@ -515,7 +516,16 @@ class Tracker:
         missing = tuple(n for n in self.cameras if n not in used)
         return TrackResult(False, self.frame, None, None, {}, used, missing, n_det, 0, 0, float("nan"), 0.0, {}, (reason,))
 
+    def associations(self, module: str) -> list[tuple[str, int, NDArray[np.float64], NDArray[np.float64]]]:
+        """This frame's keypoints the fit used for ``module``: (camera, detection index, pixel, CAD point
+        in the component frame). For diagnostics and peer comparisons."""
+        kind, rail = parse_module(module)
+        key = G.comp_key(G.slot_of(kind, rail))
+        cat = catalog()
+        return [(a.camera, a.det, a.uv, cat[a.type_id].model[a.model_index]) for a in self._last_assocs if a.pose_key == key]
+
     def _result(self, dets, assocs, n_det, n_rej, wTc, timings) -> TrackResult:
+        self._last_assocs = list(assocs)
         tc = time.perf_counter()
         values = self.values
         used = tuple(sorted({a.camera for a in assocs}))

@@ -28,8 +28,8 @@ from insertkit.tracker.synth.dataset import Sample, read_shard
 
 @dataclass(frozen=True)
 class TrainConfig:
-    steps: int = 3000
-    batch: int = 16
+    steps: int = 2500
+    batch: int = 12
     lr: float = 2e-3
     weight_decay: float = 1e-4
     warmup: int = 150
@@ -39,7 +39,11 @@ class TrainConfig:
     validate_every: int = 500
     val_shards: int = 2
     seed: int = 0
-    threads: int = 2
+    # One intra-op thread: on a shared 2-core machine a second OpenMP thread stalls at every barrier
+    # whenever another process holds the other core (steps went from 0.5 s to 5-10 s).
+    threads: int = 1
+    train_crop: int = 80  # random windows of the stored 128 px crops (cheaper steps, same scales)
+    bf16: bool = True  # bfloat16 autocast with channels-last tensors: ~2x faster on CPUs with AMX/AVX512-BF16
 
 
 def build_targets(samples: list[Sample], n_types: int, size: int, sigma: float):
@@ -110,6 +114,20 @@ class ShardData:
         self.val = [s for p in paths[-val_shards:] for s in read_shard(p)]
 
 
+def subcrop(samples: list[Sample], size: int, rng: np.random.Generator) -> list[Sample]:
+    out = []
+    for s in samples:
+        h, w = s.image.shape[:2]
+        if size >= min(h, w):
+            out.append(s)
+            continue
+        x0, y0 = int(rng.integers(0, w - size + 1)), int(rng.integers(0, h - size + 1))
+        uv = s.uv - np.array([x0, y0], np.float32)
+        ok = np.all((uv >= -0.5) & (uv <= size - 0.5), axis=1)
+        out.append(Sample(s.image[y0 : y0 + size, x0 : x0 + size], s.types[ok], uv[ok]))
+    return out
+
+
 def lr_at(step: int, cfg: TrainConfig) -> float:
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
@@ -160,7 +178,7 @@ def train(
     paths = sorted(data_dir.glob("shard_*.npz"))
     data = ShardData(paths, cfg.val_shards)
     n_types = len(catalog())
-    net = KeypointNet(n_types)
+    net = KeypointNet(n_types).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
@@ -174,7 +192,7 @@ def train(
         rng.bit_generator.state = blob["rng"]
         torch.set_rng_state(blob["torch_rng"])
     atomic_write_json(run_dir / "config.json", {"train": asdict(cfg), "n_train": len(data.train), "n_val": len(data.val)})
-    size = data.train[0].image.shape[0]
+    size = min(cfg.train_crop, data.train[0].image.shape[0])
     log = (run_dir / "log.jsonl").open("a")
     writer = None
     try:
@@ -200,12 +218,15 @@ def train(
     net.train()
     while step < cfg.steps:
         idx = rng.integers(len(data.train), size=cfg.batch)
-        batch = [data.train[i] for i in idx]
+        batch = subcrop([data.train[i] for i in idx], size, rng)
         images = augment(np.stack([s.image for s in batch]), rng)
         heat_t, off_t, mask = build_targets(batch, n_types, size, cfg.heat_sigma)
         for g in opt.param_groups:
             g["lr"] = lr_at(step, cfg)
-        heat, off = net(to_input(torch.from_numpy(images)))
+        x = to_input(torch.from_numpy(images)).contiguous(memory_format=torch.channels_last)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+            heat, off = net(x)
+        heat, off = heat.float(), off.float()
         l_heat = focal_loss(heat, heat_t)
         m = mask[:, :, None].expand_as(off)
         l_off = (torch.abs(off - off_t) * m).sum() / m.sum().clamp(min=1)
@@ -215,7 +236,7 @@ def train(
         torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
         opt.step()
         step += 1
-        metrics = {"loss": float(loss), "heat": float(l_heat), "offset": float(l_off), "lr": lr_at(step, cfg)}
+        metrics = {"loss": loss.item(), "heat": l_heat.item(), "offset": l_off.item(), "lr": lr_at(step, cfg)}
         if writer is not None:
             for k, v in metrics.items():
                 writer.add_scalar(f"train/{k}", v, step)

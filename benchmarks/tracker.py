@@ -1,0 +1,167 @@
+"""Tracker vs a named peer on the same detections: pycolmap's generalized absolute pose for the rig.
+
+For each configuration of the 2 cm standoff set the plug is placed 2 cm before the target port's mouth and
+``--frames`` frames are rendered (with the set's hover between them). Both estimators get the same
+detections (oracle or learned) and the same camera rig:
+
+* **ours**: ``Tracker.update`` per frame (association, CAD-constrained GTSAM fit of the board and every
+  component, iSAM2 over the frames);
+* **peer**: ``pycolmap.estimate_and_refine_generalized_absolute_pose`` (LO-RANSAC + refinement) on the target
+  component's keypoints from all frames and cameras as one generalized camera (rig = the first frame's
+  TCP), with the correspondences our association found (the peer has no association of its own).
+
+It prints the target port's position and yaw errors of both, and ours / peer (below 1 means ours is better).
+
+    python benchmarks/tracker.py [--n 30] [--seed 2026] [--detector oracle|learned] [--frames 4] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import pycolmap
+
+from insertkit.atomic import atomic_write_json
+from insertkit.board.config import random_trial_set
+from insertkit.calib.camera import CameraModel
+from insertkit.tracker.calibration import tracker_cameras
+from insertkit.tracker.diagnose import pose_errors
+from insertkit.tracker.errors import UnknownTargetError
+from insertkit.tracker.keypoints import port_frames
+from insertkit.tracker.oracle import OracleConfig, OracleDetector
+from insertkit.tracker.synth.scenes import jittered, make_cell, render_views, standoff_tcp, teleport
+from insertkit.tracker.tracker import Tracker
+from insertkit.tracker.validation import load_set
+from insertkit.transforms import Mat4, inv
+
+SET = os.path.join(os.path.dirname(__file__), "..", "datasets", "validation", "standoff_2cm")
+
+
+def colmap_camera(cam: CameraModel) -> pycolmap.Camera:
+    # COLMAP puts pixel centres at +0.5 (OpenCV at 0): shift the principal point and the points alike.
+    return pycolmap.Camera(
+        model="OPENCV",
+        width=cam.width,
+        height=cam.height,
+        params=[cam.fx, cam.fy, cam.cx + 0.5, cam.cy + 0.5, *cam.dist],
+    )
+
+
+def peer_pose(obs: list[tuple[Mat4, CameraModel, np.ndarray, np.ndarray]], cameras: dict[str, CameraModel]) -> Mat4 | None:
+    """world_T_component from (world_T_tcp, camera, pixel, CAD point) rows of several frames."""
+    if len(obs) < 6:
+        return None
+    world_T_rig = obs[0][0]
+    keys, cams_from_rig, cams, idx = {}, [], [], []
+    for world_T_tcp, cam, _, _ in obs:
+        k = (id(world_T_tcp), cam.name)
+        if k not in keys:
+            keys[k] = len(cams)
+            cam_T_rig = inv(world_T_tcp @ cam.tool_T_cam) @ world_T_rig
+            cams_from_rig.append(pycolmap.Rigid3d(cam_T_rig[:3, :]))
+            cams.append(colmap_camera(cam))
+        idx.append(keys[k])
+    p2 = np.array([o[2] for o in obs]) + 0.5
+    p3 = np.array([o[3] for o in obs])
+    opts = pycolmap.RANSACOptions()
+    opts.max_error = 4.0
+    opts.random_seed = 0
+    res = pycolmap.estimate_and_refine_generalized_absolute_pose(p2, p3, idx, cams_from_rig, cams, opts)
+    if res is None:
+        return None
+    rig_T_comp = np.eye(4)
+    rig_T_comp[:3, :] = res["rig_from_world"].matrix()
+    return world_T_rig @ rig_T_comp
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--detector", choices=("oracle", "learned"), default="oracle")
+    ap.add_argument("--frames", type=int, default=None)
+    ap.add_argument("--weights", default=None)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    vset = load_set(SET).with_(n=a.n, seed=a.seed, frames=a.frames)
+    cameras = tracker_cameras(scale=vset.camera_scale)
+    learned = None
+    if a.detector == "learned":
+        from insertkit.tracker.learned import LearnedDetector
+
+        learned = LearnedDetector(cameras, a.weights)
+    o = vset.oracle
+    oracle = OracleDetector(cameras, OracleConfig(o.sigma_px, o.outlier_fraction, tuple(o.outlier_px), o.dropout))
+    rows = []
+    trials = random_trial_set(vset.seed, vset.n, None if vset.plug == "mixed" else vset.plug).trials
+    print(f"tracker vs pycolmap {pycolmap.__version__} generalized absolute pose: {vset.n} configurations, "
+          f"{vset.frames} frames, {a.detector} detections, seed {vset.seed}", flush=True)
+    for i, trial in enumerate(trials):
+        rng = np.random.default_rng([vset.seed, i])
+        cell = make_cell(trial, seed=vset.seed + i, camera_scale=vset.camera_scale)
+        module, port = trial.task.target_module_name, trial.task.port_name
+        truth = cell.port(module, port).world_T_port
+        T0 = standoff_tcp(cell, vset.standoff_m)
+        trk = Tracker(cameras, detector=learned)
+        trk.set_focus(module, port)
+        obs, t_ours, t_peer = [], 0.0, 0.0
+        for f in range(vset.frames):
+            T = T0 if f == 0 else jittered(T0, rng, vset.hover_pos_sigma_m, vset.hover_rot_sigma_rad)
+            world_T_tcp = teleport(cell, T)
+            views = render_views(cell, depth=a.detector == "oracle")
+            if a.detector == "oracle":
+                frame_obs = oracle.detect(trial.board, world_T_tcp, rng, views.depth)
+            else:
+                frame_obs = {
+                    n: np.clip(im + rng.normal(0, vset.image_noise_sigma, im.shape), 0, 255).round().astype(np.uint8)
+                    for n, im in views.rgb.items()
+                }
+            t = time.perf_counter()
+            r = trk.update(frame_obs, world_T_tcp)
+            t_ours += time.perf_counter() - t
+            if r.ok and module in r.components:
+                obs += [(world_T_tcp, cameras[c], uv, p) for c, _, uv, p in trk.associations(module)]
+        cell.close()
+        row = {"trial": trial.name, "target": f"{module}/{port}"}
+        try:
+            est, _ = r.port(module, port)
+            row["ours"] = pose_errors(est, truth)
+        except UnknownTargetError:
+            row["ours"] = None
+        t = time.perf_counter()
+        comp = peer_pose(obs, cameras)
+        t_peer = time.perf_counter() - t
+        kind = "nic_card" if module.startswith("nic") else "sc_port"
+        row["peer"] = pose_errors(comp @ port_frames()[kind][port], truth) if comp is not None else None
+        row["ours_s"], row["peer_s"] = t_ours / vset.frames, t_peer
+        rows.append(row)
+        o_, p_ = row["ours"], row["peer"]
+        print(f"  {i + 1:3d} {row['target']:<32} ours {o_['pos_err_mm'] if o_ else float('nan'):.4f} mm "
+              f"peer {p_['pos_err_mm'] if p_ else float('nan'):.4f} mm", flush=True)
+    both = [r for r in rows if r["ours"] and r["peer"]]
+    print(f"\n{len(both)} of {len(rows)} configurations solved by both")
+    print(f"{'quantity':<26}{'ours':>10}{'pycolmap':>10}{'ours/peer':>11}")
+    summary = {}
+    for key, unit in (("pos_err_mm", "mm"), ("yaw_err_deg", "deg"), ("rot_err_deg", "deg")):
+        for q in (50, 90):
+            ours = np.percentile([r["ours"][key] for r in both], q)
+            peer = np.percentile([r["peer"][key] for r in both], q)
+            label = f"{key[:-4 if unit == 'deg' else -3]} p{q} ({unit})"
+            print(f"{label:<26}{ours:>10.4f}{peer:>10.4f}{ours / peer:>11.2f}")
+            summary[f"{key}_p{q}"] = {"ours": ours, "peer": peer, "ratio": ours / peer}
+    to = np.median([r["ours_s"] for r in rows]) * 1e3
+    tp = np.median([r["peer_s"] for r in rows]) * 1e3
+    print(f"{'time per update (ms)':<26}{to:>10.1f}{tp:>10.1f}{to / tp:>11.2f}   (peer: one solve over all frames)")
+    if a.json:
+        atomic_write_json(a.json, {"detector": a.detector, "n": vset.n, "seed": vset.seed, "summary": summary, "rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

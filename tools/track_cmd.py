@@ -1,0 +1,197 @@
+"""`insertkit track ...`: tracker diagnostics on a validation set, and the keypoint network's training."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from insertkit.errors import UsageError
+
+app = typer.Typer(no_args_is_help=True, help="The tracker: diagnostics and the keypoint network.")
+console = Console()
+
+DEFAULT_DATA = Path("runs/keypoints/data")
+DEFAULT_RUN = Path("runs/keypoints/run")
+
+
+@app.command()
+def diagnose(
+    set_path: Annotated[Path, typer.Option("--set", help="Validation set folder (holds set.yaml).")] = Path(
+        "datasets/validation/standoff_2cm"
+    ),
+    n: Annotated[int | None, typer.Option(help="Configurations (default: the set's n).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of the configurations (default: the set's).")] = None,
+    detector: Annotated[str, typer.Option(help="learned (images) or oracle (projected CAD + noise).")] = "learned",
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write per-configuration poses and the summary.")] = None,
+    plots: Annotated[Path | None, typer.Option(help="Folder for error histograms and a keypoint overlay.")] = None,
+    frames: Annotated[int | None, typer.Option(help="Tracker updates per configuration (default: the set's).")] = None,
+    weights: Annotated[Path | None, typer.Option(help="Detector weights folder or checkpoint (default: tracker/weights).")] = None,
+    calibration: Annotated[Path | None, typer.Option(help="Calibration YAML (default: the workcell's true rig).")] = None,
+    drop_camera: Annotated[str | None, typer.Option(help="Withhold this camera's images (robustness check).")] = None,
+    outliers: Annotated[float | None, typer.Option(help="Oracle: fraction of gross outliers among keypoints.")] = None,
+    sigma_px: Annotated[float | None, typer.Option(help="Oracle: pixel noise (default: the set's).")] = None,
+    robust: Annotated[str, typer.Option(help="Robust loss: huber, cauchy, tukey or none.")] = "huber",
+) -> None:
+    """Place the plug at the set's standoff from each target port, track, and report the errors."""
+    from dataclasses import replace
+
+    from tqdm import tqdm
+
+    from insertkit.atomic import atomic_write_json
+    from insertkit.tracker.calibration import tracker_cameras
+    from insertkit.tracker.config import TrackerConfig
+    from insertkit.tracker.diagnose import save_histograms, save_overlay, summarize, summary_rows
+    from insertkit.tracker.synth.diagnose import run_set
+    from insertkit.tracker.validation import load_set
+
+    if detector not in ("learned", "oracle"):
+        raise UsageError(f"--detector {detector!r}: use learned or oracle")
+    if robust not in ("huber", "cauchy", "tukey", "none"):
+        raise UsageError(f"--robust {robust!r}: use huber, cauchy, tukey or none")
+    vset = load_set(set_path).with_(n=n, seed=seed, frames=frames)
+    if vset.n < 1 or vset.frames < 1:
+        raise UsageError("--n and --frames must be >= 1")
+    if outliers is not None or sigma_px is not None:
+        if not 0.0 <= (outliers or 0.0) < 1.0:
+            raise UsageError(f"--outliers {outliers}: use a fraction in [0, 1)")
+        vset = replace(
+            vset,
+            oracle=replace(
+                vset.oracle,
+                outlier_fraction=vset.oracle.outlier_fraction if outliers is None else outliers,
+                sigma_px=vset.oracle.sigma_px if sigma_px is None else sigma_px,
+            ),
+        )
+    from insertkit.calib.camera import nominal_rig
+
+    size = (nominal_rig(vset.camera_scale)["center"].width, nominal_rig(vset.camera_scale)["center"].height)
+    cameras = tracker_cameras(calibration, expect_size=size, scale=vset.camera_scale)
+    if drop_camera is not None and drop_camera not in cameras:
+        raise UsageError(f"--drop-camera {drop_camera!r}: use one of {sorted(cameras)}")
+    learned = None
+    if detector == "learned":
+        from insertkit.tracker.learned import LearnedDetector
+
+        learned = LearnedDetector(cameras, weights)
+    config = TrackerConfig(robust=robust)
+    bar = tqdm(total=vset.n, desc=f"diagnose ({detector})", unit="config", disable=None)
+
+    def tick(i, rec):
+        bar.update(1)
+        if rec["pos_err_mm"] is not None:
+            bar.set_postfix_str(f"{rec['pos_err_mm']:.3f} mm {rec['yaw_err_deg']:.3f} deg")
+
+    records, overlay = run_set(vset, cameras, detector, config, learned, drop_camera, tick)
+    bar.close()
+    summary = summarize(records)
+    table = Table(title=f"{vset.name}: {detector} detector, {vset.n} configurations, seed {vset.seed}")
+    table.add_column("quantity")
+    table.add_column("median", justify="right")
+    table.add_column("p90", justify="right")
+    for row in summary_rows(summary):
+        table.add_row(*row)
+    console.print(table)
+    console.print(
+        f"wrong-port picks: {summary['wrong_port']}   missing targets: {summary['missing']}   "
+        f"degraded updates: {summary['degraded_updates']}"
+    )
+    if json_path is not None:
+        atomic_write_json(
+            json_path,
+            {
+                "set": vset.name,
+                "set_source": vset.source,
+                "seed": vset.seed,
+                "n": vset.n,
+                "frames": vset.frames,
+                "detector": detector,
+                "drop_camera": drop_camera,
+                "oracle": vars(vset.oracle) if detector == "oracle" else None,
+                "robust": robust,
+                "summary": summary,
+                "configs": records,
+            },
+        )
+        console.print(f"wrote {json_path}")
+    if plots is not None:
+        title = f"{vset.name}, {detector} detector, n={vset.n}, seed {vset.seed}"
+        save_histograms(records, plots / "errors.png", title)
+        if overlay is not None:
+            save_overlay(overlay.image, overlay.detected, overlay.true, plots / "overlay.png", overlay.title, overlay.crop)
+        console.print(f"wrote {plots}/errors.png" + (", overlay.png" if overlay is not None else ""))
+
+
+@app.command("train-keypoints")
+def train_keypoints(
+    data: Annotated[Path, typer.Option(help="Folder of rendered shards (made if missing).")] = DEFAULT_DATA,
+    run: Annotated[Path, typer.Option(help="Run folder: checkpoints, log.jsonl, TensorBoard.")] = DEFAULT_RUN,
+    shards: Annotated[int, typer.Option(help="Shards to render (10 random trials each) before training.")] = 60,
+    steps: Annotated[int, typer.Option(help="Optimizer steps in total (a resumed run continues to this).")] = 2500,
+    batch: Annotated[int, typer.Option(help="Crops per step.")] = 12,
+    lr: Annotated[float, typer.Option(help="Peak learning rate (AdamW, cosine decay).")] = 2e-3,
+    minutes: Annotated[float | None, typer.Option(help="Stop (with a checkpoint) after this long.")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue from RUN/last.pt if it exists.")] = True,
+    export: Annotated[bool, typer.Option(help="Write tracker/weights (int8 trunk + head) at the end.")] = False,
+    seed: Annotated[int, typer.Option(help="Seed of the rendered trials and of training.")] = 0,
+    threads: Annotated[int, typer.Option(help="Torch intra-op threads (1 is faster on a shared machine).")] = 1,
+) -> None:
+    """Render training crops (resumable), train the ResNet18-GN keypoint network, optionally export it."""
+    from tqdm import tqdm
+
+    from insertkit.tracker.train import TrainConfig, train
+
+    if shards < 3 or steps < 1 or batch < 1:
+        raise UsageError("--shards must be >= 3 and --steps, --batch >= 1")
+    from insertkit.tracker.synth.dataset import generate
+
+    have = len(list(data.glob("shard_*.npz"))) if data.exists() else 0
+    if have < shards:
+        gbar = tqdm(total=shards, initial=have, desc="render shards", unit="shard", disable=None)
+        generate(data, shards, seed, progress=lambda k, n: gbar.update(max(0, k - gbar.n)))
+        gbar.close()
+    cfg = TrainConfig(steps=steps, batch=batch, lr=lr, seed=seed, threads=threads)
+    start = 0
+    if resume and (run / "last.pt").exists():
+        import torch
+
+        start = int(torch.load(run / "last.pt", map_location="cpu", weights_only=False)["step"])
+        console.print(f"resuming {run}/last.pt at step {start}")
+    bar = tqdm(total=steps, initial=start, desc="train", unit="step", disable=None)
+
+    def tick(step, m):
+        bar.update(step - bar.n)
+        post = f"loss {m['loss']:.3f} off {m['offset']:.3f}"
+        if "val_err_median_px" in m:
+            post += f" | val {m['val_err_median_px']:.3f}px rec {m['val_recall']:.2f}"
+        bar.set_postfix_str(post)
+
+    last = train(data, run, cfg, resume=resume, progress=tick, max_minutes=minutes)
+    bar.close()
+    console.print(f"checkpoint {last}")
+    if export:
+        from insertkit.tracker.learned import export_weights
+
+        trunk, head = export_weights(last)
+        console.print(f"wrote {trunk} and {head}")
+
+
+@app.command("export-keypoints")
+def export_keypoints(
+    checkpoint: Annotated[Path, typer.Option(help="Training checkpoint (RUN/last.pt).")] = DEFAULT_RUN / "last.pt",
+    out: Annotated[Path | None, typer.Option(help="Folder (default: tracker/weights).")] = None,
+) -> None:
+    """Write the int8 trunk and head files the detector and the RL policy load."""
+    from insertkit.tracker.learned import WEIGHTS_DIR, export_weights
+
+    if not checkpoint.is_file():
+        raise UsageError(f"--checkpoint {checkpoint}: no such file; train with `insertkit track train-keypoints`")
+    trunk, head = export_weights(checkpoint, out or WEIGHTS_DIR)
+    console.print(f"wrote {trunk} and {head}")
