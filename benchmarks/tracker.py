@@ -80,6 +80,72 @@ def peer_pose(obs: list[tuple[Mat4, CameraModel, np.ndarray, np.ndarray]], camer
     return world_T_rig @ rig_T_comp
 
 
+def pixel_errors(vset, cameras, learned, n: int) -> dict:
+    """The learned detector's pixel error against the true (depth-tested) projections, per pass: the coarse
+    pass on whole views and the fine pass on windows placed from the truth. Sets the detector's sigmas."""
+    from insertkit.tracker.learned import focus_type_ids
+    from insertkit.tracker.oracle import visible_projection
+    from insertkit.tracker.scene import placed_components, scene_keypoints
+
+    out = {"coarse": [], "fine": [], "fine_xy": [], "coarse_found": 0, "fine_found": 0, "coarse_n": 0, "fine_n": 0}
+    trials = random_trial_set(vset.seed + 1, n, None if vset.plug == "mixed" else vset.plug).trials
+    for i, trial in enumerate(trials):
+        rng = np.random.default_rng([vset.seed + 1, i])
+        cell = make_cell(trial, seed=vset.seed + 1000 + i, camera_scale=vset.camera_scale)
+        module, port = trial.task.target_module_name, trial.task.port_name
+        world_T_tcp = teleport(cell, standoff_tcp(cell, vset.standoff_m))
+        views = render_views(cell, depth=True)
+        imgs = {k: np.clip(v + rng.normal(0, vset.image_noise_sigma, v.shape), 0, 255).round().astype(np.uint8)
+                for k, v in views.rgb.items()}
+        scene = scene_keypoints(trial.board)
+        comp = trial.board.pose.to_matrix() @ placed_components(trial.board)[module][2]
+        windows = learned.fine_windows(world_T_tcp, comp, module, port)
+        passes = {"coarse": learned.coarse(imgs), "fine": learned.fine(imgs, windows)}
+        focus = {int(t) for t in focus_type_ids(module, port)}
+        from insertkit.tracker.keypoints import type_index
+
+        tid = type_index()
+        for name, cam in cameras.items():
+            uv, vis = visible_projection(cam, world_T_tcp, scene.world_p, views.depth[name])
+            for kind, det in passes.items():
+                is_fine = kind == "fine"
+                want = vis & np.array([(tid[m].index in focus and inst == module) if is_fine else True
+                                       for m, inst in zip(scene.names, scene.instances, strict=True)])
+                if is_fine and name in windows:
+                    x0, y0 = windows[name]
+                    size = learned.config.fine_crop
+                    want &= (uv[:, 0] >= x0) & (uv[:, 0] < x0 + size) & (uv[:, 1] >= y0) & (uv[:, 1] < y0 + size)
+                elif is_fine:
+                    continue
+                out[f"{kind}_n"] += int(want.sum())
+                for k in np.flatnonzero(want):
+                    m = np.array([nm == scene.names[k] for nm in det[name].names], bool)
+                    if not m.any():
+                        continue
+                    d = det[name].uv[m] - uv[k]
+                    j = int(np.argmin(np.linalg.norm(d, axis=1)))
+                    gate = 3.0 if is_fine else 24.0
+                    if np.linalg.norm(d[j]) < gate:
+                        out[kind].append(float(np.linalg.norm(d[j])))
+                        out[f"{kind}_found"] += 1
+                        if is_fine:
+                            out["fine_xy"].append(d[j].tolist())
+        cell.close()
+    res = {}
+    for kind in ("coarse", "fine"):
+        e = np.array(out[kind]) if out[kind] else np.array([np.nan])
+        res[kind] = {
+            "median_px": float(np.median(e)),
+            "p90_px": float(np.percentile(e, 90)),
+            "rms_px": float(np.sqrt(np.mean(e**2))),
+            "recall": out[f"{kind}_found"] / max(1, out[f"{kind}_n"]),
+        }
+    xy = np.array(out["fine_xy"]).reshape(-1, 2)
+    res["fine"]["bias_px"] = xy.mean(0).tolist() if len(xy) else None
+    res["fine"]["sigma_axis_px"] = float(np.sqrt(np.mean(xy**2))) if len(xy) else None
+    return res
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=30)
@@ -88,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--weights", default=None)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--pixel-errors", type=int, default=0, metavar="N",
+                    help="instead: the learned detector's pixel errors on N fresh standoff scenes")
     a = ap.parse_args(argv)
     vset = load_set(SET).with_(n=a.n, seed=a.seed, frames=a.frames)
     cameras = tracker_cameras(scale=vset.camera_scale)
@@ -96,6 +164,15 @@ def main(argv: list[str] | None = None) -> int:
         from insertkit.tracker.learned import LearnedDetector
 
         learned = LearnedDetector(cameras, a.weights)
+    if a.pixel_errors:
+        from insertkit.tracker.learned import LearnedDetector
+
+        res = pixel_errors(vset, cameras, learned or LearnedDetector(cameras, a.weights), a.pixel_errors)
+        for kind, r in res.items():
+            print(f"{kind:>7}: " + "  ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in r.items()))
+        if a.json:
+            atomic_write_json(a.json, res)
+        return 0
     o = vset.oracle
     oracle = OracleDetector(cameras, OracleConfig(o.sigma_px, o.outlier_fraction, tuple(o.outlier_px), o.dropout))
     rows = []

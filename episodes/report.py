@@ -152,18 +152,23 @@ def handoff_stats(records: Sequence[EpisodeRecord], diagnostics: Sequence[dict[s
     of the port and plug estimate errors."""
     out: dict[str, dict[str, float]] = {}
     for p in ["all", *PLUG_COLORS]:
-        ds = [d for r, d in zip(records, diagnostics, strict=True) if p in ("all", r.plug_type) and d]
-        if not ds or "handoff_true" not in ds[0]:
+        # Trials whose pipeline stopped early (an estimator raised) have no estimates to count.
+        ds = [
+            d
+            for r, d in zip(records, diagnostics, strict=True)
+            if p in ("all", r.plug_type) and "handoff_true" in d and "port_estimate" in d
+        ]
+        if not ds:
             continue
         cols = {
-            "handoff_lateral_mm": [d["handoff_true"]["lateral_mm"] for d in ds if "handoff_true" in d],
-            "handoff_angle_deg": [d["handoff_true"]["axis_angle_deg"] for d in ds if "handoff_true" in d],
+            "handoff_lateral_mm": [d["handoff_true"]["lateral_mm"] for d in ds],
+            "handoff_angle_deg": [d["handoff_true"]["axis_angle_deg"] for d in ds],
             "port_err_mm": [d["port_estimate"]["pos_err_mm"] for d in ds],
             "port_err_deg": [d["port_estimate"]["rot_err_deg"] for d in ds],
             "plug_err_mm": [d["plug_estimate"]["pos_err_mm"] for d in ds],
             "plug_err_deg": [d["plug_estimate"]["rot_err_deg"] for d in ds],
         }
-        out[p] = {}
+        out[p] = {"trials": len(ds)}
         for k, v in cols.items():
             out[p][f"{k}_median"] = float(np.median(v))
             out[p][f"{k}_p90"] = float(np.percentile(v, 90))

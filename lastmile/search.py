@@ -89,7 +89,7 @@ class SpiralSearch:
         self._tip = np.asarray(h.tcp_T_tip, float)
         self._u = self._tip[:3, 2].copy()  # insertion axis in the TCP frame
         self._E = float(h.entrance_depth)
-        self._k_axial = float(self.config.gains.stiffness[2])
+        self._k_axial = float(min(self.config.gains.stiffness[:3]))  # the press overshoot uses this
         self.t = 0.0
         self.log = []
         # Commanded tip pose relative to the estimated port axis: standoff, lateral offset, tilt.
@@ -116,9 +116,9 @@ class SpiralSearch:
             if t_in > c.seat_wait:
                 self._enter("seat_tilt", meas)
         elif state == "seat_tilt":
-            # Hold the face on the estimated axis, then tilted toward +x, +y, -x, -y of the port in
-            # turn, so whichever half of the face senses comes down on the plate for longer than the
-            # 1 s hold.
+            # Hold the face on the estimated axis, then tilted about the port's y and x axes, each
+            # both ways, in turn, so whichever half of the face senses comes down on the plate for
+            # longer than the 1 s hold.
             self._press(meas, c.seat_press_force)
             k = int(t_in // c.seat_tilt_hold) % 5
             if k == 0:

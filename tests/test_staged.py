@@ -213,3 +213,28 @@ def test_staged_policy_works_with_the_plain_runner(sample_trials):
         sample_trials.trials[2], staged_factory("geometric", estimator="truth", plug_pose="truth"), seed=2
     )
     assert rec.full_insertion and rec.policy == "geometric"
+
+
+class _Blind:
+    name = "blind"
+
+    def estimate(self, cell):
+        raise RuntimeError("target not found")
+
+
+def test_an_estimator_failure_is_recorded_and_reports_still_build(monkeypatch, sample_trials, tmp_path):
+    from insertkit.episodes import estimators
+    from insertkit.episodes.report import handoff_stats, write_report
+
+    monkeypatch.setitem(estimators.PORT_ESTIMATORS, "blind", _Blind)
+    trials = sample_trials.trials[:2]
+    ok = run_staged_batch(
+        trials[:1], staged_factory("geometric", estimator="truth", plug_pose="truth"), seed=1
+    )
+    bad = run_staged_batch(trials[1:], staged_factory("geometric", estimator="blind"), seed=2)
+    assert "target not found" in bad[0].record.abort_reason and bad[0].record.score["tier1"] == 0.0
+    results = ok + bad
+    records, diags = [r.record for r in results], [r.diagnostics for r in results]
+    assert handoff_stats(records, diags)["all"]["trials"] == 1
+    written = write_report(records, tmp_path, "mixed", diags)
+    assert {p.name for p in written} >= {"summary.md", "tip_offsets.png"}

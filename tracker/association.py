@@ -84,6 +84,7 @@ class Lifted:
     uv: NDArray[np.float64]
     sigma: NDArray[np.float64]
     camera_names: tuple[str, ...]
+    tol: NDArray[np.float64] | None = None  # (N,) m: how far from its model point a detection may land
 
     @property
     def valid(self) -> NDArray[np.bool_]:
@@ -95,15 +96,19 @@ def lift(
     cameras: Mapping[str, CameraModel],
     world_T_cams: Mapping[str, Mat4],
     board_z: float,
+    plane_gate: float = 0.004,
 ) -> Lifted:
     names = tuple(c for c in detections if c in cameras)
-    cams, dets, tids, ps, uvs, sig = [], [], [], [], [], []
+    cams, dets, tids, ps, uvs, sig, tols = [], [], [], [], [], [], []
     for ci, name in enumerate(names):
         d = detections[name]
         if len(d) == 0:
             continue
         tid = d.type_ids
         p, _ = backproject_to_heights(cameras[name], world_T_cams[name], d.uv, board_z + TABLES.height[tid])
+        rng = np.linalg.norm(p - world_T_cams[name][:3, 3], axis=1)
+        # 2.5 sigma of the detector's pixel noise at that range, on the plane (grazing rays stretch it)
+        tols.append(np.nan_to_num(2.5 * d.sigma_px * rng / cameras[name].fx, nan=0.0) * 1.5)
         cams.append(np.full(len(d), ci))
         dets.append(np.arange(len(d)))
         tids.append(tid)
@@ -112,7 +117,7 @@ def lift(
         sig.append(d.sigma_px)
     if not cams:
         z = np.zeros(0, np.int64)
-        return Lifted(z, z, z, z, np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0), names)
+        return Lifted(z, z, z, z, np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0), names, np.zeros(0))
     tid = np.concatenate(tids)
     return Lifted(
         np.concatenate(cams),
@@ -123,6 +128,7 @@ def lift(
         np.concatenate(uvs),
         np.concatenate(sig),
         names,
+        np.maximum(np.concatenate(tols), plane_gate),
     )
 
 
@@ -149,14 +155,15 @@ def find_instances(lifted: Lifted, kind: str, config: TrackerConfig, seed: int =
     rng = np.random.default_rng(seed)
     pool = np.flatnonzero((lifted.kind == code) & lifted.valid)
     out: list[Instance] = []
-    gate = config.plane_gate
+    tol_all = lifted.tol if lifted.tol is not None else np.full(len(lifted.cam), config.plane_gate)
     while len(pool) >= config.min_instance_support:
+        gate = tol_all[pool]
         P = lifted.p[pool, :2]
         M = TABLES.model_xy[lifted.type_id[pool]]
         tp = lifted.type_id[pool]
         dP = np.linalg.norm(P[:, None] - P[None], axis=2)
         dM = np.linalg.norm(M[:, None] - M[None], axis=2)
-        ok = (tp[:, None] != tp[None]) & (dM > 0.004) & (np.abs(dP - dM) < gate) & (dP < 0.1)
+        ok = (tp[:, None] != tp[None]) & (dM > 0.004) & (np.abs(dP - dM) < gate[:, None] + gate[None]) & (dP < 0.1)
         ii, jj = np.nonzero(np.triu(ok, 1))
         if len(ii) == 0:
             break
@@ -172,7 +179,7 @@ def find_instances(lifted: Lifted, kind: str, config: TrackerConfig, seed: int =
         px = cx[:, None] + cs[:, None] * M[None, :, 0] - sn[:, None] * M[None, :, 1]
         py = cy[:, None] + sn[:, None] * M[None, :, 0] + cs[:, None] * M[None, :, 1]
         res = np.hypot(px - P[None, :, 0], py - P[None, :, 1])
-        best = int(np.argmax((res < gate).sum(1)))
+        best = int(np.argmax((res < gate[None]).sum(1)))
         inl = res[best] < gate
         ang, c = float(phi[best]), np.array([cx[best], cy[best]])
         for _ in range(3):
@@ -338,6 +345,7 @@ def _score_hypothesis(
     hyp = BoardHypothesis(yaw, origin.copy())
     ks, ms, js = _board_pairs(lifted)
     P = lifted.p[ks, :2] if len(ks) else np.zeros((0, 2))
+    tol = lifted.tol
     members: dict[int, int] = {}
     placed: list[Instance] = []
     dropped: list[Instance] = []
@@ -351,7 +359,7 @@ def _score_hypothesis(
             first = np.ones(len(order), bool)
             first[1:] = ks[order][1:] != ks[order][:-1]
             for o in order[first]:
-                if d[o] < config.plane_gate * 1.5:
+                if d[o] < 1.5 * (tol[ks[o]] if tol is not None else config.plane_gate):
                     members[int(ks[o])] = int(js[o])
                     src.append(ms[o])
                     dst.append(P[o])

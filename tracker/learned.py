@@ -43,9 +43,13 @@ class LearnedConfig:
     coarse_scale: float = 1 / 8
     fine_crop: int = 128
     threshold: float = 0.3
-    sigma_coarse_px: float = 4.0  # full-resolution pixels (measured: benchmarks/tracker.py --calibrate)
-    sigma_fine_px: float = 0.5
-    threads: int = 2
+    # Full-resolution pixels, per axis, measured on fresh renders (`benchmarks/tracker.py --pixel-errors`).
+    sigma_coarse_px: float = 10.0
+    sigma_fine_px: float = 1.0
+    # One thread: a second OpenMP thread stalls at every barrier when another process holds the other
+    # core. bfloat16 autocast with channels-last tensors is ~3x faster than float32 on CPUs with AMX.
+    threads: int = 1
+    bf16: bool = True
 
 
 def load_net(path: str | Path | None = None) -> KeypointNet:
@@ -111,6 +115,7 @@ class LearnedDetector:
         self.config = config or LearnedConfig()
         self.net = net if net is not None else load_net(weights)
         self.net.eval()
+        self.net = self.net.to(memory_format=torch.channels_last)
         self.focus: tuple[str, str] | None = None
         self.names = [t.name for t in catalog()]
         torch.set_num_threads(self.config.threads)
@@ -119,11 +124,25 @@ class LearnedDetector:
         self.focus = (module, port)
 
     # --- passes ---------------------------------------------------------------------------------
+    def _detection(self, camera: str, dets, uv: NDArray[np.float64], sigma: float) -> Detection:
+        """Keypoints inside the image only (a peak's offset can point just past the border)."""
+        cam = self.cameras[camera]
+        ok = (uv[:, 0] >= -0.5) & (uv[:, 0] <= cam.width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= cam.height - 0.5)
+        idx = np.flatnonzero(ok)
+        return Detection(
+            camera,
+            tuple(self.names[dets[i][0]] for i in idx),
+            uv[idx],
+            np.array([dets[i][3] for i in idx]),
+            np.full(len(idx), sigma),
+        )
+
     @torch.inference_mode()
     def _run(self, batch: list[NDArray[np.uint8]]):
-        x = to_input(torch.from_numpy(np.stack(batch)))
-        heat, off = self.net(x)
-        return decode(heat, off, self.config.threshold)
+        x = to_input(torch.from_numpy(np.stack(batch))).contiguous(memory_format=torch.channels_last)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.config.bf16):
+            heat, off = self.net(x)
+        return decode(heat.float(), off.float(), self.config.threshold)
 
     def coarse(self, images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Detection]:
         s = self.config.coarse_scale
@@ -137,13 +156,7 @@ class LearnedDetector:
         out = {}
         for n, dets in zip(names, runs, strict=True):
             uv = np.array([[(u + 0.5) / s - 0.5, (v + 0.5) / s - 0.5] for _, u, v, _ in dets]).reshape(-1, 2)
-            out[n] = Detection(
-                n,
-                tuple(self.names[t] for t, *_ in dets),
-                uv,
-                np.array([c for *_, c in dets]),
-                np.full(len(dets), self.config.sigma_coarse_px),
-            )
+            out[n] = self._detection(n, dets, uv, self.config.sigma_coarse_px)
         return out
 
     def fine_windows(self, world_T_tcp: Mat4, world_T_comp: Mat4, module: str, port: str) -> dict[str, tuple[int, int]]:
@@ -175,13 +188,7 @@ class LearnedDetector:
         for n, dets in zip(names, self._run(crops), strict=True):
             x0, y0 = windows[n]
             uv = np.array([[u + x0, v + y0] for _, u, v, _ in dets]).reshape(-1, 2)
-            out[n] = Detection(
-                n,
-                tuple(self.names[t] for t, *_ in dets),
-                uv,
-                np.array([c for *_, c in dets]),
-                np.full(len(dets), self.config.sigma_fine_px),
-            )
+            out[n] = self._detection(n, dets, uv, self.config.sigma_fine_px)
         return out
 
     # --- the Detector protocol ------------------------------------------------------------------

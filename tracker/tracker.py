@@ -362,7 +362,7 @@ class Tracker:
     def _cold_start(self, dets, wTc, timings) -> TrackResult:
         c = self.config
         ta = time.perf_counter()
-        lifted = lift(dets, self.cameras, wTc, c.board_z)
+        lifted = lift(dets, self.cameras, wTc, c.board_z, c.plane_gate)
         instances = find_instances(lifted, "nic_card", c) + find_instances(lifted, "sc_port", c)
         hyp = board_hypothesis(lifted, instances, c)
         timings["associate"] = time.perf_counter() - ta
@@ -486,7 +486,7 @@ class Tracker:
         c = self.config
         used = {(a.camera, a.det) for a in assocs}
         rest = {n: d.subset([k for k in range(len(d)) if (n, k) not in used]) for n, d in dets.items()}
-        lifted = lift(rest, self.cameras, wTc, c.board_z)
+        lifted = lift(rest, self.cameras, wTc, c.board_z, c.plane_gate)
         if len(lifted.cam) < c.min_instance_support:
             return []
         wTb = G.world_T_board(values)
