@@ -144,9 +144,10 @@ def episode(
     report: Annotated[
         Path | None, typer.Option(help="Folder for plots (score distribution, final tip offsets).")
     ] = None,
-    no_grasp_noise: Annotated[
-        bool, typer.Option(help="Hold the plug at the exact configured grasp.")
-    ] = False,
+    grasp_noise: Annotated[
+        bool,
+        typer.Option("--grasp-noise/--no-grasp-noise", help="Eval-style grasp noise (~2 mm, 0.04 rad)."),
+    ] = True,
 ) -> None:
     """Run scored insertion episodes on the embedded workcell and print a summary table."""
     import shlex
@@ -184,7 +185,7 @@ def episode(
         bar.set_postfix_str(f"{rec.trial}: {rec.score['tier3_kind'] if rec.score else rec.status}")
 
     results = run_staged_batch(
-        trial_list, make_policy, seed, workers, RunOptions(grasp_noise=not no_grasp_noise), tick
+        trial_list, make_policy, seed, workers, RunOptions(grasp_noise=grasp_noise), tick
     )
     bar.close()
     records = [r.record for r in results]
