@@ -53,7 +53,9 @@ def colmap_camera(cam: CameraModel) -> pycolmap.Camera:
     )
 
 
-def peer_pose(obs: list[tuple[Mat4, CameraModel, np.ndarray, np.ndarray]], cameras: dict[str, CameraModel]) -> Mat4 | None:
+def peer_pose(
+    obs: list[tuple[Mat4, CameraModel, np.ndarray, np.ndarray]], cameras: dict[str, CameraModel]
+) -> Mat4 | None:
     """world_T_component from (world_T_tcp, camera, pixel, CAD point) rows of several frames."""
     if len(obs) < 6:
         return None
@@ -83,11 +85,19 @@ def peer_pose(obs: list[tuple[Mat4, CameraModel, np.ndarray, np.ndarray]], camer
 def pixel_errors(vset, cameras, learned, n: int) -> dict:
     """The learned detector's pixel error against the true (depth-tested) projections, per pass: the coarse
     pass on whole views and the fine pass on windows placed from the truth. Sets the detector's sigmas."""
-    from insertkit.tracker.learned import focus_type_ids
+    from insertkit.tracker.learned import focus_groups
     from insertkit.tracker.oracle import visible_projection
     from insertkit.tracker.scene import placed_components, scene_keypoints
 
-    out = {"coarse": [], "fine": [], "fine_xy": [], "coarse_found": 0, "fine_found": 0, "coarse_n": 0, "fine_n": 0}
+    out = {
+        "coarse": [],
+        "fine": [],
+        "fine_xy": [],
+        "coarse_found": 0,
+        "fine_found": 0,
+        "coarse_n": 0,
+        "fine_n": 0,
+    }
     trials = random_trial_set(vset.seed + 1, n, None if vset.plug == "mixed" else vset.plug).trials
     for i, trial in enumerate(trials):
         rng = np.random.default_rng([vset.seed + 1, i])
@@ -95,13 +105,15 @@ def pixel_errors(vset, cameras, learned, n: int) -> dict:
         module, port = trial.task.target_module_name, trial.task.port_name
         world_T_tcp = teleport(cell, standoff_tcp(cell, vset.standoff_m))
         views = render_views(cell, depth=True)
-        imgs = {k: np.clip(v + rng.normal(0, vset.image_noise_sigma, v.shape), 0, 255).round().astype(np.uint8)
-                for k, v in views.rgb.items()}
+        imgs = {
+            k: np.clip(v + rng.normal(0, vset.image_noise_sigma, v.shape), 0, 255).round().astype(np.uint8)
+            for k, v in views.rgb.items()
+        }
         scene = scene_keypoints(trial.board)
         comp = trial.board.pose.to_matrix() @ placed_components(trial.board)[module][2]
         windows = learned.fine_windows(world_T_tcp, comp, module, port)
         passes = {"coarse": learned.coarse(imgs), "fine": learned.fine(imgs, windows)}
-        focus = {int(t) for t in focus_type_ids(module, port)}
+        focus = {int(t) for g in focus_groups(module, port) for t in g}
         from insertkit.tracker.keypoints import type_index
 
         tid = type_index()
@@ -109,12 +121,18 @@ def pixel_errors(vset, cameras, learned, n: int) -> dict:
             uv, vis = visible_projection(cam, world_T_tcp, scene.world_p, views.depth[name])
             for kind, det in passes.items():
                 is_fine = kind == "fine"
-                want = vis & np.array([(tid[m].index in focus and inst == module) if is_fine else True
-                                       for m, inst in zip(scene.names, scene.instances, strict=True)])
+                want = vis & np.array(
+                    [
+                        (tid[m].index in focus and inst == module) if is_fine else True
+                        for m, inst in zip(scene.names, scene.instances, strict=True)
+                    ]
+                )
                 if is_fine and name in windows:
-                    x0, y0 = windows[name]
                     size = learned.config.fine_crop
-                    want &= (uv[:, 0] >= x0) & (uv[:, 0] < x0 + size) & (uv[:, 1] >= y0) & (uv[:, 1] < y0 + size)
+                    inside = np.zeros(len(uv), bool)
+                    for x0, y0 in windows[name]:
+                        inside |= (uv[:, 0] >= x0) & (uv[:, 0] < x0 + size) & (uv[:, 1] >= y0) & (uv[:, 1] < y0 + size)
+                    want &= inside
                 elif is_fine:
                     continue
                 out[f"{kind}_n"] += int(want.sum())
@@ -154,8 +172,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--weights", default=None)
     ap.add_argument("--json", default=None)
-    ap.add_argument("--pixel-errors", type=int, default=0, metavar="N",
-                    help="instead: the learned detector's pixel errors on N fresh standoff scenes")
+    ap.add_argument(
+        "--pixel-errors",
+        type=int,
+        default=0,
+        metavar="N",
+        help="instead: the learned detector's pixel errors on N fresh standoff scenes",
+    )
     a = ap.parse_args(argv)
     vset = load_set(SET).with_(n=a.n, seed=a.seed, frames=a.frames)
     cameras = tracker_cameras(scale=vset.camera_scale)
@@ -169,16 +192,24 @@ def main(argv: list[str] | None = None) -> int:
 
         res = pixel_errors(vset, cameras, learned or LearnedDetector(cameras, a.weights), a.pixel_errors)
         for kind, r in res.items():
-            print(f"{kind:>7}: " + "  ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in r.items()))
+            print(
+                f"{kind:>7}: "
+                + "  ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in r.items())
+            )
         if a.json:
             atomic_write_json(a.json, res)
         return 0
     o = vset.oracle
-    oracle = OracleDetector(cameras, OracleConfig(o.sigma_px, o.outlier_fraction, tuple(o.outlier_px), o.dropout))
+    oracle = OracleDetector(
+        cameras, OracleConfig(o.sigma_px, o.outlier_fraction, tuple(o.outlier_px), o.dropout)
+    )
     rows = []
     trials = random_trial_set(vset.seed, vset.n, None if vset.plug == "mixed" else vset.plug).trials
-    print(f"tracker vs pycolmap {pycolmap.__version__} generalized absolute pose: {vset.n} configurations, "
-          f"{vset.frames} frames, {a.detector} detections, seed {vset.seed}", flush=True)
+    print(
+        f"tracker vs pycolmap {pycolmap.__version__} generalized absolute pose: {vset.n} configurations, "
+        f"{vset.frames} frames, {a.detector} detections, seed {vset.seed}",
+        flush=True,
+    )
     for i, trial in enumerate(trials):
         rng = np.random.default_rng([vset.seed, i])
         cell = make_cell(trial, seed=vset.seed + i, camera_scale=vset.camera_scale)
@@ -196,7 +227,9 @@ def main(argv: list[str] | None = None) -> int:
                 frame_obs = oracle.detect(trial.board, world_T_tcp, rng, views.depth)
             else:
                 frame_obs = {
-                    n: np.clip(im + rng.normal(0, vset.image_noise_sigma, im.shape), 0, 255).round().astype(np.uint8)
+                    n: np.clip(im + rng.normal(0, vset.image_noise_sigma, im.shape), 0, 255)
+                    .round()
+                    .astype(np.uint8)
                     for n, im in views.rgb.items()
                 }
             t = time.perf_counter()
@@ -219,8 +252,11 @@ def main(argv: list[str] | None = None) -> int:
         row["ours_s"], row["peer_s"] = t_ours / vset.frames, t_peer
         rows.append(row)
         o_, p_ = row["ours"], row["peer"]
-        print(f"  {i + 1:3d} {row['target']:<32} ours {o_['pos_err_mm'] if o_ else float('nan'):.4f} mm "
-              f"peer {p_['pos_err_mm'] if p_ else float('nan'):.4f} mm", flush=True)
+        print(
+            f"  {i + 1:3d} {row['target']:<32} ours {o_['pos_err_mm'] if o_ else float('nan'):.4f} mm "
+            f"peer {p_['pos_err_mm'] if p_ else float('nan'):.4f} mm",
+            flush=True,
+        )
     both = [r for r in rows if r["ours"] and r["peer"]]
     print(f"\n{len(both)} of {len(rows)} configurations solved by both")
     print(f"{'quantity':<26}{'ours':>10}{'pycolmap':>10}{'ours/peer':>11}")
@@ -229,14 +265,18 @@ def main(argv: list[str] | None = None) -> int:
         for q in (50, 90):
             ours = np.percentile([r["ours"][key] for r in both], q)
             peer = np.percentile([r["peer"][key] for r in both], q)
-            label = f"{key[:-4 if unit == 'deg' else -3]} p{q} ({unit})"
+            label = f"{key[: -4 if unit == 'deg' else -3]} p{q} ({unit})"
             print(f"{label:<26}{ours:>10.4f}{peer:>10.4f}{ours / peer:>11.2f}")
             summary[f"{key}_p{q}"] = {"ours": ours, "peer": peer, "ratio": ours / peer}
     to = np.median([r["ours_s"] for r in rows]) * 1e3
     tp = np.median([r["peer_s"] for r in rows]) * 1e3
-    print(f"{'time per update (ms)':<26}{to:>10.1f}{tp:>10.1f}{to / tp:>11.2f}   (peer: one solve over all frames)")
+    print(
+        f"{'time per update (ms)':<26}{to:>10.1f}{tp:>10.1f}{to / tp:>11.2f}   (peer: one solve over all frames)"
+    )
     if a.json:
-        atomic_write_json(a.json, {"detector": a.detector, "n": vset.n, "seed": vset.seed, "summary": summary, "rows": rows})
+        atomic_write_json(
+            a.json, {"detector": a.detector, "n": vset.n, "seed": vset.seed, "summary": summary, "rows": rows}
+        )
     return 0
 
 

@@ -135,7 +135,10 @@ class SACAgent:
                 cfg.log_std_max,
             )
             self.critic = CriticEnsemble(
-                latent + action_dim, cfg.critic_hidden, cfg.num_critics, cfg.critic_layer_norm
+                latent + action_dim,
+                cfg.critic_hidden,
+                cfg.num_critics,
+                cfg.critic_layer_norm,
             )
         self.target_encoder = copy.deepcopy(encoder, memo=_frozen_memo(encoder))
         self.target_critic = copy.deepcopy(self.critic)

@@ -13,9 +13,10 @@ HORIZON, STEP = 10, 0.25
 SPECS = {"s": FieldSpec((4,), "float32"), "plug_type": FieldSpec((), "int64")}
 
 
-@pytest.fixture
-def one_thread():
-    """One torch thread: a shared 2-core machine makes two OpenMP threads spin against other work."""
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One torch thread: on a shared 2-core machine two OpenMP threads spin against other work, and these
+    small updates gain nothing from a second thread."""
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
@@ -69,7 +70,7 @@ def demonstrations(rng: np.random.Generator, n_episodes: int) -> ReplayBuffer:
     return prior
 
 
-def test_short_rlpd_run_improves_point_reaching(one_thread):
+def test_short_rlpd_run_improves_point_reaching():
     rng = np.random.default_rng(0)
     cfg = SACConfig(
         actor_hidden=(64, 64),

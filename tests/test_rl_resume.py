@@ -27,6 +27,16 @@ SPECS = {
 }
 
 
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One torch thread: on a shared 2-core machine two OpenMP threads spin against other work, and these
+    small updates gain nothing from a second thread."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def make_agent(visual: bool, seed: int) -> SACAgent:
     parts = {"state": StateEncoder([StateKey("s", 4), StateKey("plug_type", 2, discrete=True)], out_dim=16)}
     if visual:

@@ -25,9 +25,10 @@ from insertkit.sim.env import LastMileConfig, LastMileEnv
 from insertkit.transforms import make_T, rot_to_quat_wxyz, rpy_to_rot, so3_exp
 
 
-@pytest.fixture
-def one_thread():
-    """One torch thread: a shared 2-core machine makes two OpenMP threads spin against other work."""
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One torch thread: on a shared 2-core machine two OpenMP threads spin against other work, and these
+    small updates gain nothing from a second thread."""
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
@@ -88,7 +89,7 @@ def test_relative_pose_and_body_twist():
     assert relative_features(_pose7(start), _pose7(moved), v_world).shape == (12,)
 
 
-def test_bc_loss_and_a_quick_fit(one_thread):
+def test_bc_loss_and_a_quick_fit():
     mean, log_std, target = torch.randn(7, 6), 0.2 * torch.randn(7, 6), torch.randn(7, 6)
     ref = -torch.distributions.Normal(mean, log_std.exp()).log_prob(target).sum(-1)
     assert torch.allclose(gaussian_nll(mean, log_std, target), ref, atol=1e-5)

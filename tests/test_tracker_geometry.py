@@ -10,15 +10,20 @@ from insertkit.board.cad import ENTRANCE_DEPTH
 from insertkit.board.config import random_trial_set
 from insertkit.board.grasp import nominal_tcp_T_tip
 from insertkit.calib.camera import CameraModel, nominal_rig
-from insertkit.tracker import graph as G
+from insertkit.tracker import graph as G  # noqa: N812
 from insertkit.tracker.config import TrackerConfig
 from insertkit.tracker.detection import Detection
 from insertkit.tracker.diagnose import pose_errors
 from insertkit.tracker.errors import CalibrationMismatchError, DetectionError, UnknownTargetError
-from insertkit.tracker.geometry import backproject_to_heights, project_world, triangulate, undistort_normalized
+from insertkit.tracker.geometry import (
+    backproject_to_heights,
+    project_world,
+    triangulate,
+    undistort_normalized,
+)
 from insertkit.tracker.keypoints import board_T_component, catalog, type_index
 from insertkit.tracker.oracle import OracleConfig, OracleDetector
-from insertkit.tracker.scene import scene_keypoints, true_world_T_port
+from insertkit.tracker.scene import true_world_T_port
 from insertkit.tracker.tracker import Tracker
 from insertkit.transforms import inv, make_T, rot_z, transform_points, translation
 
@@ -64,7 +69,10 @@ def test_backprojection_and_triangulation_recover_a_point_with_distortion():
     assert np.allclose(xy, pc[:, :2] / pc[:, 2:], atol=1e-9)
     p, ok = backproject_to_heights(cam, world_T_cam, uv, X[:, 2])
     assert ok.all() and np.allclose(p, X, atol=1e-9)
-    poses = [make_T(rot_z(a) @ np.diag([1.0, -1.0, -1.0]), (0.1 + 0.1 * np.cos(a), 0.1 * np.sin(a), 1.5)) for a in (0, 2, 4)]
+    poses = [
+        make_T(rot_z(a) @ np.diag([1.0, -1.0, -1.0]), (0.1 + 0.1 * np.cos(a), 0.1 * np.sin(a), 1.5))
+        for a in (0, 2, 4)
+    ]
     uvs = [project_world(cam, inv(T), X[:1])[0] for T in poses]
     assert np.allclose(triangulate([cam] * 3, poses, uvs), X[0], atol=1e-7)
 
@@ -150,13 +158,19 @@ def test_association_finds_the_right_rails_and_never_a_neighbour(trials):
         assert set(r.modules) <= present
         t = trial.task
         est, _ = r.port(t.target_module_name, t.port_name)
+        true = true_world_T_port(trial.board, t.target_module_name, t.port_name)
+        assert (
+            np.linalg.norm(est[:3, 3] - true[:3, 3]) < 5e-4
+        )  # the target itself, not a neighbour 23+ mm off
         for module in r.modules:  # every found component sits where the truth has that module
             comp = r.components[module]
             kind = comp.kind
             truth = trial.board.pose.to_matrix() @ board_T_component(
                 kind,
                 comp.rail,
-                trial.board.rails[("nic_rail_" if kind == "nic_card" else "sc_rail_") + str(comp.rail)].translation,
+                trial.board.rails[
+                    ("nic_rail_" if kind == "nic_card" else "sc_rail_") + str(comp.rail)
+                ].translation,
                 trial.board.rails[("nic_rail_" if kind == "nic_card" else "sc_rail_") + str(comp.rail)].yaw,
             )
             assert np.linalg.norm(comp.world_T_component[:3, 3] - truth[:3, 3]) < 5e-4, module
@@ -220,7 +234,11 @@ def test_gross_outliers_keep_p90_within_twice_the_clean_run(trials):
             for _ in range(2):
                 r = trk.update(orc.detect(trial.board, T, rng), T)
             est, _ = r.port(t.target_module_name, t.port_name)
-            errs[frac].append(pose_errors(est, true_world_T_port(trial.board, t.target_module_name, t.port_name))["pos_err_mm"])
+            errs[frac].append(
+                pose_errors(est, true_world_T_port(trial.board, t.target_module_name, t.port_name))[
+                    "pos_err_mm"
+                ]
+            )
     assert np.percentile(errs[0.1], 90) <= 2 * np.percentile(errs[0.0], 90)
 
 

@@ -4,7 +4,6 @@ training's checkpoint/resume; and, with the committed weights, the learned detec
 import json
 
 import numpy as np
-import pytest
 import torch
 
 from insertkit.tracker.keypoints import catalog
@@ -34,7 +33,7 @@ def test_targets_decode_back_to_the_labelled_subpixel_positions():
         np.array([3, 3, 17], np.int16),
         np.array([[10.3, 20.7], [45.9, 40.1], [31.25, 8.6]], np.float32),
     )
-    heat, off, mask = build_targets([s], N, 64, 1.0)
+    heat, off, _ = build_targets([s], N, 64, 1.0)
     got = decode(_logit(heat), off, threshold=0.5)[0]
     assert len(got) == 3
     for t, (u, v) in zip(s.types, s.uv, strict=True):
@@ -43,8 +42,11 @@ def test_targets_decode_back_to_the_labelled_subpixel_positions():
 
 
 def test_subcrop_moves_labels_with_the_window():
-    s = Sample(np.arange(128 * 128 * 3, dtype=np.uint8).reshape(128, 128, 3), np.array([1, 2], np.int16),
-               np.array([[5.0, 5.0], [100.0, 60.0]], np.float32))
+    s = Sample(
+        np.arange(128 * 128 * 3, dtype=np.uint8).reshape(128, 128, 3),
+        np.array([1, 2], np.int16),
+        np.array([[5.0, 5.0], [100.0, 60.0]], np.float32),
+    )
     out = subcrop([s], 80, np.random.default_rng(0))[0]
     assert out.image.shape == (80, 80, 3)
     for t, uv in zip(out.types, out.uv, strict=True):
@@ -79,13 +81,18 @@ def test_training_checkpoints_and_resumes(tmp_path):
     data.mkdir()
     for k in range(3):
         samples = [
-            Sample(rng.integers(0, 255, (96, 96, 3), dtype=np.uint8), np.array([0, 5], np.int16),
-                   rng.uniform(5, 90, (2, 2)).astype(np.float32))
+            Sample(
+                rng.integers(0, 255, (96, 96, 3), dtype=np.uint8),
+                np.array([0, 5], np.int16),
+                rng.uniform(5, 40, (2, 2)).astype(np.float32),
+            )
             for _ in range(4)
         ]
         write_shard(data / f"shard_{k:05d}.npz", samples)
     assert len(read_shard(data / "shard_00000.npz")) == 4
-    cfg = TrainConfig(steps=2, batch=2, checkpoint_every=1, validate_every=2, val_shards=1, train_crop=64, warmup=1)
+    cfg = TrainConfig(
+        steps=2, batch=2, checkpoint_every=1, validate_every=2, val_shards=1, train_crop=32, warmup=1
+    )
     run = tmp_path / "run"
     train(data, run, cfg, resume=True)
     assert torch.load(run / "last.pt", weights_only=False)["step"] == 2

@@ -66,18 +66,41 @@ def test_tracker_on_rendered_standoff_views(standoff_scene):
     est, _ = r.port(trial.task.target_module_name, trial.task.port_name)
     true = cell.port().world_T_port
     assert np.linalg.norm(est[:3, 3] - true[:3, 3]) < 3e-4  # 0.25-scale cameras: ~1 mm per pixel
-    with pytest.raises(CalibrationMismatchError, match="image is 288x256 but the calibration is for 1152x1024"):
+    with pytest.raises(
+        CalibrationMismatchError, match="image is 288x256 but the calibration is for 1152x1024"
+    ):
         Tracker(nominal_rig(1.0), detector=object()).update(views.rgb, views.world_T_tcp)
 
 
 def test_diagnose_cli_writes_poses_and_plots(tmp_path):
     out = tmp_path / "d.json"
-    main(["track", "diagnose", "--set", SET, "--n", "2", "--frames", "2", "--seed", "7", "--detector", "oracle",
-          "--json", str(out), "--plots", str(tmp_path / "plots")])
+    main(
+        [
+            "track",
+            "diagnose",
+            "--set",
+            SET,
+            "--n",
+            "2",
+            "--frames",
+            "2",
+            "--seed",
+            "7",
+            "--detector",
+            "oracle",
+            "--json",
+            str(out),
+            "--plots",
+            str(tmp_path / "plots"),
+        ]
+    )
     d = json.loads(out.read_text())
     assert d["n"] == 2 and len(d["configs"]) == 2 and d["summary"]["wrong_port"] == 0
     for c in d["configs"]:
-        assert set(c["est_world_T_port"]) == {"xyz", "quat_wxyz"} and set(c["true_world_T_port"]) == {"xyz", "quat_wxyz"}
+        assert set(c["est_world_T_port"]) == {"xyz", "quat_wxyz"} and set(c["true_world_T_port"]) == {
+            "xyz",
+            "quat_wxyz",
+        }
         e = np.linalg.norm(np.subtract(c["est_world_T_port"]["xyz"], c["true_world_T_port"]["xyz"])) * 1e3
         assert e == pytest.approx(c["pos_err_mm"], abs=1e-9) and e < 0.1
         assert len(c["latency_ms"]) == 2
@@ -92,7 +115,9 @@ def test_calibration_for_other_cameras_or_sizes_is_a_clear_error(tmp_path):
         tracker_cameras(tmp_path / "half.yaml", expect_size=(1152, 1024))
     other = {f"cam{i}": c for i, c in enumerate(nominal_rig(1.0).values())}
     save_calibration(tmp_path / "other.yaml", Calibration(other, {}))
-    with pytest.raises(CalibrationMismatchError, match=r"no calibration for camera\(s\) \['left', 'center', 'right'\]"):
+    with pytest.raises(
+        CalibrationMismatchError, match=r"no calibration for camera\(s\) \['left', 'center', 'right'\]"
+    ):
         tracker_cameras(tmp_path / "other.yaml", expect_size=(1152, 1024))
 
 

@@ -29,14 +29,34 @@ def diagnose(
     ),
     n: Annotated[int | None, typer.Option(help="Configurations (default: the set's n).")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of the configurations (default: the set's).")] = None,
-    detector: Annotated[str, typer.Option(help="learned (images) or oracle (projected CAD + noise).")] = "learned",
-    json_path: Annotated[Path | None, typer.Option("--json", help="Write per-configuration poses and the summary.")] = None,
-    plots: Annotated[Path | None, typer.Option(help="Folder for error histograms and a keypoint overlay.")] = None,
-    frames: Annotated[int | None, typer.Option(help="Tracker updates per configuration (default: the set's).")] = None,
-    weights: Annotated[Path | None, typer.Option(help="Detector weights folder or checkpoint (default: tracker/weights).")] = None,
-    calibration: Annotated[Path | None, typer.Option(help="Calibration YAML (default: the workcell's true rig).")] = None,
-    drop_camera: Annotated[str | None, typer.Option(help="Withhold this camera's images (robustness check).")] = None,
-    outliers: Annotated[float | None, typer.Option(help="Oracle: fraction of gross outliers among keypoints.")] = None,
+    detector: Annotated[
+        str, typer.Option(help="learned (images) or oracle (projected CAD + noise).")
+    ] = "learned",
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="Write per-configuration poses and the summary.")
+    ] = None,
+    plots: Annotated[
+        Path | None, typer.Option(help="Folder for error histograms and a keypoint overlay.")
+    ] = None,
+    frames: Annotated[
+        int | None, typer.Option(help="Tracker updates per configuration (default: the set's).")
+    ] = None,
+    weights: Annotated[
+        Path | None, typer.Option(help="Detector weights folder or checkpoint (default: tracker/weights).")
+    ] = None,
+    calibration: Annotated[
+        Path | None, typer.Option(help="Calibration YAML (default: the workcell's true rig).")
+    ] = None,
+    drop_camera: Annotated[
+        str | None, typer.Option(help="Withhold this camera's images (robustness check).")
+    ] = None,
+    outliers: Annotated[
+        float | None, typer.Option(help="Oracle: fraction of gross outliers among keypoints.")
+    ] = None,
+    outlier_px: Annotated[
+        tuple[float, float] | None,
+        typer.Option(help="Oracle: outlier displacement range in px (default 8 80)."),
+    ] = None,
     sigma_px: Annotated[float | None, typer.Option(help="Oracle: pixel noise (default: the set's).")] = None,
     robust: Annotated[str, typer.Option(help="Robust loss: huber, cauchy, tukey or none.")] = "huber",
 ) -> None:
@@ -59,7 +79,7 @@ def diagnose(
     vset = load_set(set_path).with_(n=n, seed=seed, frames=frames)
     if vset.n < 1 or vset.frames < 1:
         raise UsageError("--n and --frames must be >= 1")
-    if outliers is not None or sigma_px is not None:
+    if outliers is not None or sigma_px is not None or outlier_px is not None:
         if not 0.0 <= (outliers or 0.0) < 1.0:
             raise UsageError(f"--outliers {outliers}: use a fraction in [0, 1)")
         vset = replace(
@@ -68,6 +88,7 @@ def diagnose(
                 vset.oracle,
                 outlier_fraction=vset.oracle.outlier_fraction if outliers is None else outliers,
                 sigma_px=vset.oracle.sigma_px if sigma_px is None else sigma_px,
+                outlier_px=vset.oracle.outlier_px if outlier_px is None else tuple(outlier_px),
             ),
         )
     from insertkit.calib.camera import nominal_rig
@@ -125,7 +146,14 @@ def diagnose(
         title = f"{vset.name}, {detector} detector, n={vset.n}, seed {vset.seed}"
         save_histograms(records, plots / "errors.png", title)
         if overlay is not None:
-            save_overlay(overlay.image, overlay.detected, overlay.true, plots / "overlay.png", overlay.title, overlay.crop)
+            save_overlay(
+                overlay.image,
+                overlay.detected,
+                overlay.true,
+                plots / "overlay.png",
+                overlay.title,
+                overlay.crop,
+            )
         console.print(f"wrote {plots}/errors.png" + (", overlay.png" if overlay is not None else ""))
 
 
@@ -133,15 +161,23 @@ def diagnose(
 def train_keypoints(
     data: Annotated[Path, typer.Option(help="Folder of rendered shards (made if missing).")] = DEFAULT_DATA,
     run: Annotated[Path, typer.Option(help="Run folder: checkpoints, log.jsonl, TensorBoard.")] = DEFAULT_RUN,
-    shards: Annotated[int, typer.Option(help="Shards to render (10 random trials each) before training.")] = 60,
-    steps: Annotated[int, typer.Option(help="Optimizer steps in total (a resumed run continues to this).")] = 2500,
+    shards: Annotated[
+        int, typer.Option(help="Shards to render (10 random trials each) before training.")
+    ] = 60,
+    steps: Annotated[
+        int, typer.Option(help="Optimizer steps in total (a resumed run continues to this).")
+    ] = 2500,
     batch: Annotated[int, typer.Option(help="Crops per step.")] = 12,
     lr: Annotated[float, typer.Option(help="Peak learning rate (AdamW, cosine decay).")] = 2e-3,
     minutes: Annotated[float | None, typer.Option(help="Stop (with a checkpoint) after this long.")] = None,
     resume: Annotated[bool, typer.Option(help="Continue from RUN/last.pt if it exists.")] = True,
-    export: Annotated[bool, typer.Option(help="Write tracker/weights (int8 trunk + head) at the end.")] = False,
+    export: Annotated[
+        bool, typer.Option(help="Write tracker/weights (int8 trunk + head) at the end.")
+    ] = False,
     seed: Annotated[int, typer.Option(help="Seed of the rendered trials and of training.")] = 0,
-    threads: Annotated[int, typer.Option(help="Torch intra-op threads (1 is faster on a shared machine).")] = 1,
+    threads: Annotated[
+        int, typer.Option(help="Torch intra-op threads (1 is faster on a shared machine).")
+    ] = 1,
 ) -> None:
     """Render training crops (resumable), train the ResNet18-GN keypoint network, optionally export it."""
     from tqdm import tqdm
@@ -185,13 +221,16 @@ def train_keypoints(
 
 @app.command("export-keypoints")
 def export_keypoints(
-    checkpoint: Annotated[Path, typer.Option(help="Training checkpoint (RUN/last.pt).")] = DEFAULT_RUN / "last.pt",
+    checkpoint: Annotated[Path, typer.Option(help="Training checkpoint (RUN/last.pt).")] = DEFAULT_RUN
+    / "last.pt",
     out: Annotated[Path | None, typer.Option(help="Folder (default: tracker/weights).")] = None,
 ) -> None:
     """Write the int8 trunk and head files the detector and the RL policy load."""
     from insertkit.tracker.learned import WEIGHTS_DIR, export_weights
 
     if not checkpoint.is_file():
-        raise UsageError(f"--checkpoint {checkpoint}: no such file; train with `insertkit track train-keypoints`")
+        raise UsageError(
+            f"--checkpoint {checkpoint}: no such file; train with `insertkit track train-keypoints`"
+        )
     trunk, head = export_weights(checkpoint, out or WEIGHTS_DIR)
     console.print(f"wrote {trunk} and {head}")

@@ -163,7 +163,12 @@ def find_instances(lifted: Lifted, kind: str, config: TrackerConfig, seed: int =
         tp = lifted.type_id[pool]
         dP = np.linalg.norm(P[:, None] - P[None], axis=2)
         dM = np.linalg.norm(M[:, None] - M[None], axis=2)
-        ok = (tp[:, None] != tp[None]) & (dM > 0.004) & (np.abs(dP - dM) < gate[:, None] + gate[None]) & (dP < 0.1)
+        ok = (
+            (tp[:, None] != tp[None])
+            & (dM > 0.004)
+            & (np.abs(dP - dM) < gate[:, None] + gate[None])
+            & (dP < 0.1)
+        )
         ii, jj = np.nonzero(np.triu(ok, 1))
         if len(ii) == 0:
             break
@@ -259,7 +264,9 @@ def _rail_segments(kind: str, config: TrackerConfig, step: float) -> NDArray[np.
     out = []
     for i, rail in enumerate(KIND_RAILS[kind]):
         lim = config.limits.for_rail(rail)
-        ts = np.arange(lim.min_translation - config.limit_margin, lim.max_translation + config.limit_margin, step)
+        ts = np.arange(
+            lim.min_translation - config.limit_margin, lim.max_translation + config.limit_margin, step
+        )
         out.append(_rail_origin(kind, i)[None] + np.column_stack([ts, np.zeros_like(ts)]))
     return np.concatenate(out)
 
@@ -339,7 +346,11 @@ def _hough(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig,
 
 
 def _score_hypothesis(
-    lifted: Lifted, instances: Sequence[Instance], yaw: float, origin: NDArray[np.float64], config: TrackerConfig
+    lifted: Lifted,
+    instances: Sequence[Instance],
+    yaw: float,
+    origin: NDArray[np.float64],
+    config: TrackerConfig,
 ) -> BoardHypothesis:
     """Refine (yaw, origin) on the detections it explains and count them."""
     hyp = BoardHypothesis(yaw, origin.copy())
@@ -395,7 +406,9 @@ def _score_hypothesis(
     return hyp
 
 
-def board_hypothesis(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig) -> BoardHypothesis | None:
+def board_hypothesis(
+    lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig
+) -> BoardHypothesis | None:
     cands = _hough(lifted, instances, config)
     best: BoardHypothesis | None = None
     for _, yaw, o in cands:

@@ -103,7 +103,9 @@ def save_histograms(configs: Sequence[dict], path: Path, title: str) -> Path:
         ax.hist(v, bins=30, color="#3a6ea5")
         if len(v):
             for q, ls in ((50, "-"), (90, "--")):
-                ax.axvline(np.percentile(v, q), color="k", ls=ls, lw=1, label=f"p{q} {np.percentile(v, q):.3f}")
+                ax.axvline(
+                    np.percentile(v, q), color="k", ls=ls, lw=1, label=f"p{q} {np.percentile(v, q):.3f}"
+                )
             ax.legend(fontsize=8)
         ax.set_xlabel(label)
         ax.set_ylabel("configurations")
@@ -132,7 +134,9 @@ def save_overlay(
     fig, ax = plt.subplots(figsize=(7, 6.2))
     ax.imshow(image)
     if len(true):
-        ax.scatter(true[:, 0], true[:, 1], s=40, facecolors="none", edgecolors="lime", lw=1.2, label="true (CAD)")
+        ax.scatter(
+            true[:, 0], true[:, 1], s=40, facecolors="none", edgecolors="lime", lw=1.2, label="true (CAD)"
+        )
     if len(detected):
         ax.scatter(detected[:, 0], detected[:, 1], s=30, marker="x", c="red", lw=1.0, label="detected")
     if crop is not None:

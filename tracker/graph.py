@@ -212,7 +212,14 @@ class Factors:
         pt_key: int,
     ) -> gtsam.GenericProjectionFactorCal3DS2:
         return gtsam.GenericProjectionFactorCal3DS2(
-            np.asarray(uv, float), self._pixel_noise(sigma), pose_key, pt_key, self.cal[camera], False, False, world_T_cam
+            np.asarray(uv, float),
+            self._pixel_noise(sigma),
+            pose_key,
+            pt_key,
+            self.cal[camera],
+            False,
+            False,
+            world_T_cam,
         )
 
 

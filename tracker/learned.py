@@ -5,9 +5,9 @@ Two passes of the same network:
 * **coarse** (no usable prior: the first frame, or the focus module not found yet): each whole view
   downscaled to 1/8 (144 x 128 for the cell's 1152 x 1024), every heatmap peak a detection; used for the
   association and the first fit (``sigma_coarse_px`` in full-resolution pixels);
-* **fine** (a prior that has the focus module): per view one full-resolution ``fine_crop`` window centred
-  on where the prior puts the focus port's keypoints; the sub-pixel keypoints found there refine the
-  target (``sigma_fine_px``).
+* **fine** (a prior that has the focus module): per view two full-resolution ``fine_crop`` windows
+  centred on where the prior puts the focus card's two SFP ports (or the SC port's two channel halves);
+  the sub-pixel keypoints found there refine the target (``sigma_fine_px``).
 
 Weights: ``tracker/weights/keypoint_trunk.pt`` (the ResNet18-GN trunk, saved apart for the RL policy) and
 ``tracker/weights/keypoint_head.pt`` (neck, head and the catalogue they were trained on), both int8 per
@@ -41,7 +41,8 @@ HEAD_FILE = "keypoint_head.pt"
 @dataclass(frozen=True)
 class LearnedConfig:
     coarse_scale: float = 1 / 8
-    fine_crop: int = 128
+    fine_crop: int = 96
+    both_ports: bool = True  # windows on both ports of the focus card (or both SC channels), not the target's only
     threshold: float = 0.3
     # Full-resolution pixels, per axis, measured on fresh renders (`benchmarks/tracker.py --pixel-errors`).
     sigma_coarse_px: float = 10.0
@@ -95,6 +96,17 @@ def export_weights(checkpoint: str | Path, out_dir: str | Path = WEIGHTS_DIR) ->
     return out_dir / TRUNK_FILE, out_dir / HEAD_FILE
 
 
+def focus_groups(module: str, port: str) -> list[NDArray[np.int64]]:
+    """Keypoint groups the fine pass looks at: each SFP port of the focus card (the sibling port lengthens
+    the baseline for yaw), or each channel half of an SC port; one window per group and camera."""
+    kind, _ = parse_module(module)
+    cat = [t for t in catalog() if t.kind == kind]
+    if kind == "nic_card":
+        return [np.array([t.index for t in cat if f"/{p}_" in t.name]) for p in ("sfp_port_0", "sfp_port_1")]
+    x = np.array([t.model[0, 0] for t in cat])
+    return [np.array([t.index for t, xi in zip(cat, x, strict=True) if xi * sign > 0]) for sign in (1, -1)]
+
+
 def focus_type_ids(module: str, port: str) -> NDArray[np.int64]:
     """Keypoint types of one port: the SFP port's mouth and cage corners, or all of an SC port's."""
     kind, _ = parse_module(module)
@@ -127,7 +139,12 @@ class LearnedDetector:
     def _detection(self, camera: str, dets, uv: NDArray[np.float64], sigma: float) -> Detection:
         """Keypoints inside the image only (a peak's offset can point just past the border)."""
         cam = self.cameras[camera]
-        ok = (uv[:, 0] >= -0.5) & (uv[:, 0] <= cam.width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= cam.height - 0.5)
+        ok = (
+            (uv[:, 0] >= -0.5)
+            & (uv[:, 0] <= cam.width - 0.5)
+            & (uv[:, 1] >= -0.5)
+            & (uv[:, 1] <= cam.height - 0.5)
+        )
         idx = np.flatnonzero(ok)
         return Detection(
             camera,
@@ -159,40 +176,51 @@ class LearnedDetector:
             out[n] = self._detection(n, dets, uv, self.config.sigma_coarse_px)
         return out
 
-    def fine_windows(self, world_T_tcp: Mat4, world_T_comp: Mat4, module: str, port: str) -> dict[str, tuple[int, int]]:
-        """Top-left corner of each camera's fine window around the predicted focus-port keypoints."""
-        tids = focus_type_ids(module, port)
+    def fine_windows(
+        self, world_T_tcp: Mat4, world_T_comp: Mat4, module: str, port: str
+    ) -> dict[str, list[tuple[int, int]]]:
+        """Top-left corners of each camera's fine windows, one per keypoint group of the focus module
+        (``focus_groups``) whose predicted pixels fall in the image."""
         cat = catalog()
-        pts = np.array([world_T_comp[:3, :3] @ cat[t].model[0] + world_T_comp[:3, 3] for t in tids])
         size = self.config.fine_crop
-        out = {}
-        for n, cam in self.cameras.items():
-            uv = project_world(cam, inv(world_T_tcp @ cam.tool_T_cam), pts)
-            ok = np.all(np.isfinite(uv), axis=1)
-            ok &= (uv[:, 0] > 0) & (uv[:, 0] < cam.width - 1) & (uv[:, 1] > 0) & (uv[:, 1] < cam.height - 1)
-            if ok.sum() < 2:
-                continue
-            c = uv[ok].mean(0)
-            x0 = int(np.clip(round(c[0] - size / 2), 0, cam.width - size))
-            y0 = int(np.clip(round(c[1] - size / 2), 0, cam.height - size))
-            out[n] = (x0, y0)
+        out: dict[str, list[tuple[int, int]]] = {}
+        groups = focus_groups(module, port) if self.config.both_ports else [focus_type_ids(module, port)]
+        for tids in groups:
+            pts = np.array([world_T_comp[:3, :3] @ cat[t].model[0] + world_T_comp[:3, 3] for t in tids])
+            for n, cam in self.cameras.items():
+                uv = project_world(cam, inv(world_T_tcp @ cam.tool_T_cam), pts)
+                ok = np.all(np.isfinite(uv), axis=1)
+                ok &= (uv[:, 0] > 0) & (uv[:, 0] < cam.width - 1) & (uv[:, 1] > 0) & (uv[:, 1] < cam.height - 1)
+                if ok.sum() < 2:
+                    continue
+                c = uv[ok].mean(0)
+                x0 = int(np.clip(round(c[0] - size / 2), 0, cam.width - size))
+                y0 = int(np.clip(round(c[1] - size / 2), 0, cam.height - size))
+                out.setdefault(n, []).append((x0, y0))
         return out
 
-    def fine(self, images: Mapping[str, NDArray[np.uint8]], windows: Mapping[str, tuple[int, int]]) -> dict[str, Detection]:
+    def fine(
+        self, images: Mapping[str, NDArray[np.uint8]], windows: Mapping[str, list[tuple[int, int]]]
+    ) -> dict[str, Detection]:
         size = self.config.fine_crop
-        names = [n for n in images if n in windows]
+        jobs = [(n, w) for n in images if n in windows for w in windows[n]]
         out = {n: Detection.empty(n) for n in images}
-        if not names:
+        if not jobs:
             return out
-        crops = [images[n][windows[n][1] : windows[n][1] + size, windows[n][0] : windows[n][0] + size] for n in names]
-        for n, dets in zip(names, self._run(crops), strict=True):
-            x0, y0 = windows[n]
-            uv = np.array([[u + x0, v + y0] for _, u, v, _ in dets]).reshape(-1, 2)
-            out[n] = self._detection(n, dets, uv, self.config.sigma_fine_px)
+        crops = [images[n][y0 : y0 + size, x0 : x0 + size] for n, (x0, y0) in jobs]
+        per_cam: dict[str, tuple[list, list]] = {}
+        for (n, (x0, y0)), dets in zip(jobs, self._run(crops), strict=True):
+            d, uv = per_cam.setdefault(n, ([], []))
+            d.extend(dets)
+            uv.extend([u + x0, v + y0] for _, u, v, _ in dets)
+        for n, (dets, uv) in per_cam.items():
+            out[n] = self._detection(n, dets, np.array(uv, float).reshape(-1, 2), self.config.sigma_fine_px)
         return out
 
     # --- the Detector protocol ------------------------------------------------------------------
-    def detect(self, images: Mapping[str, NDArray[np.uint8]], world_T_tcp: Mat4, prior) -> dict[str, Detection]:
+    def detect(
+        self, images: Mapping[str, NDArray[np.uint8]], world_T_tcp: Mat4, prior
+    ) -> dict[str, Detection]:
         if self.focus is not None and prior is not None and prior.ok and self.focus[0] in prior.components:
             module, port = self.focus
             windows = self.fine_windows(world_T_tcp, prior.components[module].world_T_component, module, port)
@@ -201,4 +229,4 @@ class LearnedDetector:
         return self.coarse(images)
 
 
-__all__ = ["LearnedConfig", "LearnedDetector", "export_weights", "focus_type_ids", "load_net"]
+__all__ = ["LearnedConfig", "LearnedDetector", "export_weights", "focus_groups", "focus_type_ids", "load_net"]

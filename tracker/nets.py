@@ -17,7 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
+import torch.nn.functional as F  # noqa: N812
 from torch import nn
 
 STRIDE = 4
@@ -55,7 +55,10 @@ class ResNet18GN(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         self.stem = nn.Sequential(
-            nn.Conv2d(3, 64, 7, 2, 3, bias=False), group_norm(64), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1)
+            nn.Conv2d(3, 64, 7, 2, 3, bias=False),
+            group_norm(64),
+            nn.ReLU(inplace=True),
+            nn.MaxPool2d(3, 2, 1),
         )
         layers = []
         cin = 64
@@ -85,7 +88,9 @@ class KeypointNet(nn.Module):
         self.n_types = n_types
         self.trunk = ResNet18GN()
         self.lateral = nn.ModuleList(nn.Conv2d(c, neck, 1) for c in ResNet18GN.channels)
-        self.smooth = nn.Sequential(nn.Conv2d(neck, neck, 3, 1, 1, bias=False), group_norm(neck), nn.ReLU(inplace=True))
+        self.smooth = nn.Sequential(
+            nn.Conv2d(neck, neck, 3, 1, 1, bias=False), group_norm(neck), nn.ReLU(inplace=True)
+        )
         self.head = nn.Sequential(
             nn.Conv2d(neck, neck, 3, 1, 1), nn.ReLU(inplace=True), nn.Conv2d(neck, 3 * n_types, 1)
         )
@@ -157,8 +162,6 @@ def load_trunk(path: str | Path) -> ResNet18GN:
     trunk = ResNet18GN()
     trunk.load_state_dict(dequantize_state(blob["state"]))
     return trunk
-
-
 
 
 def quantize_state(state: dict[str, torch.Tensor]) -> dict[str, dict]:

@@ -112,7 +112,10 @@ class OracleDetector:
                 pix[bad] += np.column_stack([np.cos(ang), np.sin(ang)]) * mag[:, None]
             # a detector reports pixels inside its image: an outlier pushed outside is lost
             keep = (
-                (pix[:, 0] >= -0.5) & (pix[:, 0] <= cam.width - 0.5) & (pix[:, 1] >= -0.5) & (pix[:, 1] <= cam.height - 0.5)
+                (pix[:, 0] >= -0.5)
+                & (pix[:, 0] <= cam.width - 0.5)
+                & (pix[:, 1] >= -0.5)
+                & (pix[:, 1] <= cam.height - 0.5)
             )
             idx, pix = idx[keep], pix[keep]
             out[name] = Detection(

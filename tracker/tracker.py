@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.calib.camera import CameraModel
-from insertkit.tracker import graph as G
+from insertkit.tracker import graph as G  # noqa: N812
 from insertkit.tracker.association import (
     Instance,
     Lifted,
@@ -167,6 +167,7 @@ class Tracker:
         self.slots: dict[int, _Slot] = {}
         self.points: set[int] = set()
         self.isam: gtsam.ISAM2 | None = None
+        self.graph = gtsam.NonlinearFactorGraph()  # every factor iSAM2 holds (for a rebuild)
         self.values = gtsam.Values()
         self.last: TrackResult | None = None
         self.last_detections: dict[str, Detection] | None = None
@@ -218,7 +219,9 @@ class Tracker:
                 )
 
     # --- the update -----------------------------------------------------------------------------
-    def update(self, observation: Mapping[str, Detection] | Mapping[str, NDArray], world_T_tcp: Mat4) -> TrackResult:
+    def update(
+        self, observation: Mapping[str, Detection] | Mapping[str, NDArray], world_T_tcp: Mat4
+    ) -> TrackResult:
         """One frame: detections per camera (or images, with a detector), and the TCP pose at capture."""
         t0 = time.perf_counter()
         world_T_tcp = np.asarray(world_T_tcp, float)
@@ -265,7 +268,13 @@ class Tracker:
                     if slot.kind == t.kind:
                         T = comp_T[s]
                         rows.append(
-                            (t.index, 0, G.comp_key(s), G.point_key(t.index, 0), T[:3, :3] @ t.model[0] + T[:3, 3])
+                            (
+                                t.index,
+                                0,
+                                G.comp_key(s),
+                                G.point_key(t.index, 0),
+                                T[:3, :3] @ t.model[0] + T[:3, 3],
+                            )
                         )
         if not rows:
             return None
@@ -303,7 +312,16 @@ class Tracker:
                         best[r] = (float(dist[i]), k)
             for r, (_, k) in best.items():
                 out.append(
-                    _Assoc(name, k, int(pk[r]), int(ptk[r]), d.uv[k], float(d.sigma_px[k]), int(tid[r]), int(mj[r]))
+                    _Assoc(
+                        name,
+                        k,
+                        int(pk[r]),
+                        int(ptk[r]),
+                        d.uv[k],
+                        float(d.sigma_px[k]),
+                        int(tid[r]),
+                        int(mj[r]),
+                    )
                 )
         return out
 
@@ -386,24 +404,26 @@ class Tracker:
         self.points = set()
         self._add_points(assocs, structure, values)
         ts = time.perf_counter()
-        values = self._lm(structure, self._projection_graph(assocs, wTc), values)
-        n_rej = 0
-        for _ in range(c.reassociate_rounds):
-            assocs = self._associate(values, dets, wTc)
-            self._add_points(assocs, structure, values)
-            res = self._residuals(assocs, values, wTc)
-            keep = res <= c.outlier_sigma * np.array([a.sigma for a in assocs])
-            n_rej = int((~keep).sum())
-            assocs = [a for a, k in zip(assocs, keep, strict=True) if k]
+        try:
             values = self._lm(structure, self._projection_graph(assocs, wTc), values)
-        timings["solve"] = time.perf_counter() - ts
-        graph = gtsam.NonlinearFactorGraph(structure)
-        graph.push_back(self._projection_graph(assocs, wTc))
-        params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(c.isam_relinearize_threshold)
-        params.relinearizeSkip = 1
-        self.isam = gtsam.ISAM2(params)
-        self.isam.update(graph, values)
+            n_rej = 0
+            for _ in range(c.reassociate_rounds):
+                assocs = self._associate(values, dets, wTc)
+                self._add_points(assocs, structure, values)
+                res = self._residuals(assocs, values, wTc)
+                keep = res <= c.outlier_sigma * np.array([a.sigma for a in assocs])
+                n_rej = int((~keep).sum())
+                assocs = [a for a, k in zip(assocs, keep, strict=True) if k]
+                values = self._lm(structure, self._projection_graph(assocs, wTc), values)
+            timings["solve"] = time.perf_counter() - ts
+            graph = gtsam.NonlinearFactorGraph(structure)
+            graph.push_back(self._projection_graph(assocs, wTc))
+            self.graph = graph
+            self.isam = self._new_isam()
+            self.isam.update(graph, values)
+        except RuntimeError as exc:  # GTSAM: an ill-posed first fit; try again on the next frame
+            self.reset()
+            return self._failed(dets, f"first fit failed ({str(exc).strip().splitlines()[0]})", n_det)
         self.values = self.isam.calculateEstimate()
         return self._result(dets, assocs, n_det, n_rej, wTc, timings)
 
@@ -439,7 +459,9 @@ class Tracker:
             groups.setdefault((a.pose_key, a.pt_key), []).append(index[(a.camera, a.det)])
         cams = [self.cameras[n] for n in names]
         Ts = [wTc[n] for n in names]
-        bad = cross_view_outliers(lifted, groups, cams, Ts, [inv(T) for T in Ts], self.config.pixel_gate_sigma)
+        bad = cross_view_outliers(
+            lifted, groups, cams, Ts, [inv(T) for T in Ts], self.config.pixel_gate_sigma
+        )
         return [a for a in assocs if index[(a.camera, a.det)] not in bad]
 
     def _lm(self, structure, projections, values: gtsam.Values) -> gtsam.Values:
@@ -460,26 +482,47 @@ class Tracker:
         new_graph = gtsam.NonlinearFactorGraph()
         new_values = gtsam.Values()
         new_assocs = self._discover(dets, wTc, assocs, values, new_graph, new_values)
-        assocs += new_assocs
         timings["associate"] = time.perf_counter() - ta
         ts = time.perf_counter()
-        merged = gtsam.Values(values)
-        merged.insert(new_values)
-        res = self._residuals(assocs, merged, wTc)
+        # residual gate on the predicted pixels (components found this frame passed the plane gate instead:
+        # their first pose is only good to a millimetre or so)
+        res = self._residuals(assocs, values, wTc)
         keep = res <= c.outlier_sigma * np.array([a.sigma for a in assocs]) if assocs else np.zeros(0, bool)
         n_rej = int((~keep).sum())
-        assocs = [a for a, k in zip(assocs, keep, strict=True) if k]
+        assocs = [a for a, k in zip(assocs, keep, strict=True) if k] + new_assocs
         pts_values = gtsam.Values()
         self._add_points(assocs, new_graph, pts_values)
         new_values.insert(pts_values)
         new_graph.push_back(self._projection_graph(assocs, wTc))
-        self.isam.update(new_graph, new_values)
-        for _ in range(c.isam_extra_updates):
-            self.isam.update()
+        try:
+            self.isam.update(new_graph, new_values)
+            for _ in range(c.isam_extra_updates):
+                self.isam.update()
+        except RuntimeError:  # ill-conditioned increment: rebuild from every factor with a batch solve
+            self.graph.push_back(new_graph)
+            merged = gtsam.Values(values)
+            merged.insert(new_values)
+            self._rebuild(merged)
+        else:
+            self.graph.push_back(new_graph)
         self.values = self.isam.calculateEstimate()
         timings["solve"] = time.perf_counter() - ts
         n_det = sum(len(d) for d in dets.values())
         return self._result(dets, assocs, n_det, n_rej, wTc, timings)
+
+    def _rebuild(self, values: gtsam.Values) -> None:
+        """A fresh iSAM2 seeded by Levenberg-Marquardt over all factors so far."""
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(self.config.lm_max_iterations)
+        values = gtsam.LevenbergMarquardtOptimizer(self.graph, values, params).optimize()
+        self.isam = self._new_isam()
+        self.isam.update(self.graph, values)
+
+    def _new_isam(self) -> gtsam.ISAM2:
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(self.config.isam_relinearize_threshold)
+        params.relinearizeSkip = 1
+        return gtsam.ISAM2(params)
 
     def _discover(self, dets, wTc, assocs, values, new_graph, new_values) -> list[_Assoc]:
         """Components not in the state yet: RANSAC over the detections nothing else explained."""
@@ -496,7 +539,9 @@ class Tracker:
             for inst in find_instances(lifted, kind, c):
                 rail, t, psi, ok = place_on_rail(inst, yaw, wTb[:2, 3], c)
                 s = G.slot_of(kind, rail)
-                if not ok or s in self.slots:
+                # a component first seen later needs twice the support (a cluster of outliers is not one)
+                strong = inst.support >= 2 * c.min_instance_support and len(set(lifted.type_id[inst.members])) > 3
+                if not ok or not strong or s in self.slots:
                     continue
                 inst = Instance(kind, inst.phi, inst.c, inst.members, rail, t, psi)
                 self.slots[s] = _Slot(kind, rail)
@@ -514,7 +559,9 @@ class Tracker:
     def _failed(self, dets, reason: str, n_det: int) -> TrackResult:
         used = tuple(n for n, d in dets.items() if len(d))
         missing = tuple(n for n in self.cameras if n not in used)
-        return TrackResult(False, self.frame, None, None, {}, used, missing, n_det, 0, 0, float("nan"), 0.0, {}, (reason,))
+        return TrackResult(
+            False, self.frame, None, None, {}, used, missing, n_det, 0, 0, float("nan"), 0.0, {}, (reason,)
+        )
 
     def associations(self, module: str) -> list[tuple[str, int, NDArray[np.float64], NDArray[np.float64]]]:
         """This frame's keypoints the fit used for ``module``: (camera, detection index, pixel, CAD point
@@ -522,7 +569,11 @@ class Tracker:
         kind, rail = parse_module(module)
         key = G.comp_key(G.slot_of(kind, rail))
         cat = catalog()
-        return [(a.camera, a.det, a.uv, cat[a.type_id].model[a.model_index]) for a in self._last_assocs if a.pose_key == key]
+        return [
+            (a.camera, a.det, a.uv, cat[a.type_id].model[a.model_index])
+            for a in self._last_assocs
+            if a.pose_key == key
+        ]
 
     def _result(self, dets, assocs, n_det, n_rej, wTc, timings) -> TrackResult:
         self._last_assocs = list(assocs)
@@ -549,8 +600,14 @@ class Tracker:
             r = values.atVector(G.rail_key(s))
             wT = G.world_T_component(values, s)
             est = ComponentEstimate(
-                module_name(slot.kind, slot.rail), slot.kind, slot.rail, wT, float(r[0]), float(r[1]),
-                G.inverse_cov(inv(wT), cov_v, np.eye(4)), counts.get(key, 0),
+                module_name(slot.kind, slot.rail),
+                slot.kind,
+                slot.rail,
+                wT,
+                float(r[0]),
+                float(r[1]),
+                G.inverse_cov(inv(wT), cov_v, np.eye(4)),
+                counts.get(key, 0),
             )
             comps[est.module] = est
         try:

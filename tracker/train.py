@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from insertkit.atomic import atomic_write, atomic_write_json
 from insertkit.tracker.keypoints import catalog
@@ -136,7 +135,9 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
 
 
 @torch.no_grad()
-def evaluate(net: KeypointNet, samples: list[Sample], batch: int = 32, match_px: float = 3.0) -> dict[str, float]:
+def evaluate(
+    net: KeypointNet, samples: list[Sample], batch: int = 32, match_px: float = 3.0
+) -> dict[str, float]:
     """Decoded keypoints against labels: error (crop px) of matched ones, recall and false positives."""
     net.eval()
     errs, n_label, n_det, n_match = [], 0, 0, 0
@@ -191,7 +192,9 @@ def train(
         step = blob["step"]
         rng.bit_generator.state = blob["rng"]
         torch.set_rng_state(blob["torch_rng"])
-    atomic_write_json(run_dir / "config.json", {"train": asdict(cfg), "n_train": len(data.train), "n_val": len(data.val)})
+    atomic_write_json(
+        run_dir / "config.json", {"train": asdict(cfg), "n_train": len(data.train), "n_val": len(data.val)}
+    )
     size = min(cfg.train_crop, data.train[0].image.shape[0])
     log = (run_dir / "log.jsonl").open("a")
     writer = None

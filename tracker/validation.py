@@ -57,7 +57,9 @@ def load_set(path: str | os.PathLike[str]) -> ValidationSet:
     except yaml.YAMLError as exc:
         raise ValidationSetError(f"{f}: not valid YAML ({exc})") from None
     if not isinstance(d, dict) or d.get("format") != FORMAT:
-        raise ValidationSetError(f"{f}: format {d.get('format') if isinstance(d, dict) else None!r}; expected {FORMAT!r}")
+        raise ValidationSetError(
+            f"{f}: format {d.get('format') if isinstance(d, dict) else None!r}; expected {FORMAT!r}"
+        )
     known = {k for k in ValidationSet.__dataclass_fields__ if k not in ("source",)} | {"format"}
     unknown = sorted(set(d) - known)
     if unknown:

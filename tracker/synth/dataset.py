@@ -178,7 +178,9 @@ def read_shard(path: Path) -> list[Sample]:
     return [Sample(images[i], types[a:b], uv[a:b]) for i, (a, b) in enumerate(zip(starts, ends, strict=True))]
 
 
-def generate(out: Path, shards: int, seed: int, config: DatasetConfig | None = None, progress=None) -> list[Path]:
+def generate(
+    out: Path, shards: int, seed: int, config: DatasetConfig | None = None, progress=None
+) -> list[Path]:
     """Shards ``out/shard_XXXXX.npz``; shard k uses trial seeds ``seed * 100003 + k * trials + i``."""
     config = config or DatasetConfig()
     out.mkdir(parents=True, exist_ok=True)
@@ -196,4 +198,12 @@ def generate(out: Path, shards: int, seed: int, config: DatasetConfig | None = N
     return paths
 
 
-__all__ = ["COARSE_SCALE", "DatasetConfig", "Sample", "generate", "randomize_appearance", "read_shard", "scene_samples"]
+__all__ = [
+    "COARSE_SCALE",
+    "DatasetConfig",
+    "Sample",
+    "generate",
+    "randomize_appearance",
+    "read_shard",
+    "scene_samples",
+]

@@ -55,7 +55,9 @@ def run_set(
         raise ValueError(f"detector {detector!r}; use oracle or learned")
     config = config or TrackerConfig()
     o = vset.oracle
-    oracle = OracleDetector(cameras, OracleConfig(o.sigma_px, o.outlier_fraction, tuple(o.outlier_px), o.dropout))
+    oracle = OracleDetector(
+        cameras, OracleConfig(o.sigma_px, o.outlier_fraction, tuple(o.outlier_px), o.dropout)
+    )
     trials = random_trial_set(vset.seed, vset.n, None if vset.plug == "mixed" else vset.plug).trials
     records: list[dict] = []
     overlay: OverlayData | None = None
@@ -126,7 +128,11 @@ def run_set(
 
 
 def _overlay(cell, trial, tracker: Tracker, views, cameras, module: str, detector: str) -> OverlayData | None:
-    cam_name = "center" if "center" in (tracker.last_detections or {}) else next(iter(tracker.last_detections or {}), None)
+    cam_name = (
+        "center"
+        if "center" in (tracker.last_detections or {})
+        else next(iter(tracker.last_detections or {}), None)
+    )
     if cam_name is None:
         return None
     det = tracker.last_detections[cam_name]
@@ -141,7 +147,11 @@ def _overlay(cell, trial, tracker: Tracker, views, cameras, module: str, detecto
         c = uv[target].mean(0)
         crop = (int(c[0] - 160), int(c[1] - 140), int(c[0] + 160), int(c[1] + 140))
     return OverlayData(
-        views.rgb[cam_name], det.uv, uv[keep], crop, f"{trial.name}, {cam_name} camera, last frame ({detector})"
+        views.rgb[cam_name],
+        det.uv,
+        uv[keep],
+        crop,
+        f"{trial.name}, {cam_name} camera, last frame ({detector})",
     )
 
 

@@ -35,9 +35,7 @@ def make_cell(trial: Trial, seed: int, camera_scale: float = 1.0) -> Workcell:
     return Workcell(trial, seed=seed, options=WorldOptions(camera_scale=camera_scale))
 
 
-def standoff_tcp(
-    cell: Workcell, standoff: float, module: str | None = None, port: str | None = None
-) -> Mat4:
+def standoff_tcp(cell: Workcell, standoff: float, module: str | None = None, port: str | None = None) -> Mat4:
     """TCP pose with the (true) plug tip on the port axis, ``standoff`` before the mouth."""
     world_T_port = cell.port(module, port).world_T_port
     world_T_tip = world_T_port @ translation(0.0, 0.0, -cell.entrance_depth() - standoff)
