@@ -131,7 +131,12 @@ def pixel_errors(vset, cameras, learned, n: int) -> dict:
                     size = learned.config.fine_crop
                     inside = np.zeros(len(uv), bool)
                     for x0, y0 in windows[name]:
-                        inside |= (uv[:, 0] >= x0) & (uv[:, 0] < x0 + size) & (uv[:, 1] >= y0) & (uv[:, 1] < y0 + size)
+                        inside |= (
+                            (uv[:, 0] >= x0)
+                            & (uv[:, 0] < x0 + size)
+                            & (uv[:, 1] >= y0)
+                            & (uv[:, 1] < y0 + size)
+                        )
                     want &= inside
                 elif is_fine:
                     continue

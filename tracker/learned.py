@@ -42,11 +42,14 @@ HEAD_FILE = "keypoint_head.pt"
 class LearnedConfig:
     coarse_scale: float = 1 / 8
     fine_crop: int = 96
-    both_ports: bool = True  # windows on both ports of the focus card (or both SC channels), not the target's only
+    both_ports: bool = (
+        True  # windows on both ports of the focus card (or both SC channels), not the target's only
+    )
     threshold: float = 0.3
     # Full-resolution pixels, per axis, measured on fresh renders (`benchmarks/tracker.py --pixel-errors`).
-    sigma_coarse_px: float = 10.0
-    sigma_fine_px: float = 1.0
+    # Committed weights, 20 fresh scenes: coarse RMS 8.3 px (5.8 per axis), fine 0.60 px per axis.
+    sigma_coarse_px: float = 6.0
+    sigma_fine_px: float = 0.6
     # One thread: a second OpenMP thread stalls at every barrier when another process holds the other
     # core. bfloat16 autocast with channels-last tensors is ~3x faster than float32 on CPUs with AMX.
     threads: int = 1
@@ -190,7 +193,9 @@ class LearnedDetector:
             for n, cam in self.cameras.items():
                 uv = project_world(cam, inv(world_T_tcp @ cam.tool_T_cam), pts)
                 ok = np.all(np.isfinite(uv), axis=1)
-                ok &= (uv[:, 0] > 0) & (uv[:, 0] < cam.width - 1) & (uv[:, 1] > 0) & (uv[:, 1] < cam.height - 1)
+                ok &= (
+                    (uv[:, 0] > 0) & (uv[:, 0] < cam.width - 1) & (uv[:, 1] > 0) & (uv[:, 1] < cam.height - 1)
+                )
                 if ok.sum() < 2:
                     continue
                 c = uv[ok].mean(0)

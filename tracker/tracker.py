@@ -420,7 +420,11 @@ class Tracker:
             graph.push_back(self._projection_graph(assocs, wTc))
             self.graph = graph
             self.isam = self._new_isam()
-            self.isam.update(graph, values)
+            try:
+                self.isam.update(graph, values)
+            except RuntimeError:  # Cholesky met a nearly singular pivot (a weakly seen part): use QR
+                self.isam = self._new_isam(qr=True)
+                self.isam.update(graph, values)
         except RuntimeError as exc:  # GTSAM: an ill-posed first fit; try again on the next frame
             self.reset()
             return self._failed(dets, f"first fit failed ({str(exc).strip().splitlines()[0]})", n_det)
@@ -515,13 +519,18 @@ class Tracker:
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(self.config.lm_max_iterations)
         values = gtsam.LevenbergMarquardtOptimizer(self.graph, values, params).optimize()
-        self.isam = self._new_isam()
+        self.isam = self._new_isam(qr=True)
         self.isam.update(self.graph, values)
 
-    def _new_isam(self) -> gtsam.ISAM2:
+    def _new_isam(self, qr: bool = False) -> gtsam.ISAM2:
+        """iSAM2 with Cholesky (fast) or QR factorization. The CAD constraints are 10 um tight while a
+        part seen only in the coarse pass is weakly measured; that dynamic range can defeat Cholesky's
+        pivot check, and QR (slower) then solves the same system."""
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.config.isam_relinearize_threshold)
         params.relinearizeSkip = 1
+        if qr:
+            params.setFactorization("QR")
         return gtsam.ISAM2(params)
 
     def _discover(self, dets, wTc, assocs, values, new_graph, new_values) -> list[_Assoc]:
@@ -540,7 +549,9 @@ class Tracker:
                 rail, t, psi, ok = place_on_rail(inst, yaw, wTb[:2, 3], c)
                 s = G.slot_of(kind, rail)
                 # a component first seen later needs twice the support (a cluster of outliers is not one)
-                strong = inst.support >= 2 * c.min_instance_support and len(set(lifted.type_id[inst.members])) > 3
+                strong = (
+                    inst.support >= 2 * c.min_instance_support and len(set(lifted.type_id[inst.members])) > 3
+                )
                 if not ok or not strong or s in self.slots:
                     continue
                 inst = Instance(kind, inst.phi, inst.c, inst.members, rail, t, psi)
