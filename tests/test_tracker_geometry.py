@@ -188,6 +188,8 @@ def test_unknown_or_absent_target_raises_instead_of_a_neighbour(trials):
         r.port("nic_card_mount_9", "sfp_port_0")
     with pytest.raises(UnknownTargetError, match="ports"):
         r.port(r.modules[0], "sfp_port_7")
+    with pytest.raises(UnknownTargetError, match="focus module"):
+        Tracker(CAMS).set_focus("nic_card_9", "sfp_port_0")
 
 
 def test_aggregation_over_frames_shrinks_the_covariance(trials):
@@ -257,3 +259,45 @@ def test_bad_inputs_raise_clear_errors(trials):
     with pytest.raises(CalibrationMismatchError, match="finite 4x4"):
         trk.update(dets, np.full((4, 4), np.nan))
     assert type_index()["board/corner/0"].index == 0
+
+
+def test_a_view_that_cannot_tell_the_rails_apart_gets_no_answer_rather_than_a_neighbour(trials):
+    """Narrow cameras (300 px windows around the target) on a board with cards on the three middle rails
+    only: no board corner, no end of the rail row in view, so a board one rail pitch away explains the
+    view as well. The tracker must find the right card or refuse; it must not return a neighbour."""
+    from dataclasses import replace
+
+    from insertkit.board.config import BoardConfig, RailEntity
+
+    base = trials[3]
+    rails = {r: RailEntity.absent() for r in base.board.rails}
+    for i, t in ((1, -0.01), (2, 0.012), (3, 0.0)):
+        rails[f"nic_rail_{i}"] = RailEntity(True, f"nic_card_{i}", t, 0.0, 0.0, 0.05 * (i - 2))
+    board = BoardConfig(base.board.pose, rails)
+    task = replace(
+        base.tasks[0], target_module_name="nic_card_mount_2", port_name="sfp_port_0", plug_type="sfp"
+    )
+    trial = replace(base, board=board, tasks=(task,))
+    T = standoff_pose(trial)
+    true = true_world_T_port(board, "nic_card_mount_2", "sfp_port_0")
+    mouth = (true @ translation(0, 0, -ENTRANCE_DEPTH["sfp"]))[:3, 3]
+    narrow = {}
+    for n, cam in CAMS.items():
+        u, v = project_world(cam, inv(T @ cam.tool_T_cam), mouth[None])[0]
+        narrow[n] = replace(cam, width=300, height=300, cx=cam.cx - (u - 150), cy=cam.cy - (v - 150))
+    outcomes = []
+    for seed in range(3):
+        dets = OracleDetector(narrow, OracleConfig(sigma_px=0.5)).detect(
+            board, T, np.random.default_rng(seed)
+        )
+        trk = Tracker(narrow)
+        trk.set_focus("nic_card_mount_2", "sfp_port_0")
+        r = trk.update(dets, T)
+        if r.ok and "nic_card_mount_2" in r.modules:
+            est, _ = r.port("nic_card_mount_2", "sfp_port_0")
+            assert np.linalg.norm(est[:3, 3] - true[:3, 3]) < 5e-4
+            outcomes.append("right card")
+        else:
+            assert any("ambiguous" in w for w in r.warnings) or not r.ok
+            outcomes.append("refused")
+    assert len(outcomes) == 3  # right card or refused, in any mix; a neighbour never

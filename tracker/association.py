@@ -29,15 +29,23 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.calib.camera import CameraModel
 from insertkit.tracker.config import TrackerConfig
 from insertkit.tracker.detection import Detection
-from insertkit.tracker.geometry import backproject_to_heights, rigid_2d, rot2, triangulate, wrap_angle
+from insertkit.tracker.geometry import (
+    backproject_to_heights,
+    project_world,
+    rigid_2d,
+    rot2,
+    triangulate,
+    wrap_angle,
+)
 from insertkit.tracker.keypoints import KIND_RAILS, board_T_component, catalog
-from insertkit.transforms import Mat4, make_T, rot_z
+from insertkit.transforms import Mat4, inv, make_T, rot_z
 
 KIND_CODE = {"board": 0, "nic_card": 1, "sc_port": 2}
 KIND_OF_CODE = {v: k for k, v in KIND_CODE.items()}
@@ -70,6 +78,11 @@ def _tables() -> _TypeTables:
 
 
 TABLES = _tables()
+#: Every board model point (board frame) and its type: what a board hypothesis predicts.
+BOARD_POINTS = np.concatenate([t.model for t in catalog() if t.kind == "board"])
+BOARD_TYPES = np.concatenate([[t.index] * len(t.model) for t in catalog() if t.kind == "board"]).astype(
+    np.int64
+)
 
 
 @dataclass
@@ -208,6 +221,8 @@ class BoardHypothesis:
     board_members: dict[int, int] = field(default_factory=dict)  # lifted index -> model point index
     instances: list[Instance] = field(default_factory=list)
     dropped: list[Instance] = field(default_factory=list)
+    rivals: list[BoardHypothesis] = field(default_factory=list)
+    missing: int = 0  # board features predicted in plain view that nothing detected
 
     def world_T_board(self, z: float) -> Mat4:
         return make_T(rot_z(self.yaw), (self.origin[0], self.origin[1], z))
@@ -407,15 +422,114 @@ def _score_hypothesis(
 
 
 def board_hypothesis(
-    lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig
+    lifted: Lifted,
+    instances: Sequence[Instance],
+    config: TrackerConfig,
+    views: Sequence[tuple[CameraModel, Mat4]] | None = None,
 ) -> BoardHypothesis | None:
+    """The best-scoring board hypothesis; ``.rivals`` holds the others worth comparing: the Hough
+    peaks and the best one moved by one rail pitch either way (the board's rails repeat every 40-41 mm,
+    so a view that sees neither a board corner nor the end of the rail pattern cannot tell them apart).
+
+    With ``views`` (camera, world_T_cam per ``lifted.camera_names``) a hypothesis also pays for board
+    features it predicts in plain view that no detection shows (``_missing``): what separates a board
+    shifted by one rail from the true one when both explain every detection."""
     cands = _hough(lifted, instances, config)
-    best: BoardHypothesis | None = None
-    for _, yaw, o in cands:
-        h = _score_hypothesis(lifted, instances, yaw, o, config)
-        if best is None or h.score > best.score:
-            best = h
+    scored = [_score_hypothesis(lifted, instances, yaw, o, config) for _, yaw, o in cands]
+    if not scored:
+        return None
+    best = max(scored, key=lambda h: h.score)
+    R = rot2(best.yaw)
+    for pitch in (0.040, -0.040, 0.041, -0.041):
+        o = best.origin + R @ np.array([0.0, pitch])
+        scored.append(_score_hypothesis(lifted, instances, best.yaw, o, config))
+    if views is not None:
+        hulls = _occluders(instances, views, config)
+        for h in scored:
+            h.missing = _missing(h, lifted, views, hulls, config)
+            h.score -= config.missing_weight * h.missing
+    best = max(scored, key=lambda h: h.score)
+    best.rivals = [h for h in scored if h is not best]
     return best
+
+
+def _instance_points(inst: Instance, config: TrackerConfig) -> NDArray[np.float64]:
+    """World points of all of an instance's keypoints (in-plane pose + the CAD heights)."""
+    idx = np.array([t.index for t in catalog() if t.kind == inst.kind])
+    m = TABLES.model_xy[idx] @ rot2(inst.phi).T + inst.c
+    return np.column_stack([m, config.board_z + TABLES.height[idx]])
+
+
+def _occluders(
+    instances: Sequence[Instance], views, config: TrackerConfig
+) -> list[list[NDArray[np.float64]]]:
+    """Per view, the image hull of each found component (dilated): board features behind it are unknown."""
+    out = []
+    for cam, T in views:
+        polys = []
+        for inst in instances:
+            uv = project_world(cam, inv(T), _instance_points(inst, config))
+            uv = uv[np.all(np.isfinite(uv), axis=1)]
+            if len(uv) >= 3:
+                hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2)
+                c = hull.mean(0)
+                polys.append((hull - c) * 1.15 + c)
+        out.append(polys)
+    return out
+
+
+def _in_convex(poly: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Which points ``q`` (N, 2) lie inside the convex polygon ``poly`` (M, 2, either orientation)."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    e = b - a
+    cross = e[None, :, 0] * (q[:, None, 1] - a[None, :, 1]) - e[None, :, 1] * (q[:, None, 0] - a[None, :, 0])
+    return np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
+
+
+def _missing(h: BoardHypothesis, lifted: Lifted, views, hulls, config: TrackerConfig) -> int:
+    """Board features the hypothesis puts in plain view (inside an image, off every component's hull)
+    with no detection of their type within 24 px."""
+    wTb = h.world_T_board(config.board_z)
+    P = BOARD_POINTS @ wTb[:3, :3].T + wTb[:3, 3]
+    miss = 0
+    for ci, (cam, T) in enumerate(views):
+        uv = project_world(cam, inv(T), P)
+        m = 24.0
+        ok = np.all(np.isfinite(uv), axis=1)
+        ok &= (uv[:, 0] > m) & (uv[:, 0] < cam.width - m) & (uv[:, 1] > m) & (uv[:, 1] < cam.height - m)
+        for poly in hulls[ci]:
+            if ok.any():
+                ok[ok] &= ~_in_convex(poly, uv[ok])
+        if not ok.any():
+            continue
+        sel = lifted.cam == ci
+        du = uv[ok][:, None, :] - lifted.uv[sel][None, :, :]
+        same = BOARD_TYPES[ok][:, None] == lifted.type_id[sel][None, :]
+        near = same & (np.linalg.norm(du, axis=2) <= 24.0)
+        miss += int((~near.any(axis=1)).sum())
+    return miss
+
+
+def assignment(h: BoardHypothesis) -> dict[tuple[str, int | None], frozenset[int]]:
+    """Which detections each (kind, rail) got: two hypotheses disagree where these differ."""
+    return {(i.kind, i.rail): frozenset(int(m) for m in i.members) for i in h.instances}
+
+
+def ambiguous_rivals(best: BoardHypothesis, config: TrackerConfig, module: tuple[str, int] | None = None):
+    """Rivals that explain the detections about as well as ``best`` (within ``ambiguity_margin``
+    detections) but put a different component on ``module``'s rail (or, without a module, on any rail)."""
+    out = []
+    mine = assignment(best)
+    for h in best.rivals:
+        if h.score < best.score - config.ambiguity_margin:
+            continue
+        theirs = assignment(h)
+        if module is not None:
+            if mine.get(module) != theirs.get(module):
+                out.append(h)
+        elif mine != theirs:
+            out.append(h)
+    return out
 
 
 def cross_view_outliers(
@@ -427,7 +541,6 @@ def cross_view_outliers(
     gate_px: float,
 ) -> set[int]:
     """Lifted indices whose view disagrees with the triangulation of the same keypoint's other views."""
-    from insertkit.tracker.geometry import project_world
 
     bad: set[int] = set()
     for members in groups.values():
@@ -451,6 +564,8 @@ __all__ = [
     "BoardHypothesis",
     "Instance",
     "Lifted",
+    "ambiguous_rivals",
+    "assignment",
     "board_hypothesis",
     "cross_view_outliers",
     "find_instances",

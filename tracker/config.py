@@ -45,6 +45,11 @@ class TrackerConfig:
     min_instance_support: int = 6  # detections (all views) that make a component instance
     min_instance_types: int = 3
     ransac_pairs: int = 300
+    # A rival board hypothesis within this many explained detections of the best one, that puts another
+    # part on the target's rail, makes the first frame ambiguous: the tracker answers nothing rather than
+    # risk a neighbour (the next frame, e.g. from another pose, tries again).
+    ambiguity_margin: float = 3.0
+    missing_weight: float = 1.0  # score cost of a board feature predicted in plain view but not detected
     pixel_gate_sigma: float = 8.0  # re-association gate, in detector sigmas...
     pixel_gate_min: float = 4.0  # ...but at least this many pixels
     outlier_sigma: float = 6.0  # after the fit, residuals beyond this many sigmas are dropped

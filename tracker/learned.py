@@ -47,11 +47,12 @@ class LearnedConfig:
     )
     threshold: float = 0.3
     # Full-resolution pixels, per axis, measured on fresh renders (`benchmarks/tracker.py --pixel-errors`).
-    # Committed weights, 20 fresh scenes: coarse RMS 8.3 px (5.8 per axis), fine 0.60 px per axis. The fine
-    # sigma is inflated 1.5x: the frames of one standoff are nearly the same image (errors correlate) and
-    # per keypoint type and view there are biases of ~0.3 px; with 0.6 the covariance was overconfident
-    # (normalized position error 6.6 instead of 3 over 100 configurations).
-    sigma_coarse_px: float = 6.0
+    # Committed weights on 20 fresh standoff scenes (`benchmarks/tracker.py --pixel-errors 20`): coarse RMS
+    # 8.3 px (5.8 per axis), fine 0.60 px per axis. The fine sigma is inflated 1.5x: the frames of one
+    # standoff are nearly the same image (their errors correlate) and per keypoint type and view there are
+    # biases of ~0.3 px; with 0.6 the covariance was overconfident (normalized position error 6.6 instead
+    # of 3 over 100 configurations).
+    sigma_coarse_px: float = 5.8
     sigma_fine_px: float = 0.9
     # One thread: a second OpenMP thread stalls at every barrier when another process holds the other
     # core. bfloat16 autocast with channels-last tensors is ~3x faster than float32 on CPUs with AMX.

@@ -26,6 +26,8 @@ from insertkit.tracker import graph as G  # noqa: N812
 from insertkit.tracker.association import (
     Instance,
     Lifted,
+    ambiguous_rivals,
+    assignment,
     board_hypothesis,
     cross_view_outliers,
     find_instances,
@@ -174,7 +176,18 @@ class Tracker:
         self._last_assocs: list[_Assoc] = []
 
     def set_focus(self, module: str, port: str) -> None:
-        """The task's target: a learned detector refines it with full-resolution crops."""
+        """The task's target: a learned detector refines it with full-resolution crops, and a first frame
+        that cannot tell which card stands on its rail answers nothing (see ``association.py``)."""
+        try:
+            kind, _ = parse_module(module)
+        except ValueError:
+            raise UnknownTargetError(
+                f"focus module {module!r} is not a board module; use nic_card_mount_0..4 or sc_port_0..1"
+            ) from None
+        if port not in PORT_NAMES[kind]:
+            raise UnknownTargetError(
+                f"focus port {port!r} is not on a {kind}; its ports: {list(PORT_NAMES[kind])}"
+            )
         self.focus = (module, port)
         if self.detector is not None and hasattr(self.detector, "set_focus"):
             self.detector.set_focus(module, port)
@@ -382,12 +395,28 @@ class Tracker:
         ta = time.perf_counter()
         lifted = lift(dets, self.cameras, wTc, c.board_z, c.plane_gate)
         instances = find_instances(lifted, "nic_card", c) + find_instances(lifted, "sc_port", c)
-        hyp = board_hypothesis(lifted, instances, c)
+        views = [(self.cameras[n], wTc[n]) for n in lifted.camera_names]
+        hyp = board_hypothesis(lifted, instances, c, views)
         timings["associate"] = time.perf_counter() - ta
         n_det = sum(len(d) for d in dets.values())
         if hyp is None or (not hyp.instances and len(hyp.board_members) < 3):
             self.frame -= 1  # nothing was added; the next frame is a cold start again
             return self._failed(dets, "no board hypothesis explains the detections", n_det)
+        focus = parse_module(self.focus[0]) if self.focus is not None else None
+        rivals = ambiguous_rivals(hyp, c, focus)
+        if rivals:
+            self.frame -= 1
+            rails = sorted(
+                {f"{k}:{r}" for h in rivals for (k, r) in assignment(h)}
+                - {f"{k}:{r}" for (k, r) in assignment(hyp)}
+            )
+            return self._failed(
+                dets,
+                f"ambiguous layout: a board pose one rail pitch away explains the detections as well "
+                f"(it would use rails {rails}); no answer rather than a neighbour. A view of a board corner "
+                "or of the end of the rail row resolves it",
+                n_det,
+            )
         wTb = hyp.world_T_board(c.board_z)
         values = gtsam.Values()
         values.insert(G.B_KEY, gtsam.Pose3(inv(wTb)))
@@ -471,11 +500,19 @@ class Tracker:
     def _lm(self, structure, projections, values: gtsam.Values) -> gtsam.Values:
         graph = gtsam.NonlinearFactorGraph(structure)
         graph.push_back(projections)
+        return self._optimize(graph, values)
+
+    def _optimize(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.Values:
+        """Levenberg-Marquardt with Cholesky, or QR where Cholesky finds the system nearly singular."""
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(self.config.lm_max_iterations)
         params.setRelativeErrorTol(1e-10)
         params.setAbsoluteErrorTol(1e-12)
-        return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+        try:
+            return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+        except RuntimeError:
+            params.setLinearSolverType("MULTIFRONTAL_QR")
+            return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
 
     # --- later frames ---------------------------------------------------------------------------
     def _incremental(self, dets, wTc, timings) -> TrackResult:
@@ -516,9 +553,7 @@ class Tracker:
 
     def _rebuild(self, values: gtsam.Values) -> None:
         """A fresh iSAM2 seeded by Levenberg-Marquardt over all factors so far."""
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(self.config.lm_max_iterations)
-        values = gtsam.LevenbergMarquardtOptimizer(self.graph, values, params).optimize()
+        values = self._optimize(self.graph, values)
         self.isam = self._new_isam(qr=True)
         self.isam.update(self.graph, values)
 
