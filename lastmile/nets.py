@@ -279,6 +279,21 @@ class VisualEncoder(nn.Module):
         return self.project(torch.cat(views, dim=-1))
 
 
+class TrunkLevel(nn.Module):
+    """One level of a multi-scale trunk (one returning a tuple of feature maps, like the tracker's
+    ResNet18-GN), average-pooled to `pool` x `pool`: what `VisualEncoder` stores per view."""
+
+    def __init__(self, trunk: nn.Module, level: int, pool: int | None = None) -> None:
+        super().__init__()
+        self.trunk, self.level = trunk, int(level)
+        self.pool = nn.AdaptiveAvgPool2d(pool) if pool else nn.Identity()
+
+    def forward(self, x: Tensor) -> Tensor:
+        out = self.trunk(x)
+        f = out[self.level] if isinstance(out, (tuple, list)) else out
+        return self.pool(f)
+
+
 class ObservationEncoder(nn.Module):
     """Concatenation of named encoder parts, each mapping the obs dict to (B, d): the shared latent."""
 

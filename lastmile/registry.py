@@ -25,6 +25,10 @@ ENTRY_POINT_GROUP = "insertkit.lastmile"
 BUILTIN = {
     "geometric": "insertkit.lastmile.geometric:GeometricDescent",
     "search": "insertkit.lastmile.search:SpiralSearch",
+    "residual_sac": "insertkit.lastmile.learned:ResidualSACPolicy",
+    "rlpd": "insertkit.lastmile.learned:RLPDPolicy",
+    "gt_pose": "insertkit.lastmile.learned:GTPosePolicy",
+    "bc_probe": "insertkit.lastmile.learned:BCProbePolicy",
 }
 
 

@@ -280,6 +280,18 @@ class LastMileEnv(gym.Env):
         self._close_cell()
         super().close()
 
+    # --- privileged access (training harnesses and diagnostics; never part of an observation) -----
+    @property
+    def cell(self) -> Workcell | None:
+        """The live workcell of the current episode (ground truth: reward labelling, training-time
+        experts, diagnostics)."""
+        return self._cell
+
+    @property
+    def commanded_world_T_tcp(self) -> Mat4 | None:
+        """The commanded TCP target the next action is a delta of."""
+        return None if self._target is None else self._target.copy()
+
     # --- internals --------------------------------------------------------------------------------
     def _close_cell(self) -> None:
         if self._cell is not None:

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from insertkit.episodes.record import tier3_from_record
 from insertkit.episodes.runner import RunOptions, run_batch, run_episode
 from insertkit.lastmile.teacher import PrivilegedTeacher, TeacherConfig
 from insertkit.tools.cli import main
@@ -31,6 +32,7 @@ def test_straight_descent_with_2mm_lateral_error_jams(sample_trials):
     assert rec.score["tier3_kind"] != "full"
     depth_left = -rec.tip_in_port_final["xyz"][2]
     assert depth_left > 0.04  # stuck at the mouth, 45.8 mm from the bottom
+    _assert_tier3_recomputes(rec)
 
 
 def test_wrong_port_scores_minus_12(sample_trials):
@@ -39,6 +41,51 @@ def test_wrong_port_scores_minus_12(sample_trials):
     assert rec.insertion_event == "nic_card_mount_0/sfp_port_1" and not rec.insertion_correct
     assert rec.score["tier3"] == -12.0 and rec.score["tier3_kind"] == "wrong_port"
     assert rec.score["duration"] == rec.score["smoothness"] == rec.score["efficiency"] == 0.0
+    _assert_tier3_recomputes(rec)
+
+
+def _assert_tier3_recomputes(rec):
+    """Tier 3 recomputed from the JSON record alone (the final tip pose in the port frame, the port pose,
+    the event) with `sim.scoring.tier3_score` equals the stored score."""
+    doc = json.loads(json.dumps(rec.to_json()))
+    t3 = tier3_from_record(doc)
+    assert t3.kind == doc["score"]["tier3_kind"]
+    assert t3.score == pytest.approx(doc["score"]["tier3"], abs=1e-9)
+    assert t3.depth_remaining_m == pytest.approx(doc["score"]["tier3_depth_remaining_m"], abs=1e-9)
+    assert t3.distance_m == pytest.approx(doc["score"]["tier3_distance_m"], abs=1e-9)
+
+
+def test_tier3_recomputes_from_the_final_tip_in_port_pose():
+    """Synthetic records through every Tier 3 branch, on a port turned about every axis: the tip pose in
+    the port frame goes back to world axes (the partial box is in world axes, not the port frame)."""
+    from insertkit.sim.scoring import SFP_ENTRANCE_DEPTH_M
+    from insertkit.transforms import make_T, pose_to_dict, rpy_to_rot
+
+    port = make_T(rpy_to_rot(np.pi, 0.02, 0.7), [0.3, -0.1, 1.27])  # port z points down into the board
+
+    def record(tip_xyz, event=None, success=True):
+        return {
+            "status": "ok",
+            "plug_type": "sfp",
+            "target": "m/p",
+            "insertion_event": event,
+            "success_returned": success,
+            "d0_m": 0.2,
+            "world_T_port": pose_to_dict(port),
+            "tip_in_port_final": pose_to_dict(make_T(np.eye(3), tip_xyz)),
+        }
+
+    assert tier3_from_record(record([0, 0, 0], "m/p")).score == 75.0
+    assert tier3_from_record(record([0, 0, 0], "m/q")).score == -12.0
+    assert tier3_from_record(record([0, 0, 0], "m/p", success=False)).kind == "no_task_end"
+    half = tier3_from_record(record([0.001, 0.0, -SFP_ENTRANCE_DEPTH_M / 2]))
+    assert half.kind == "partial" and half.score == pytest.approx(44.0, abs=0.2)  # 38 + 12 * ~1/2
+    assert half.depth_remaining_m == pytest.approx(SFP_ENTRANCE_DEPTH_M / 2, abs=1e-3)
+    # 6 mm along the port's x, turned 0.7 rad about world z: 4.6 / 3.9 mm in world x / y, inside the box
+    assert tier3_from_record(record([0.006, 0.0, -0.01])).kind == "partial"
+    out = tier3_from_record(record([0.008, 0.0, -0.01]))  # 6.1 / 5.2 mm: outside
+    assert out.kind == "proximity" and out.distance_m == pytest.approx(np.hypot(0.008, 0.01))
+    assert tier3_from_record({**record([0, 0, 0]), "status": "aborted"}) is None
 
 
 def test_parallel_equals_serial(sample_trials):
@@ -76,6 +123,9 @@ def test_cli_episode_writes_records(tmp_path, sample_trials):
         assert key in rec
     assert set(rec["tip_in_port_final"]) == {"xyz", "quat_wxyz"}
     assert {"tier1", "tier2", "tier3", "total"} <= set(rec["score"])
+    assert rec["success_returned"] is True and rec["policy_ok"] is True
+    for r in doc["records"]:
+        assert tier3_from_record(r).score == r["score"]["tier3"]
     arrays = np.load(tmp_path / "arrays" / "trial_1.npz")
     assert arrays["tcp_vel"].shape[1] == 3 and len(arrays["t"]) == len(arrays["tcp_vel"])
     assert len(arrays["t_force"]) == len(arrays["force"]) == len(arrays["t"]) // 5  # 100 Hz sensor

@@ -81,7 +81,10 @@ def test_finishes_seat_sample_trials_with_noisy_estimates(sample_trials, lastmil
         assert set(rec.stage_times_s) >= {"estimate", "approach", "lastmile"}
         for key in ("port_estimate", "plug_estimate", "plan", "handoff_true", "lastmile"):
             assert key in diag
-        assert 0 < diag["port_estimate"]["pos_err_mm"] < 1.0
+        pe = diag["port_estimate"]
+        assert 0 < pe["pos_err_mm"] < 1.0
+        assert np.hypot(pe["lateral_mm"], pe["axial_mm"]) == pytest.approx(pe["pos_err_mm"])
+        assert max(pe["tilt_deg"], abs(pe["twist_deg"])) <= pe["rot_err_deg"] + 1e-9
         assert not diag["lastmile"]["capped"]
 
 
@@ -182,6 +185,11 @@ def test_cli_staged_episode_json_and_report(tmp_path):
     rec = doc["records"][0]
     assert set(rec["tip_in_port_final"]) == {"xyz", "quat_wxyz"} and "staged" in rec
     assert rec["staged"]["pipeline"]["estimator"] == "truth"
+    from insertkit.episodes.record import tier3_from_record
+
+    for r in doc["records"]:  # Tier 3 recomputes from the record's final tip pose in the port frame
+        t3 = tier3_from_record(r)
+        assert (t3.kind, t3.score) == (r["score"]["tier3_kind"], pytest.approx(r["score"]["tier3"]))
     assert "handoff_lateral_mm_median" in doc["handoff_stats"]["all"]
     for name in ("score_distribution.png", "tip_offsets.png", "handoff_offsets.png", "summary.md"):
         assert (rep / name).stat().st_size > 0

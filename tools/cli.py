@@ -137,6 +137,10 @@ def episode(
         ),
     ] = "learned",
     time_cap: Annotated[float, typer.Option(help="Staged: seconds the last-mile policy has.")] = 30.0,
+    policy_path: Annotated[
+        Path | None,
+        typer.Option(help="Staged, learned policies: the deploy folder `insertkit train` exported."),
+    ] = None,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="Write per-trial records and the summary.")
     ] = None,
@@ -171,6 +175,18 @@ def episode(
         if staged
         else {}
     )
+    if policy_path is not None:
+        if not staged:
+            raise UsageError(f"--policy-path applies to last-mile policies; {policy!r} is an episode policy")
+        if not policy_path.is_dir():
+            raise UsageError(
+                f"--policy-path {policy_path}: no such folder; pass the deploy/ of a training run"
+            )
+        options["lastmile_options"] = {"path": str(policy_path)}
+    if staged:
+        from insertkit.lastmile import registry
+
+        registry.create(policy, **options.get("lastmile_options", {}))  # a missing artifact fails here
     make_policy = factory(policy, **options)
     if staged and estimator == "tracker":
         from insertkit.episodes.estimators import port_estimator

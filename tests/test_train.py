@@ -1,0 +1,269 @@
+"""Learned last-mile policies: the observation pipeline, the deploy export, training runs that resume
+exactly, the privileged expert, and a deployed actor run by the staged pipeline as a plugin.
+
+Small networks and short episodes keep this file near a minute on 2 cores; the ladder itself is measured
+by `insertkit train` (docs/train.md)."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from insertkit.lastmile.demos import DemoConfig, record_demos
+from insertkit.lastmile.learned import (
+    KINDS,
+    STATE_DIM,
+    BaseConfig,
+    Featurizer,
+    LearnedLastMile,
+    PolicyArtifactError,
+    ResidualSACPolicy,
+)
+from insertkit.lastmile.nets import TinyConvTrunk
+from insertkit.lastmile.rewards import label_transitions
+from insertkit.lastmile.sac import SACConfig
+from insertkit.lastmile.teacher import PrivilegedTeacher
+from insertkit.lastmile.train import (
+    Rollout,
+    TrainConfig,
+    Trainer,
+    TrainingError,
+    prior_from_demos,
+    tier3_of,
+)
+from insertkit.sim.workcell import Workcell
+from insertkit.tools.cli import main
+
+TINY = SACConfig(num_critics=3, critic_hidden=(32, 32), actor_hidden=(32, 32), utd_ratio=2)
+
+
+def tiny(policy="residual_sac", **kw):
+    base = dict(
+        policy=policy,
+        handoff=0.01,
+        steps=60,
+        max_episode_steps=30,
+        warmup_steps=10,
+        batch_size=16,
+        sac=TINY,
+        eval_episodes=2,
+        checkpoint_every=1,
+        image_size=16,
+        state_latent=16,
+        visual_latent=16,
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _agent_params(trainer):
+    return [p.detach().clone() for p in trainer.agent.actor.parameters()] + [
+        p.detach().clone() for p in trainer.agent.critic.parameters()
+    ]
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(TrainingError, match="policy"):
+        TrainConfig(policy="ppo")
+    with pytest.raises(TrainingError, match="intervene"):
+        TrainConfig(intervene=1.5)
+    with pytest.raises(TrainingError, match="prior"):
+        Trainer(tiny("bc_probe"), "/tmp/unused-bc", trunk=TinyConvTrunk(8), trunk_channels=8)
+
+
+def test_privileged_state_never_reaches_an_observation(monkeypatch):
+    """The same episode twice, the second with the simulator's true tip pose (what reward and info
+    read) poisoned: every actor input and action is bit-identical, only the rewards differ."""
+    cfg = tiny(max_episode_steps=12, intervene=0.0)
+    torch.manual_seed(0)
+    actor = torch.nn.Linear(STATE_DIM, 6)
+
+    def act(x):
+        with torch.no_grad():
+            return torch.tanh(actor(torch.from_numpy(x["state"]))).numpy()
+
+    def run():
+        r = Rollout(cfg, None)
+        res = r.episode(0, act, Featurizer(KINDS["residual_sac"], cfg.base), seed=5)
+        r.close()
+        return res.transitions
+
+    clean = run()
+    original = Workcell.tip_in_port
+    monkeypatch.setattr(
+        Workcell,
+        "tip_in_port",
+        lambda self, *a, **k: original(self, *a, **k) @ np.diag([1, 1, 1, 1.0]) + 0.01,
+    )
+    poisoned = run()
+    assert len(clean) == len(poisoned) == 12
+    for a, b in zip(clean, poisoned, strict=True):
+        assert set(a[0]) == {"state", "plug_type"}
+        for key in a[0]:
+            np.testing.assert_array_equal(a[0][key], b[0][key])
+        np.testing.assert_array_equal(a[1], b[1])
+    assert any(a[2] != b[2] for a, b in zip(clean, poisoned, strict=True))
+
+
+def test_residual_composition_and_its_inverse():
+    from insertkit.lastmile.interface import Handoff
+
+    h = Handoff(0.01, np.eye(4), np.eye(4), np.eye(6), np.eye(4), 0.0156, "sc")
+    f = Featurizer(KINDS["residual_sac"], BaseConfig())
+    f.reset(h)
+    base = f.base_action()
+    assert base[2] > 0 and np.allclose(base[[0, 1, 3, 4, 5]], 0)  # along the plug axis (z of tcp_T_tip)
+    a = np.array([0.5, -0.2, 0.1, 0.0, 0.3, -0.4])
+    np.testing.assert_allclose(f.to_actor_action(f.compose(a)), a, atol=1e-6)
+    np.testing.assert_allclose(f.compose(np.zeros(6)), base)
+    full = Featurizer(KINDS["rlpd"], BaseConfig())
+    full.reset(h)
+    np.testing.assert_array_equal(full.compose(a), a)
+
+
+def test_expert_seats_from_the_handoff_and_from_off_axis():
+    cfg = tiny(max_episode_steps=140, handoff_noise=0.001)
+    r = Rollout(cfg, None)
+    feat = Featurizer(KINDS["rlpd"], cfg.base)
+    # SC trials (seed 3 draws two): the expert takes over at once, then after 8 steps of a sideways push
+    seats = []
+    for after, push in ((0, 0.0), (8, 0.25)):
+        res = r.episode(
+            1, lambda x, p=push: np.array([p, 0, 0, 0, 0, 0.0]), feat, seed=3, intervene_after=after
+        )
+        seats.append((res.plug_type, res.insertion, tier3_of(r.env.cell)[1]))
+    r.close()
+    assert all(s[1] == "correct" and s[2] == "full" for s in seats), seats
+
+
+def test_short_run_writes_logs_checkpoints_deploy_and_ladder_and_resumes_exactly(tmp_path):
+    cfg = tiny(intervene=0.5)
+    whole = Trainer(cfg, tmp_path / "whole")
+    summary = whole.run()
+    for name in (
+        "episodes.csv",
+        "learner.csv",
+        "curves.png",
+        "ladder.json",
+        "deploy/actor.pt",
+        "deploy/policy.json",
+    ):
+        assert (tmp_path / "whole" / name).is_file(), name
+    lad = json.loads((tmp_path / "whole" / "ladder.json").read_text())
+    assert {"geometric", "initial", "trained"} <= set(lad) and lad["trained"]["n"] == 2
+    assert summary["env_steps"] >= 60
+    header = (tmp_path / "whole" / "learner.csv").read_text().splitlines()[0].split(",")
+    for metric in (
+        "critic_loss/0",
+        "critic_loss/2",
+        "q_mean",
+        "target_q_mean",
+        "alpha",
+        "prior_size",
+        "online_size",
+    ):
+        assert metric in header
+
+    half = Trainer(dataclasses.replace(cfg, steps=30, eval_episodes=0), tmp_path / "split")
+    half.run()
+    resumed = Trainer(cfg, tmp_path / "split")
+    resumed.run()
+    for a, b in zip(_agent_params(whole), _agent_params(resumed), strict=True):
+        assert torch.equal(a, b)
+    assert (tmp_path / "whole" / "episodes.csv").read_text() == (
+        tmp_path / "split" / "episodes.csv"
+    ).read_text()
+
+
+def test_deployed_actor_matches_the_agent_and_runs_as_a_plugin(tmp_path, capsys):
+    trainer = Trainer(tiny(eval_episodes=0, steps=30), tmp_path / "run")
+    trainer.run()
+    deployed = ResidualSACPolicy(path=tmp_path / "run" / "deploy")
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x = {"state": rng.normal(size=STATE_DIM).astype(np.float32), "plug_type": np.int64(rng.integers(2))}
+        np.testing.assert_allclose(
+            deployed.actor_action(x), trainer.agent.act(x, deterministic=True), atol=1e-6
+        )
+    with pytest.raises(PolicyArtifactError, match="rlpd"):
+        from insertkit.lastmile.learned import RLPDPolicy
+
+        RLPDPolicy(path=tmp_path / "run" / "deploy")
+    # the staged pipeline loads it by name, like any plugin
+    args = ["episode", "--policy", "residual_sac", "--policy-path", str(tmp_path / "run" / "deploy")]
+    main(
+        [
+            *args,
+            "--trials",
+            "1",
+            "--plug",
+            "sc",
+            "--seed",
+            "3",
+            "--handoff",
+            "0.01",
+            "--json",
+            str(tmp_path / "e.json"),
+        ]
+    )
+    rec = json.loads((tmp_path / "e.json").read_text())["records"][0]
+    assert rec["policy"] == "residual_sac" and rec["status"] == "ok"
+    with pytest.raises(SystemExit) as e:
+        main(["episode", "--policy", "rlpd", "--policy-path", str(tmp_path / "nowhere"), "--trials", "1"])
+    assert e.value.code == 2
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    from insertkit.board.config import random_trial
+
+    rng = np.random.default_rng(12)
+    trials = [random_trial(rng, ("sfp", "sc")[i % 2], name=f"trial_{i + 1}") for i in range(2)]
+    out = tmp_path_factory.mktemp("demos")
+    record_demos(trials, out, PrivilegedTeacher, seed=30, config=DemoConfig(handoff=0.01, image_size=16))
+    return out
+
+
+def test_prior_from_demonstrations_keeps_every_transition_labelled(demos):
+    from insertkit.lastmile.demos import DemoSet
+
+    ds = DemoSet(demos)
+    cfg = tiny("gt_pose")
+    prior = prior_from_demos(demos, cfg, None, None)
+    assert len(prior) == len(ds)
+    expected = np.concatenate(
+        [
+            label_transitions(
+                t["priv"]["tip_in_port"],
+                t["priv"]["next_tip_in_port"],
+                t["obs"]["plug_type"],
+                [("none", "correct", "wrong")[int(v)] for v in t["priv"]["insertion"]],
+                t["terminated"],
+            )
+            for t in ds.transitions()
+        ]
+    )
+    np.testing.assert_allclose(np.sort(prior.column("reward")), np.sort(expected), rtol=1e-6)
+    assert prior.column("terminated").sum() == 2  # both episodes end seated
+    assert set(np.unique(prior.column("obs/plug_type"))) == {0, 1}
+    gt = prior.column("obs/gt")
+    assert np.all(np.isfinite(gt)) and np.abs(gt[:, :3]).max() < 3  # port within 15 cm of the TCP
+    residual = prior_from_demos(demos, tiny("residual_sac"), None, None)
+    assert np.all(np.abs(residual.column("action")) <= 1.0)
+
+
+def test_image_kinds_store_trunk_features_and_bc_trains(demos, tmp_path):
+    trunk = TinyConvTrunk(8)
+    cfg = tiny("bc_probe", steps=100, eval_episodes=1)
+    trainer = Trainer(cfg, tmp_path / "bc", prior=demos, trunk=trunk, trunk_channels=8)
+    assert trainer.prior.column("obs/features").dtype == np.float16
+    trainer.run()
+    rows = (tmp_path / "bc" / "learner.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    first, last = (dict(zip(header, r.split(","), strict=True)) for r in (rows[1], rows[-1]))
+    assert float(last["bc_loss"]) < float(first["bc_loss"])
+    assert "val_rms_mm" in header
+    deployed = LearnedLastMile(tmp_path / "bc" / "deploy")
+    assert deployed.kind.name == "bc_probe" and deployed.image_size == 16

@@ -1,0 +1,148 @@
+"""`insertkit train`: train a learned last-mile policy, export its deploy actor, run the ladder
+(see docs/train.md)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # must be set before mujoco is imported
+
+import typer
+from rich.console import Console
+
+from insertkit.errors import UsageError
+
+app = typer.Typer(
+    help="Train a learned last-mile policy (residual_sac, rlpd, gt_pose, bc_probe).",
+    invoke_without_command=True,
+)
+console = Console(stderr=False)
+TRUNK_LEVEL = 2  # the ResNet18-GN's stride-16 map (256 channels): 4 x 4 at 64 px
+TRUNK_POOL = 2
+
+
+def tracker_trunk():
+    """The tracker's frozen ResNet18-GN trunk (its committed weights), as (B, 3, H, W) -> (B, 256, 2, 2)."""
+    from insertkit.lastmile.nets import TrunkLevel
+    from insertkit.tracker.learned import TRUNK_FILE, WEIGHTS_DIR
+    from insertkit.tracker.nets import ResNet18GN, load_trunk
+
+    trunk = load_trunk(WEIGHTS_DIR / TRUNK_FILE)
+    return TrunkLevel(trunk, TRUNK_LEVEL, TRUNK_POOL), ResNet18GN.channels[TRUNK_LEVEL]
+
+
+@app.callback()
+def train(
+    policy: Annotated[str, typer.Option(help="residual_sac, rlpd, gt_pose or bc_probe.")] = "rlpd",
+    handoff: Annotated[float, typer.Option(help="Standoff before the port mouth at the start, m.")] = 0.04,
+    steps: Annotated[
+        int, typer.Option(help="Online env steps (SAC kinds) or gradient steps (bc_probe).")
+    ] = 3000,
+    seed: Annotated[int, typer.Option(help="Seed of everything random in the run.")] = 0,
+    prior: Annotated[
+        Path | None, typer.Option(help="Demonstration folder (insertkit demos record) for the prior buffer.")
+    ] = None,
+    logdir: Annotated[
+        Path | None, typer.Option(help="Run folder (default runs/train/POLICY); an existing run resumes.")
+    ] = None,
+    eval_episodes: Annotated[int, typer.Option(help="Fresh trials per rung of the evaluation ladder.")] = 50,
+    intervene: Annotated[
+        float, typer.Option(help="Probability of a privileged takeover per online episode (0: none).")
+    ] = 0.5,
+    intervene_final: Annotated[float, typer.Option(help="... annealed linearly to this.")] = 0.1,
+    intervene_after: Annotated[int, typer.Option(help="Actor steps before the takeover.")] = 30,
+    residual: Annotated[
+        bool | None,
+        typer.Option(
+            "--residual/--no-residual", help="Add the actor to the axial base descent (default: the kind's)."
+        ),
+    ] = None,
+    utd: Annotated[int, typer.Option(help="Critic updates per env step.")] = 8,
+    critics: Annotated[int, typer.Option(help="Critics in the ensemble.")] = 10,
+    batch: Annotated[int, typer.Option(help="Batch size (half prior, half online with a prior).")] = 256,
+    image_size: Annotated[int, typer.Option(help="Wrist image size, px (image kinds).")] = 64,
+    threads: Annotated[int | None, typer.Option(help="torch threads (default: torch's).")] = None,
+) -> None:
+    """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
+    evaluate geometric vs the initial vs the trained actor on fresh trials."""
+    import dataclasses
+
+    from tqdm import tqdm
+
+    from insertkit.lastmile.learned import KINDS
+    from insertkit.lastmile.sac import SACConfig
+    from insertkit.lastmile.train import TrainConfig, Trainer, TrainingError
+
+    if policy not in KINDS:
+        raise UsageError(f"--policy {policy!r} is not a learned policy; use one of {', '.join(KINDS)}")
+    if prior is not None and not (prior / "manifest.json").is_file():
+        raise UsageError(f"--prior {prior}: no manifest.json there; record one with `insertkit demos record`")
+    if utd < 1 or critics < 2 or batch < 2:
+        raise UsageError("--utd must be >= 1, --critics >= 2 and --batch >= 2")
+    sac = dataclasses.replace(SACConfig(), utd_ratio=utd, num_critics=critics)
+    try:
+        config = TrainConfig(
+            policy=policy,
+            handoff=handoff,
+            steps=steps,
+            seed=seed,
+            image_size=image_size,
+            residual=residual,
+            sac=sac,
+            batch_size=batch,
+            intervene=intervene,
+            intervene_final=intervene_final,
+            intervene_after=intervene_after,
+            eval_episodes=eval_episodes,
+            threads=threads,
+        )
+    except (TrainingError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    trunk, channels = tracker_trunk() if KINDS[policy].images else (None, None)
+    run_dir = logdir or Path("runs") / "train" / policy
+    bar = tqdm(total=steps, desc=policy, unit="step", disable=None)
+
+    def progress(event: str, data: dict) -> None:
+        if event == "episode":
+            bar.n = min(steps, int(data["env_steps"]))
+            bar.set_postfix_str(
+                f"ep {data['index']} {data['plug_type']} {data['tier3_kind']} T3 {data['tier3']:.0f}"
+                + (" (expert)" if data["intervened"] else "")
+            )
+            bar.refresh()
+        elif event == "bc":
+            bar.n = int(data["step"])
+            bar.set_postfix_str(f"loss {data['bc_loss']:.3f}")
+            bar.refresh()
+        elif event == "resume":
+            bar.n = int(data["env_steps"])
+            console.print(f"resuming {run_dir} at episode {data['episode']} ({data['env_steps']} env steps)")
+        elif event == "prior":
+            console.print(f"prior: {data['transitions']} demonstration transitions ({data['seconds']:.0f} s)")
+        elif event == "eval":
+            console.print(
+                f"ladder {data['rung']:>9}: {data['full']}/{data['n']} full, {data['partial']} partial, "
+                f"mean Tier 3 {data['mean_tier3']:.1f}"
+            )
+
+    try:
+        trainer = Trainer(
+            config, run_dir, prior=prior, trunk=trunk, trunk_channels=channels, progress=progress
+        )
+        summary = trainer.run()
+    except TrainingError as e:
+        raise UsageError(str(e)) from None
+    finally:
+        bar.close()
+    console.print(
+        f"wrote {run_dir}: deploy/ (TorchScript actor), ladder.json, curves.png, episodes.csv, learner.csv"
+    )
+    lad = summary["ladder"]
+    for rung in ("geometric", "initial", "trained"):
+        if rung in lad:
+            r = lad[rung]
+            console.print(
+                f"{rung:>9}: {r['full']}/{r['n']} full, {r['partial']} partial, mean Tier 3 {r['mean_tier3']:.1f}"
+            )
