@@ -63,6 +63,7 @@ def train(
     critics: Annotated[int, typer.Option(help="Critics in the ensemble.")] = 10,
     batch: Annotated[int, typer.Option(help="Batch size (half prior, half online with a prior).")] = 256,
     image_size: Annotated[int, typer.Option(help="Wrist image size, px (image kinds).")] = 64,
+    max_episode_steps: Annotated[int, typer.Option(help="Steps before an episode is cut (50 ms each).")] = 260,
     threads: Annotated[int | None, typer.Option(help="torch threads (default: torch's).")] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
@@ -89,6 +90,7 @@ def train(
             steps=steps,
             seed=seed,
             image_size=image_size,
+            max_episode_steps=max_episode_steps,
             residual=residual,
             sac=sac,
             batch_size=batch,
