@@ -8,7 +8,15 @@ from typing import Any
 
 import numpy as np
 
-from insertkit.sim.scoring import ScoreBreakdown
+from insertkit.sim.scoring import (
+    InsertionOutcome,
+    ScoreBreakdown,
+    Tier3Result,
+    TrialTrace,
+    entrance_depth_m,
+    tier3_score,
+)
+from insertkit.transforms import pose_from_dict, translation
 
 
 @dataclass
@@ -24,6 +32,8 @@ class EpisodeRecord:
     abort_reason: str | None = None
     insertion_event: str | None = None  # "<module>/<port>" that fired, if any
     insertion_correct: bool = False
+    success_returned: bool = False  # the policy returned True (task end); Tier 3 needs it
+    policy_ok: bool = True  # the policy ran without raising (Tier 1)
     duration_s: float = 0.0
     d0_m: float = 0.0
     stage_times_s: dict[str, float] = field(default_factory=dict)
@@ -52,3 +62,48 @@ class EpisodeRecord:
 
 def score_dict(breakdown: ScoreBreakdown) -> dict[str, Any]:
     return breakdown.to_dict()
+
+
+def tier3_from_record(rec: EpisodeRecord | dict[str, Any]) -> Tier3Result | None:
+    """Recompute Tier 3 from a record (an `EpisodeRecord` or its JSON dict) with `sim.scoring.tier3_score`,
+    using only what the record carries: the final tip pose in the port frame (`tip_in_port_final`), the
+    true port pose (`world_T_port`, to go back to the world axes the partial-insertion box is in), the
+    plug type, the insertion event against the target, `d0_m` and `success_returned`. None for an
+    aborted (unscored) record.
+
+    The entrance frame is the port frame moved back along its axis by the plug's entrance depth, as the
+    runner builds it. Records written before `success_returned` existed fall back to the stored
+    `tier3_kind` for the task end only."""
+    d = rec.to_json() if isinstance(rec, EpisodeRecord) else rec
+    if d.get("status") != "ok" or d.get("tip_in_port_final") is None or d.get("world_T_port") is None:
+        return None
+    world_T_port = pose_from_dict(d["world_T_port"])
+    world_T_tip = world_T_port @ pose_from_dict(d["tip_in_port_final"])
+    entrance = world_T_port @ translation(0.0, 0.0, -entrance_depth_m(d["plug_type"]))
+    if d.get("insertion_event") is None:
+        insertion = InsertionOutcome.NONE
+    elif d["insertion_event"] == d["target"]:
+        insertion = InsertionOutcome.CORRECT
+    else:
+        insertion = InsertionOutcome.WRONG
+    success = d.get("success_returned")
+    if success is None:
+        success = bool(d.get("score")) and d["score"].get("tier3_kind") != "no_task_end"
+    empty = np.zeros((0, 3))
+    trace = TrialTrace(
+        plug_type=d["plug_type"],
+        policy_ok=bool(d.get("policy_ok", True)),
+        success_returned=bool(success),
+        duration_s=float(d.get("duration_s", 0.0)),
+        d0_m=float(d["d0_m"]),
+        world_p_tip_end=world_T_tip[:3, 3],
+        world_p_port_end=world_T_port[:3, 3],
+        world_p_entrance_end=entrance[:3, 3],
+        insertion=insertion,
+        t_vel=np.zeros(0),
+        tcp_vel=empty,
+        tcp_pos=empty,
+        t_force=np.zeros(0),
+        force=empty,
+    )
+    return tier3_score(trace)

@@ -102,6 +102,7 @@ def run_episode(
         policy_ok, record.abort_reason = False, f"policy raised {type(exc).__name__}: {exc}"
     duration = cell.time
     record.duration_s = duration
+    record.success_returned, record.policy_ok = success, policy_ok
     record.stage_times_s = dict(getattr(cell, "stage_times", {}))
     port = cell.port().world_T_port
     record.world_T_port = pose_to_dict(port)

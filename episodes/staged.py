@@ -90,6 +90,20 @@ def _pose_error(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
     }
 
 
+def _port_error(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
+    """`_pose_error` plus its split in the true port frame (z on the port axis): the lateral and axial
+    position error, the tilt of the estimated axis and the twist about it (swing-twist about z)."""
+    d = inv(true) @ est
+    R = d[:3, :3]
+    return {
+        **_pose_error(est, true),
+        "lateral_mm": float(np.linalg.norm(d[:2, 3]) * 1e3),
+        "axial_mm": float(d[2, 3] * 1e3),
+        "tilt_deg": float(np.rad2deg(np.arccos(np.clip(R[2, 2], -1.0, 1.0)))),
+        "twist_deg": float(np.rad2deg(np.arctan2(R[1, 0] - R[0, 1], R[0, 0] + R[1, 1]))),
+    }
+
+
 def _offset_dict(world_T_tip: np.ndarray, world_T_port: np.ndarray, E: float) -> dict[str, float]:
     o = axis_offset(world_T_tip, world_T_port, E)
     return {
@@ -122,7 +136,7 @@ class StagedPolicy:
         world_T_port, cov = self.port_estimator.estimate(cell)
         tcp_T_tip = self.plug_estimator.estimate(cell)
         true_port, E = cell.port().world_T_port, cell.entrance_depth()
-        diag["port_estimate"] = _pose_error(world_T_port, true_port)
+        diag["port_estimate"] = _port_error(world_T_port, true_port)
         diag["plug_estimate"] = _pose_error(tcp_T_tip, cell.tcp_T_tip_true)
         wall["estimate"] = time.perf_counter() - w0
 

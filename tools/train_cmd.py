@@ -63,7 +63,9 @@ def train(
     critics: Annotated[int, typer.Option(help="Critics in the ensemble.")] = 10,
     batch: Annotated[int, typer.Option(help="Batch size (half prior, half online with a prior).")] = 256,
     image_size: Annotated[int, typer.Option(help="Wrist image size, px (image kinds).")] = 64,
-    max_episode_steps: Annotated[int, typer.Option(help="Steps before an episode is cut (50 ms each).")] = 260,
+    max_episode_steps: Annotated[
+        int, typer.Option(help="Steps before an episode is cut (50 ms each).")
+    ] = 260,
     threads: Annotated[int | None, typer.Option(help="torch threads (default: torch's).")] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then

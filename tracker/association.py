@@ -38,6 +38,7 @@ from insertkit.tracker.config import TrackerConfig
 from insertkit.tracker.detection import Detection
 from insertkit.tracker.geometry import (
     backproject_to_heights,
+    pinhole,
     project_world,
     rigid_2d,
     rot2,
@@ -238,6 +239,14 @@ def _rail_origin(kind: str, rail: int) -> NDArray[np.float64]:
     return np.array(_rail_origin_t(kind, rail))
 
 
+@cache
+def _rail_ys(kind: str) -> NDArray[np.float64]:
+    """Board-frame y of each rail line of ``kind`` (read-only)."""
+    ys = np.array([_rail_origin_t(kind, i)[1] for i in range(len(KIND_RAILS[kind]))])
+    ys.setflags(write=False)
+    return ys
+
+
 def _yaw_limit(kind: str, config: TrackerConfig) -> float:
     return config.nic_yaw_limit if kind == "nic_card" else 3.0 * config.sc_yaw_sigma
 
@@ -248,7 +257,7 @@ def place_on_rail(inst: Instance, yaw: float, origin: NDArray[np.float64], confi
     q = R.T @ (inst.c - origin)
     psi = float(wrap_angle(inst.phi - yaw))
     rails = KIND_RAILS[inst.kind]
-    ys = np.array([_rail_origin(inst.kind, i)[1] for i in range(len(rails))])
+    ys = _rail_ys(inst.kind)
     i = int(np.argmin(np.abs(q[1] - ys)))
     t = float(q[0] - _rail_origin(inst.kind, i)[0])
     lim = config.limits.for_rail(rails[i])
@@ -289,7 +298,7 @@ def _rail_segments(kind: str, config: TrackerConfig, step: float) -> NDArray[np.
 INSTANCE_VOTE = 3.0  # Hough weight of one component instance, in board-feature detections
 
 
-def _hough(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig, top: int = 8):
+def _hough(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig, top: int = 8, pairs=None):
     """Peaks of the (yaw, x, y) vote array for the board origin (see the module docstring)."""
     b = config.hough_bin
     m = config.hough_margin
@@ -314,8 +323,8 @@ def _hough(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig,
         flat = (np.arange(ny_)[:, None] * nx + ix) * ny + iy
         return flat, ok
 
-    H = np.zeros(size)
-    ks, ms, _ = _board_pairs(lifted)
+    H = np.zeros(size, np.float32)  # small integer counts (+ multiples of 3): exact in float32
+    ks, ms, _ = pairs if pairs is not None else _board_pairs(lifted)
     if len(ks):
         flat, ok = cells(lifted.p[ks, :2], ms)
         H += np.bincount(flat[ok], minlength=size)
@@ -339,7 +348,8 @@ def _hough(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig,
         mark = np.zeros(S.size, bool)
         for bx in boxes:
             mark[bx] = True
-        S.reshape(-1)[mark] += INSTANCE_VOTE
+        flatS = S.reshape(-1)
+        np.add(flatS, INSTANCE_VOTE, out=flatS, where=mark)
     # best yaw per origin cell, then the strongest distinct cells
     yaw_best = S.argmax(0)
     S2 = np.take_along_axis(S, yaw_best[None], 0)[0].reshape(-1)
@@ -366,10 +376,12 @@ def _score_hypothesis(
     yaw: float,
     origin: NDArray[np.float64],
     config: TrackerConfig,
+    pairs=None,
 ) -> BoardHypothesis:
-    """Refine (yaw, origin) on the detections it explains and count them."""
+    """Refine (yaw, origin) on the detections it explains and count them (``pairs``: ``_board_pairs``
+    of ``lifted``, computed once per frame by the caller)."""
     hyp = BoardHypothesis(yaw, origin.copy())
-    ks, ms, js = _board_pairs(lifted)
+    ks, ms, js = pairs if pairs is not None else _board_pairs(lifted)
     P = lifted.p[ks, :2] if len(ks) else np.zeros((0, 2))
     tol = lifted.tol
     members: dict[int, int] = {}
@@ -384,11 +396,12 @@ def _score_hypothesis(
             order = np.lexsort((d, ks))  # per detection, nearest candidate first
             first = np.ones(len(order), bool)
             first[1:] = ks[order][1:] != ks[order][:-1]
-            for o in order[first]:
-                if d[o] < 1.5 * (tol[ks[o]] if tol is not None else config.plane_gate):
-                    members[int(ks[o])] = int(js[o])
-                    src.append(ms[o])
-                    dst.append(P[o])
+            sel = order[first]
+            gate = 1.5 * (tol[ks[sel]] if tol is not None else config.plane_gate)
+            sel = sel[d[sel] < gate]
+            members = dict(zip(ks[sel].tolist(), js[sel].tolist(), strict=True))
+            src.extend(ms[sel])
+            dst.extend(P[sel])
         placed, dropped = [], []
         for inst in instances:
             rail, t, psi, ok = place_on_rail(inst, hyp.yaw, hyp.origin, config)
@@ -434,15 +447,16 @@ def board_hypothesis(
     With ``views`` (camera, world_T_cam per ``lifted.camera_names``) a hypothesis also pays for board
     features it predicts in plain view that no detection shows (``_missing``): what separates a board
     shifted by one rail from the true one when both explain every detection."""
-    cands = _hough(lifted, instances, config)
-    scored = [_score_hypothesis(lifted, instances, yaw, o, config) for _, yaw, o in cands]
+    pairs = _board_pairs(lifted)
+    cands = _hough(lifted, instances, config, pairs=pairs)
+    scored = [_score_hypothesis(lifted, instances, yaw, o, config, pairs) for _, yaw, o in cands]
     if not scored:
         return None
     best = max(scored, key=lambda h: h.score)
     R = rot2(best.yaw)
     for pitch in (0.040, -0.040, 0.041, -0.041):
         o = best.origin + R @ np.array([0.0, pitch])
-        scored.append(_score_hypothesis(lifted, instances, best.yaw, o, config))
+        scored.append(_score_hypothesis(lifted, instances, best.yaw, o, config, pairs))
     if views is not None:
         hulls = _occluders(instances, views, config)
         for h in scored:
@@ -543,13 +557,17 @@ def cross_view_outliers(
     """Lifted indices whose view disagrees with the triangulation of the same keypoint's other views."""
 
     bad: set[int] = set()
+    pinholes = [pinhole(c, T) for c, T in zip(cameras, world_T_cams, strict=True)]
     for members in groups.values():
         if len(members) < 3:  # two views cannot say which one is wrong
             continue
         cams = [int(lifted.cam[k]) for k in members]
         try:
             X = triangulate(
-                [cameras[c] for c in cams], [world_T_cams[c] for c in cams], [lifted.uv[k] for k in members]
+                [cameras[c] for c in cams],
+                [world_T_cams[c] for c in cams],
+                [lifted.uv[k] for k in members],
+                [pinholes[c] for c in cams],
             )
         except RuntimeError:
             continue

@@ -55,9 +55,10 @@ class TrackerConfig:
     outlier_sigma: float = 6.0  # after the fit, residuals beyond this many sigmas are dropped
     # --- solver ---------------------------------------------------------------------------------
     lm_max_iterations: int = 30
+    lm_relative_tol: float = 1e-6  # relative error decrease at which Levenberg-Marquardt stops
     reassociate_rounds: int = 2
     isam_relinearize_threshold: float = 1e-5
-    isam_extra_updates: int = 2
+    isam_extra_updates: int = 1
     window_frames: int = 0  # 0: keep every frame's factors (iSAM2); >0: a sliding batch of N frames
 
 

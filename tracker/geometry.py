@@ -61,14 +61,24 @@ def backproject_to_heights(
     return p, ok
 
 
+def pinhole(cam: CameraModel, world_T_cam: Mat4) -> gtsam.PinholeCameraCal3DS2:
+    return gtsam.PinholeCameraCal3DS2(gtsam.Pose3(world_T_cam), cal3ds2(cam))
+
+
 def triangulate(
-    cams: Sequence[CameraModel], world_T_cams: Sequence[Mat4], uvs: Sequence[NDArray[np.float64]]
+    cams: Sequence[CameraModel],
+    world_T_cams: Sequence[Mat4],
+    uvs: Sequence[NDArray[np.float64]],
+    pinholes: Sequence[gtsam.PinholeCameraCal3DS2] | None = None,
 ) -> NDArray[np.float64]:
-    """One world point from its pixels in two or more views (DLT, then GTSAM's nonlinear refinement)."""
+    """One world point from its pixels in two or more views (DLT, then GTSAM's nonlinear refinement).
+    ``pinholes``: the same views already built (``pinhole``), when one frame triangulates many points."""
     cs = gtsam.CameraSetCal3DS2()
     meas = []
-    for cam, T, uv in zip(cams, world_T_cams, uvs, strict=True):
-        cs.append(gtsam.PinholeCameraCal3DS2(gtsam.Pose3(T), cal3ds2(cam)))
+    if pinholes is None:
+        pinholes = [pinhole(cam, T) for cam, T in zip(cams, world_T_cams, strict=True)]
+    for ph, uv in zip(pinholes, uvs, strict=True):
+        cs.append(ph)
         meas.append(np.asarray(uv, float).reshape(2))
     return np.asarray(gtsam.triangulatePoint3(cs, meas, 1e-9, True), float).reshape(3)
 
@@ -106,6 +116,7 @@ def wrap_angle(a):
 __all__ = [
     "backproject_to_heights",
     "cal3ds2",
+    "pinhole",
     "project_world",
     "rigid_2d",
     "rot2",

@@ -24,6 +24,7 @@ come from ``gtsam.Marginals`` (batch) or ``ISAM2.marginalCovariance`` in GTSAM's
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import gtsam
@@ -32,11 +33,11 @@ from numpy.typing import NDArray
 
 from insertkit.board.config import NIC_RAILS
 from insertkit.tracker.config import TrackerConfig
-from insertkit.tracker.geometry import wrap_angle
 from insertkit.tracker.keypoints import KIND_RAILS, board_T_component, catalog
 from insertkit.transforms import Mat4
 
 B_KEY = gtsam.symbol("b", 0)
+TAU = 2 * math.pi
 N_NIC = len(NIC_RAILS)
 
 
@@ -104,9 +105,10 @@ def numeric_custom_factor(
 
 
 def rpy_of(R: NDArray[np.float64]) -> tuple[float, float, float]:
-    """ROS roll, pitch, yaw of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    pitch = float(np.arcsin(np.clip(-R[2, 0], -1.0, 1.0)))
-    return float(np.arctan2(R[2, 1], R[2, 2])), pitch, float(np.arctan2(R[1, 0], R[0, 0]))
+    """ROS roll, pitch, yaw of R = Rz(yaw) Ry(pitch) Rx(roll). (Scalar ``math``: this runs 13 times per
+    linearization of the board prior's numeric Jacobian.)"""
+    pitch = math.asin(min(1.0, max(-1.0, -float(R[2, 0]))))
+    return math.atan2(float(R[2, 1]), float(R[2, 2])), pitch, math.atan2(float(R[1, 0]), float(R[0, 0]))
 
 
 class Factors:
@@ -135,7 +137,14 @@ class Factors:
             M = Vb.inverse().matrix()
             roll, pitch, yaw = rpy_of(M[:3, :3])
             return np.array(
-                [M[0, 3] - x0, M[1, 3] - y0, M[2, 3] - c.board_z, roll, pitch, float(wrap_angle(yaw - yaw0))]
+                [
+                    M[0, 3] - x0,
+                    M[1, 3] - y0,
+                    M[2, 3] - c.board_z,
+                    roll,
+                    pitch,
+                    (yaw - yaw0 + math.pi) % TAU - math.pi,
+                ]
             )
 
         return numeric_custom_factor([B_KEY], [True], error, gtsam.noiseModel.Diagonal.Sigmas(np.array(sig)))

@@ -55,7 +55,9 @@ class LearnedConfig:
     sigma_coarse_px: float = 5.8
     sigma_fine_px: float = 0.9
     # One thread: a second OpenMP thread stalls at every barrier when another process holds the other
-    # core. bfloat16 autocast with channels-last tensors is ~3x faster than float32 on CPUs with AMX.
+    # core. bfloat16 weights and activations with channels-last tensors are ~3x faster than float32 on
+    # CPUs with AMX (and ~1.4x faster than float32 weights under bfloat16 autocast, which re-casts every
+    # weight and runs GroupNorm in float32 at each forward).
     threads: int = 1
     bf16: bool = True
 
@@ -134,7 +136,11 @@ class LearnedDetector:
         self.config = config or LearnedConfig()
         self.net = net if net is not None else load_net(weights)
         self.net.eval()
+        # In place (a net passed in is converted too): channels-last, and bfloat16 weights when ``bf16``.
         self.net = self.net.to(memory_format=torch.channels_last)
+        if self.config.bf16:
+            self.net = self.net.to(torch.bfloat16)
+        self._dtype = next(self.net.parameters()).dtype
         self.focus: tuple[str, str] | None = None
         self.names = [t.name for t in catalog()]
         torch.set_num_threads(self.config.threads)
@@ -163,9 +169,10 @@ class LearnedDetector:
 
     @torch.inference_mode()
     def _run(self, batch: list[NDArray[np.uint8]]):
-        x = to_input(torch.from_numpy(np.stack(batch))).contiguous(memory_format=torch.channels_last)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.config.bf16):
-            heat, off = self.net(x)
+        """One forward of the whole batch (all views' windows together) and the decoded peaks."""
+        x = to_input(torch.from_numpy(np.stack(batch)))
+        x = x.to(self._dtype).contiguous(memory_format=torch.channels_last)
+        heat, off = self.net(x)
         return decode(heat.float(), off.float(), self.config.threshold)
 
     def coarse(self, images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Detection]:

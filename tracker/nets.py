@@ -125,22 +125,27 @@ def decode(
     prob = torch.sigmoid(heat)
     peak = prob == F.max_pool2d(prob, 3, 1, 1)
     keep = peak & (prob > threshold)
+    b_all, t_all, i_all, j_all = torch.nonzero(keep, as_tuple=True)
+    s_all = prob[b_all, t_all, i_all, j_all]
+    ox_all = offset[b_all, t_all, 0, i_all, j_all].double()
+    oy_all = offset[b_all, t_all, 1, i_all, j_all].double()
+    u_all = ((j_all.double() + 0.5 + ox_all) * STRIDE - 0.5).tolist()
+    v_all = ((i_all.double() + 0.5 + oy_all) * STRIDE - 0.5).tolist()
+    b_l, t_l, s_l = b_all.tolist(), t_all.tolist(), s_all.tolist()
+    per_image: list[list[int]] = [[] for _ in range(prob.shape[0])]
+    for k, b in enumerate(b_l):
+        per_image[b].append(k)
     out: list[list[tuple[int, float, float, float]]] = []
-    for b in range(prob.shape[0]):
-        t, i, j = torch.nonzero(keep[b], as_tuple=True)
-        s = prob[b, t, i, j]
-        order = torch.argsort(s, descending=True)
-        t, i, j, s = t[order], i[order], j[order], s[order]
+    for rows in per_image:
+        rows.sort(key=lambda k: -s_l[k])  # stable: ties keep the (type, row, column) order
         counts: dict[int, int] = {}
         dets = []
-        for tt, ii, jj, ss in zip(t.tolist(), i.tolist(), j.tolist(), s.tolist(), strict=True):
+        for k in rows:
+            tt = t_l[k]
             if counts.get(tt, 0) >= max_per_type:
                 continue
             counts[tt] = counts.get(tt, 0) + 1
-            ox, oy = offset[b, tt, 0, ii, jj].item(), offset[b, tt, 1, ii, jj].item()
-            u = (jj + 0.5 + ox) * STRIDE - 0.5
-            v = (ii + 0.5 + oy) * STRIDE - 0.5
-            dets.append((tt, u, v, ss))
+            dets.append((tt, u_all[k], v_all[k], s_l[k]))
         out.append(dets)
     return out
 

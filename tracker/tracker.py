@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cache
 from typing import Protocol
 
 import gtsam
@@ -265,65 +266,59 @@ class Tracker:
         return result
 
     # --- association by projection --------------------------------------------------------------
-    def _predictions(self, values: gtsam.Values, camera: str, world_T_cam: Mat4):
-        """Predicted pixels of every model point of the board and the present components."""
-        cam = self.cameras[camera]
-        cam_T_world = inv(world_T_cam)
-        rows = []  # (type_id, model_index, pose_key, pt_key, world point)
+    def _prediction_table(self, values: gtsam.Values):
+        """Every model point of the board and the present components: (type_id, model_index, pose_key,
+        pt_key, world point), in catalogue order (board points first per type, then per slot)."""
+        tables = _model_tables()
+        parts = []
         wTb = G.world_T_board(values)
-        comp_T = {s: G.world_T_component(values, s) for s in self.slots}
-        for t in catalog():
-            if t.kind == "board":
-                for j, m in enumerate(t.model):
-                    rows.append((t.index, j, G.B_KEY, G.point_key(t.index, j), wTb[:3, :3] @ m + wTb[:3, 3]))
-            else:
-                for s, slot in self.slots.items():
-                    if slot.kind == t.kind:
-                        T = comp_T[s]
-                        rows.append(
-                            (
-                                t.index,
-                                0,
-                                G.comp_key(s),
-                                G.point_key(t.index, 0),
-                                T[:3, :3] @ t.model[0] + T[:3, 3],
-                            )
-                        )
-        if not rows:
-            return None
-        tid = np.array([r[0] for r in rows])
-        mj = np.array([r[1] for r in rows])
-        pk = np.array([r[2] for r in rows], dtype=np.uint64)
-        ptk = np.array([r[3] for r in rows], dtype=np.uint64)
-        uv = project_world(cam, cam_T_world, np.array([r[4] for r in rows]))
-        return tid, mj, pk, ptk, uv
+        bt = tables["board"]
+        parts.append((bt[0], bt[1], np.full(len(bt[0]), G.B_KEY, np.uint64), bt[2], bt[3], wTb, bt[4]))
+        for s, slot in self.slots.items():
+            ct = tables[slot.kind]
+            T = G.world_T_component(values, s)
+            parts.append(
+                (ct[0], ct[1], np.full(len(ct[0]), G.comp_key(s), np.uint64), ct[2], ct[3], T, ct[4])
+            )
+        # catalogue order: by type position, board points and components' points as _predictions made them
+        order = np.concatenate([p[6] for p in parts])
+        world = np.concatenate([p[4] @ p[5][:3, :3].T + p[5][:3, 3] for p in parts])
+        cat = [np.concatenate([p[i] for p in parts]) for i in range(4)]
+        o = np.argsort(order, kind="stable")
+        return cat[0][o], cat[1][o], cat[2][o], cat[3][o], world[o]
 
     def _associate(self, values: gtsam.Values, dets: Mapping[str, Detection], wTc: Mapping[str, Mat4]):
-        """Nearest prediction of the same type within the pixel gate; one detection per predicted point."""
+        """Nearest prediction of the same type within the pixel gate; one detection per predicted point
+        (the nearest; ties to the earlier detection)."""
         c = self.config
         out: list[_Assoc] = []
+        table = None
         for name, d in dets.items():
             if not len(d):
                 continue
-            pred = self._predictions(values, name, wTc[name])
-            if pred is None:
+            if table is None:
+                table = self._prediction_table(values)
+            tid, mj, pk, ptk, world = table
+            if not len(tid):
                 continue
-            tid, mj, pk, ptk, puv = pred
+            puv = project_world(self.cameras[name], inv(wTc[name]), world)
             dtid = d.type_ids
-            best: dict[int, tuple[float, int]] = {}  # prediction row -> (distance, detection)
-            for k in range(len(d)):
-                rows = np.flatnonzero(tid == dtid[k])
-                if not len(rows):
-                    continue
-                dist = np.linalg.norm(puv[rows] - d.uv[k], axis=1)
-                dist[~np.isfinite(dist)] = np.inf
-                i = int(np.argmin(dist))
-                gate = max(c.pixel_gate_min, c.pixel_gate_sigma * d.sigma_px[k])
-                if dist[i] < gate:
-                    r = int(rows[i])
-                    if r not in best or dist[i] < best[r][0]:
-                        best[r] = (float(dist[i]), k)
-            for r, (_, k) in best.items():
+            dist = np.linalg.norm(puv[None, :, :] - d.uv[:, None, :], axis=2)  # (detections, predictions)
+            dist[~np.isfinite(dist)] = np.inf
+            dist[dtid[:, None] != tid[None, :]] = np.inf
+            rmin = np.argmin(dist, axis=1)
+            dmin = dist[np.arange(len(d)), rmin]
+            gate = np.maximum(c.pixel_gate_min, c.pixel_gate_sigma * d.sigma_px)
+            ks = np.flatnonzero(dmin < gate)
+            if not len(ks):
+                continue
+            rs, ds = rmin[ks], dmin[ks]
+            order = np.lexsort((ks, ds, rs))  # per prediction: nearest, then earliest detection
+            win = order[np.r_[True, rs[order][1:] != rs[order][:-1]]]
+            _, first = np.unique(rs, return_index=True)  # a prediction's first claim fixes its order
+            win = win[np.argsort(first, kind="stable")]
+            for w in win:
+                k, r = int(ks[w]), int(rs[w])
                 out.append(
                     _Assoc(
                         name,
@@ -506,7 +501,7 @@ class Tracker:
         """Levenberg-Marquardt with Cholesky, or QR where Cholesky finds the system nearly singular."""
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(self.config.lm_max_iterations)
-        params.setRelativeErrorTol(1e-10)
+        params.setRelativeErrorTol(self.config.lm_relative_tol)
         params.setAbsoluteErrorTol(1e-12)
         try:
             return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
@@ -680,6 +675,28 @@ class Tracker:
             {},
             tuple(warnings),
         )
+
+
+@cache
+def _model_tables() -> dict[str, tuple]:
+    """Per kind, the catalogue's model points as arrays: (type_id, model_index, pt_key, model point,
+    catalogue position); the board's types carry all their model points, a component's one each."""
+    out: dict[str, list] = {}
+    for pos, t in enumerate(catalog()):
+        rows = out.setdefault(t.kind, [])
+        models = t.model if t.kind == "board" else t.model[:1]
+        for j, m in enumerate(models):
+            rows.append((t.index, j, G.point_key(t.index, j), np.asarray(m, float), pos))
+    return {
+        k: (
+            np.array([r[0] for r in rows], np.int64),
+            np.array([r[1] for r in rows], np.int64),
+            np.array([r[2] for r in rows], np.uint64),
+            np.array([r[3] for r in rows], float).reshape(-1, 3),
+            np.array([r[4] for r in rows], np.int64),
+        )
+        for k, rows in out.items()
+    }
 
 
 def _replace(r: TrackResult, **kw) -> TrackResult:
