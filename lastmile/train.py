@@ -24,13 +24,12 @@ Everything random comes from `config.seed`; nothing global is touched.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import os
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -42,9 +41,6 @@ from torch import nn
 from insertkit.atomic import atomic_write_json
 from insertkit.errors import InsertkitError
 from insertkit.lastmile.bc import BCConfig, GaussianBCPolicy, bc_update
-from insertkit.lastmile.demos import DemoSet
-from insertkit.lastmile.interface import Handoff
-from insertkit.lastmile.intervention import PrivilegedExpert
 from insertkit.lastmile.learned import (
     GT_DIM,
     KINDS,
@@ -57,8 +53,10 @@ from insertkit.lastmile.learned import (
     export_actor,
 )
 from insertkit.lastmile.nets import ObservationEncoder, StateEncoder, StateKey, VisualEncoder, seeded
-from insertkit.lastmile.replay import FieldSpec, ReplayBuffer
-from insertkit.lastmile.rewards import label_transitions
+from insertkit.lastmile.prior import add_transitions, episode_ids_of, obs_specs, prior_from_demos
+from insertkit.lastmile.replay import ReplayBuffer
+from insertkit.lastmile.rollout import EpisodeResult, Rollout, ladder_row
+from insertkit.lastmile.runlog import append_csv, log_scalars, tensorboard_writer, truncate
 from insertkit.lastmile.sac import (
     SACAgent,
     SACConfig,
@@ -68,9 +66,7 @@ from insertkit.lastmile.sac import (
     train_step,
 )
 from insertkit.lastmile.samplers import SamplerConfig, SymmetricSampler
-from insertkit.sim.env import LastMileConfig, LastMileEnv
-from insertkit.sim.scoring import FULL_INSERTION_SCORE, WRONG_PORT_SCORE, partial_insertion, proximity_score
-from insertkit.transforms import Mat4, make_T, so3_exp, translation
+from insertkit.sim.env import LastMileConfig
 
 EPISODES_CSV = "episodes.csv"
 LEARNER_CSV = "learner.csv"
@@ -148,10 +144,6 @@ class TrainConfig:
 
 
 # --- pieces -------------------------------------------------------------------------------------------
-def episode_seed(seed: int, episode: int, salt: int = 0) -> int:
-    return int(np.random.default_rng([seed, episode, salt]).integers(2**31))
-
-
 def build_encoder(
     kind: PolicyKind,
     trunk: nn.Module | None,
@@ -180,157 +172,6 @@ def build_encoder(
     return ObservationEncoder(parts)
 
 
-def obs_specs(kind: PolicyKind, feature_shape: tuple[int, ...] | None) -> dict[str, FieldSpec]:
-    specs = {"state": FieldSpec((STATE_DIM,), "float32"), "plug_type": FieldSpec((), "int64")}
-    if kind.images:
-        assert feature_shape is not None
-        specs["features"] = FieldSpec(tuple(feature_shape), "float16")
-    if kind.gt_pose:
-        specs["gt"] = FieldSpec((GT_DIM,), "float32")
-    return specs
-
-
-def training_handoff(
-    env: LastMileEnv, rng: np.random.Generator, inhand_noise: tuple[float, float]
-) -> Handoff:
-    """What the staged pipeline would hand over at the env's handoff: the commanded TCP target, an in-hand
-    estimate (the true grasp with an estimation error of `inhand_noise`) and the port estimate that
-    geometry would have believed (the port on that estimate's axis). No ground truth beyond that."""
-    cell, cfg = env.cell, env.config
-    assert cell is not None
-    pos, rot = inhand_noise
-    tcp_T_tip = cell.tcp_T_tip_true @ make_T(so3_exp(rng.normal(0.0, rot, 3)), rng.normal(0.0, pos, 3))
-    world_T_tcp = env.commanded_world_T_tcp
-    E = cell.entrance_depth()
-    world_T_port = world_T_tcp @ tcp_T_tip @ translation(0.0, 0.0, cfg.handoff + E)
-    cov = np.diag([pos**2] * 3 + [rot**2] * 3)
-    return Handoff(
-        standoff=cfg.handoff,
-        world_T_tcp=world_T_tcp,
-        world_T_port=world_T_port,
-        port_cov=cov,
-        tcp_T_tip=tcp_T_tip,
-        entrance_depth=E,
-        plug_type=cell.plug_type,
-        policy_dt=cfg.policy_dt,
-        action_scale=tuple(cfg.action_scale),
-        gains=cfg.gains,
-    )
-
-
-def tier3_of(cell) -> tuple[float, str]:
-    """The challenge's Tier 3 of the cell's current state, as if the policy returned now."""
-    event = cell.event
-    if event is not None:
-        task = cell.task
-        right = (event.module, event.port) == (task.target_module_name, task.port_name)
-        return (FULL_INSERTION_SCORE, "full") if right else (WRONG_PORT_SCORE, "wrong_port")
-    port = cell.port().world_T_port
-    E = cell.entrance_depth()
-    entrance = (port @ translation(0, 0, -E))[:3, 3]
-    tip = cell.world_T_tip()[:3, 3]
-    partial = partial_insertion(tip, port[:3, 3], entrance, E)
-    if partial is not None:
-        return partial.score, "partial"
-    d0 = float(np.linalg.norm(cell.world_T_tip_start[:3, 3] - port[:3, 3]))
-    return proximity_score(float(np.linalg.norm(tip - port[:3, 3])), d0, E), "proximity"
-
-
-@dataclass
-class EpisodeResult:
-    index: int
-    plug_type: str
-    insertion: str
-    tier3: float
-    tier3_kind: str
-    ret: float
-    steps: int
-    intervened: bool
-    lateral_mm: float
-    depth_mm: float
-    transitions: list[tuple] = field(default_factory=list, repr=False)
-
-    def row(self) -> dict[str, Any]:
-        return {k: v for k, v in dataclasses.asdict(self).items() if k != "transitions"}
-
-
-# --- the online episode ----------------------------------------------------------------------------
-class Rollout:
-    """Runs last-mile episodes in the env with a Featurizer and an actor function (module docstring)."""
-
-    def __init__(self, config: TrainConfig, features_fn: Callable[[NDArray[np.uint8]], Any] | None) -> None:
-        self.config = config
-        self.env = LastMileEnv(config.env_config())
-        self.features_fn = features_fn
-
-    def close(self) -> None:
-        self.env.close()
-
-    def _inputs(self, feat: Featurizer, obs, truth: Mat4, use_features: bool) -> dict[str, Any]:
-        features = None
-        if use_features and feat.kind.images and self.features_fn is not None:
-            features = self.features_fn(obs["images"])
-        return feat.inputs(obs, world_T_port=truth, features=features)
-
-    def episode(
-        self,
-        index: int,
-        actor: Callable[[Mapping[str, Any]], NDArray[np.float64]],
-        featurizer: Featurizer,
-        seed: int,
-        intervene_after: int | None = None,
-        record: bool = True,
-        port_truth: bool = True,
-        use_features: bool = True,
-    ) -> EpisodeResult:
-        """One episode from a fresh handoff. `actor(inputs) -> actor action`; with `intervene_after`, the
-        privileged expert acts from that step on. `port_truth`: gt_pose reads the true port pose.
-        `use_features`: image kinds get trunk features (the learner); False: raw images (a deployed actor)."""
-        rng = np.random.default_rng([seed, index, 7])
-        obs, info = self.env.reset(seed=episode_seed(seed, index))
-        cell = self.env.cell
-        handoff = training_handoff(self.env, rng, self.config.inhand_noise)
-        featurizer.reset(handoff)
-        truth = cell.port().world_T_port if port_truth else handoff.world_T_port
-        x = self._inputs(featurizer, obs, truth, use_features)
-        expert: PrivilegedExpert | None = None
-        transitions: list[tuple] = []
-        ret = 0.0
-        while True:
-            if intervene_after is not None and expert is None and featurizer.k >= intervene_after:
-                expert = PrivilegedExpert()
-                expert.start(cell, self.env.config.policy_dt)
-            if expert is not None:
-                a_env = expert.act(cell, self.env.commanded_world_T_tcp, self.env.config.action_scale)
-                a_actor = featurizer.to_actor_action(a_env)
-            else:
-                a_actor = np.asarray(actor(x), np.float32)
-                a_env = featurizer.compose(a_actor)
-            obs, reward, terminated, truncated, info = self.env.step(a_env)
-            featurizer.advance()
-            ret += reward
-            x2 = self._inputs(featurizer, obs, truth, use_features)
-            if record:
-                transitions.append((x, a_actor, reward, x2, terminated, truncated))
-            x = x2
-            if terminated or truncated:
-                break
-        tier3, kind = tier3_of(cell)
-        return EpisodeResult(
-            index,
-            cell.plug_type,
-            info["insertion"],
-            float(tier3),
-            kind,
-            float(ret),
-            featurizer.k,
-            expert is not None,
-            info["lateral_error_m"] * 1e3,
-            info["depth_m"] * 1e3,
-            transitions,
-        )
-
-
 @torch.no_grad()
 def start_at_base(actor_mlp: nn.Module, log_std: float) -> None:
     """Zero the mean rows of the actor's last layer and set its log-std bias: a residual policy that
@@ -341,103 +182,6 @@ def start_at_base(actor_mlp: nn.Module, log_std: float) -> None:
     last.bias[:half].zero_()
     last.weight[half:].mul_(0.01)
     last.bias[half:].fill_(float(log_std))
-
-
-def add_transitions(buffer: ReplayBuffer, transitions: list[tuple]) -> None:
-    for x, a, r, x2, term, trunc in transitions:
-        buffer.add(x, a, r, x2, term, trunc)
-
-
-# --- the prior from demonstrations ----------------------------------------------------------------
-def prior_from_demos(
-    path: str | os.PathLike[str],
-    config: TrainConfig,
-    features_fn: Callable[[NDArray[np.uint8]], Any] | None,
-    feature_shape: tuple[int, ...] | None,
-) -> ReplayBuffer:
-    """Every demonstration transition as the policy would have seen and done it (module docstring)."""
-    demos = DemoSet(path)
-    if tuple(demos.action_scale) != tuple(config.env_config().action_scale):
-        raise TrainingError(
-            f"{path}: demonstrations use action scale {demos.action_scale}, training uses "
-            f"{config.env_config().action_scale}; record them with the same scale"
-        )
-    kind = config.kind
-    rows: list[tuple] = []
-    for shard in demos.shards():
-        rewards = label_transitions(
-            shard["priv_tip_in_port"][shard["obs_index"]],
-            shard["priv_tip_in_port"][shard["next_obs_index"]],
-            shard["obs_plug_type"][shard["obs_index"]],
-            [("none", "correct", "wrong")[int(v)] for v in shard["priv_insertion"]],
-            shard["terminated"],
-        )
-        ep_of_row = {int(e): k for k, e in enumerate(shard["episode_index"])}
-        for ep in np.unique(shard["episode"]):
-            sel = np.flatnonzero(shard["episode"] == ep)
-            sel = sel[np.argsort(shard["obs_step"][shard["obs_index"][sel]])]
-            rows += _demo_episode_rows(
-                shard, sel, ep_of_row[int(ep)], rewards, config, features_fn, demos.action_scale
-            )
-    if not rows:
-        raise TrainingError(f"{path}: the demonstration folder holds no transitions")
-    buffer = ReplayBuffer(obs_specs(kind, feature_shape), 6, len(rows))
-    add_transitions(buffer, rows)
-    return buffer
-
-
-DEMO_OBS = ("images", "ft", "tcp_pose", "tcp_vel", "plug_type")
-
-
-def _demo_episode_rows(
-    shard: Mapping[str, NDArray],
-    sel: NDArray[np.int64],
-    k: int,
-    rewards: NDArray[np.float32],
-    config: TrainConfig,
-    features_fn: Callable[[NDArray[np.uint8]], Any] | None,
-    action_scale: tuple[float, float],
-) -> list[tuple]:
-    """One demonstration episode's transitions (rows `sel`, in order) through a fresh Featurizer."""
-    kind = config.kind
-    first = shard["obs_index"][sel[0]]
-    world_T_port = shard["episode_world_T_port"][k]
-    handoff = Handoff(
-        standoff=float(max(shard["priv_standoff"][first], 0.0)),
-        world_T_tcp=shard["cmd_world_T_tcp"][first],
-        world_T_port=world_T_port,
-        port_cov=np.eye(6),
-        tcp_T_tip=shard["episode_tcp_T_tip"][k],
-        entrance_depth=float(shard["episode_entrance_depth"][k]),
-        plug_type=("sfp", "sc")[int(shard["obs_plug_type"][first])],
-        action_scale=action_scale,
-    )
-    feat = Featurizer(kind, config.base, config.is_residual)
-    feat.reset(handoff)
-
-    def inputs(i: int) -> dict[str, Any]:
-        o = {f: shard[f"obs_{f}"][i] for f in DEMO_OBS}
-        feats = features_fn(o["images"]) if kind.images and features_fn is not None else None
-        return feat.inputs(o, world_T_port=world_T_port, features=feats)
-
-    rows = []
-    x = inputs(first)
-    for r in sel:
-        a = feat.to_actor_action(shard["action"][r])
-        feat.advance()
-        x2 = inputs(shard["next_obs_index"][r])
-        rows.append((x, a, float(rewards[r]), x2, bool(shard["terminated"][r]), bool(shard["truncated"][r])))
-        x = x2
-    return rows
-
-
-def episode_ids_of(buffer: ReplayBuffer) -> NDArray[np.int64]:
-    """Episode index per prior row, from the start-relative pose resetting to zero (rows are in order)."""
-    rel = buffer.column("obs/state")[:, 6:12]
-    starts = np.flatnonzero(np.all(np.abs(rel) < 1e-6, axis=1))
-    ids = np.zeros(len(buffer), np.int64)
-    ids[starts] = 1
-    return np.cumsum(ids)
 
 
 # --- the trainer -----------------------------------------------------------------------------------
@@ -473,7 +217,7 @@ class Trainer:
                 f = vision.features(torch.zeros(1, 3, c.image_size, c.image_size, 3, dtype=torch.uint8))
             self.feature_shape = tuple(int(s) for s in f.shape[1:])
         self.prior = self._load_prior(prior)
-        self.rollout = Rollout(c, self._features if kind.images else None)
+        self.rollout = Rollout(c.env_config(), c.inhand_noise, self._features if kind.images else None)
 
     # trunk features of one observation's images, float16 like the buffers
     @torch.no_grad()
@@ -488,8 +232,15 @@ class Trainer:
         if cached.is_file():
             return ReplayBuffer.load(cached)
         t0 = time.perf_counter()
+        c = self.config
         buf = prior_from_demos(
-            prior, self.config, self._features if self.config.kind.images else None, self.feature_shape
+            prior,
+            c.kind,
+            c.base,
+            c.is_residual,
+            tuple(c.env_config().action_scale),
+            self._features if c.kind.images else None,
+            self.feature_shape,
         )
         buf.save(cached)
         self.progress("prior", {"transitions": len(buf), "seconds": time.perf_counter() - t0})
@@ -573,10 +324,10 @@ class Trainer:
             episode, env_steps = int(ck.extra["episode"]), int(ck.extra["env_steps"])
             self.progress("resume", {"episode": episode, "env_steps": env_steps})
         else:
-            _truncate(self.logdir / EPISODES_CSV)
-            _truncate(self.logdir / LEARNER_CSV)
+            truncate(self.logdir / EPISODES_CSV)
+            truncate(self.logdir / LEARNER_CSV)
             self.export("deploy_initial", agent, stage="initial")
-        writer = _tensorboard(self.logdir)
+        writer = tensorboard_writer(self.logdir)
         feat = Featurizer(c.kind, c.base, c.is_residual)
         while env_steps < c.steps:
             rng = np.random.default_rng([c.seed, episode, 11])
@@ -599,12 +350,10 @@ class Trainer:
                 metrics = {k: float(np.mean(v)) for k, v in acc.items()}
             episode += 1
             row = {**res.row(), "env_steps": env_steps, "alpha": agent.alpha}
-            _append_csv(self.logdir / EPISODES_CSV, row)
+            append_csv(self.logdir / EPISODES_CSV, row)
             if metrics:
-                _append_csv(
-                    self.logdir / LEARNER_CSV, {"episode": episode, "env_steps": env_steps, **metrics}
-                )
-            _log_tb(writer, env_steps, row, metrics)
+                append_csv(self.logdir / LEARNER_CSV, {"episode": episode, "env_steps": env_steps, **metrics})
+            log_scalars(writer, env_steps, row, metrics)
             self.progress(
                 "episode", {**row, **{k: metrics[k] for k in ("q_mean", "target_q_mean") if k in metrics}}
             )
@@ -633,8 +382,8 @@ class Trainer:
         train = np.flatnonzero(~np.isin(ids, list(val_eps)))
         params = [p for p in policy.parameters() if p.requires_grad]
         opt = torch.optim.Adam(params, lr=c.bc.lr)
-        _truncate(self.logdir / LEARNER_CSV)
-        writer = _tensorboard(self.logdir)
+        truncate(self.logdir / LEARNER_CSV)
+        writer = tensorboard_writer(self.logdir)
         lin, rot = c.env_config().action_scale
         unit = np.array([lin] * 3 + [rot] * 3, np.float32)
         for step in range(1, c.steps + 1):
@@ -644,8 +393,8 @@ class Trainer:
             if step % 50 == 0 or step == c.steps:
                 if len(val):
                     m.update(_bc_validation(policy, self.prior.gather(val), unit))
-                _append_csv(self.logdir / LEARNER_CSV, {"step": step, **m})
-                _log_tb(writer, step, {}, m)
+                append_csv(self.logdir / LEARNER_CSV, {"step": step, **m})
+                log_scalars(writer, step, {}, m)
                 self.progress("bc", {"step": step, **m})
         if writer is not None:
             writer.close()
@@ -678,28 +427,6 @@ class Trainer:
         return out
 
 
-def ladder_row(results: list[EpisodeResult]) -> dict[str, Any]:
-    full = sum(r.tier3_kind == "full" for r in results)
-    partial = sum(r.tier3_kind == "partial" for r in results)
-    by_plug = {}
-    for plug in ("sfp", "sc"):
-        sel = [r for r in results if r.plug_type == plug]
-        if sel:
-            by_plug[plug] = {
-                "n": len(sel),
-                "full": sum(r.tier3_kind == "full" for r in sel),
-                "mean_tier3": float(np.mean([r.tier3 for r in sel])),
-            }
-    return {
-        "n": len(results),
-        "full": full,
-        "partial": partial,
-        "wrong_port": sum(r.tier3_kind == "wrong_port" for r in results),
-        "mean_tier3": float(np.mean([r.tier3 for r in results])),
-        "by_plug": by_plug,
-    }
-
-
 @torch.no_grad()
 def _bc_validation(
     policy: GaussianBCPolicy, batch: Mapping[str, Any], unit: NDArray[np.float32]
@@ -713,46 +440,6 @@ def _bc_validation(
     }
 
 
-# --- logging --------------------------------------------------------------------------------------
-def _truncate(path: Path) -> None:
-    if path.exists():
-        path.unlink()
-
-
-def _append_csv(path: Path, row: Mapping[str, Any]) -> None:
-    new = not path.exists()
-    if not new:
-        with path.open() as f:
-            header = next(csv.reader(f))
-        if header != list(row):
-            raise TrainingError(f"{path}: its columns differ from this run's; use a fresh --logdir")
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
-
-
-def _tensorboard(logdir: Path):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:  # tensorboard is a dependency; a broken install only loses the TB logs
-        return None
-    return SummaryWriter(str(logdir / "tb"))
-
-
-def _log_tb(writer, step: int, row: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
-    if writer is None:
-        return
-    for k in ("tier3", "ret", "steps"):
-        if k in row:
-            writer.add_scalar(f"episode/{k}", float(row[k]), step)
-    if "insertion" in row:
-        writer.add_scalar("episode/seated", float(row["insertion"] == "correct"), step)
-    for k, v in metrics.items():
-        writer.add_scalar(f"learner/{k}", v, step)
-
-
 __all__ = [
     "EpisodeResult",
     "Rollout",
@@ -761,7 +448,4 @@ __all__ = [
     "TrainingError",
     "build_encoder",
     "ladder_row",
-    "prior_from_demos",
-    "tier3_of",
-    "training_handoff",
 ]

@@ -22,17 +22,12 @@ from insertkit.lastmile.learned import (
     ResidualSACPolicy,
 )
 from insertkit.lastmile.nets import TinyConvTrunk
+from insertkit.lastmile.prior import prior_from_demos
 from insertkit.lastmile.rewards import label_transitions
+from insertkit.lastmile.rollout import Rollout, tier3_of
 from insertkit.lastmile.sac import SACConfig
 from insertkit.lastmile.teacher import PrivilegedTeacher
-from insertkit.lastmile.train import (
-    Rollout,
-    TrainConfig,
-    Trainer,
-    TrainingError,
-    prior_from_demos,
-    tier3_of,
-)
+from insertkit.lastmile.train import TrainConfig, Trainer, TrainingError
 from insertkit.sim.workcell import Workcell
 from insertkit.tools.cli import main
 
@@ -85,7 +80,7 @@ def test_privileged_state_never_reaches_an_observation(monkeypatch):
             return torch.tanh(actor(torch.from_numpy(x["state"]))).numpy()
 
     def run():
-        r = Rollout(cfg, None)
+        r = Rollout(cfg.env_config(), cfg.inhand_noise)
         res = r.episode(0, act, Featurizer(KINDS["residual_sac"], cfg.base), seed=5)
         r.close()
         return res.transitions
@@ -125,7 +120,7 @@ def test_residual_composition_and_its_inverse():
 
 def test_expert_seats_from_the_handoff_and_from_off_axis():
     cfg = tiny(max_episode_steps=140, handoff_noise=0.001)
-    r = Rollout(cfg, None)
+    r = Rollout(cfg.env_config(), cfg.inhand_noise)
     feat = Featurizer(KINDS["rlpd"], cfg.base)
     # SC trials (seed 3 draws two): the expert takes over at once, then after 8 steps of a sideways push
     seats = []
@@ -231,7 +226,7 @@ def test_prior_from_demonstrations_keeps_every_transition_labelled(demos):
 
     ds = DemoSet(demos)
     cfg = tiny("gt_pose")
-    prior = prior_from_demos(demos, cfg, None, None)
+    prior = prior_from_demos(demos, cfg.kind, cfg.base, cfg.is_residual, cfg.env_config().action_scale)
     assert len(prior) == len(ds)
     expected = np.concatenate(
         [
@@ -250,7 +245,8 @@ def test_prior_from_demonstrations_keeps_every_transition_labelled(demos):
     assert set(np.unique(prior.column("obs/plug_type"))) == {0, 1}
     gt = prior.column("obs/gt")
     assert np.all(np.isfinite(gt)) and np.abs(gt[:, :3]).max() < 3  # port within 15 cm of the TCP
-    residual = prior_from_demos(demos, tiny("residual_sac"), None, None)
+    rc = tiny("residual_sac")
+    residual = prior_from_demos(demos, rc.kind, rc.base, True, rc.env_config().action_scale)
     assert np.all(np.abs(residual.column("action")) <= 1.0)
 
 
@@ -267,3 +263,20 @@ def test_image_kinds_store_trunk_features_and_bc_trains(demos, tmp_path):
     assert "val_rms_mm" in header
     deployed = LearnedLastMile(tmp_path / "bc" / "deploy")
     assert deployed.kind.name == "bc_probe" and deployed.image_size == 16
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--policy", "ppo"], "not a learned policy"),
+        (["--policy", "rlpd", "--prior", "/nonexistent/demos"], "manifest.json"),
+        (["--policy", "bc_probe", "--steps", "5"], "--prior"),
+        (["--policy", "gt_pose", "--handoff", "0.5"], "handoff"),
+    ],
+)
+def test_train_cli_bad_input_is_one_line_and_exit_2(args, needle, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["train", *args, "--logdir", str(tmp_path / "run")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1

@@ -1,0 +1,136 @@
+"""The prior buffer from recorded demonstrations: every transition as a learned policy would have seen
+and done it (through the same `Featurizer` as the deployed actor; images replaced by float16 trunk
+features), rewards labelled from the privileged fields with the funnel potential, actions expressed as
+actor outputs (for a residual policy: relative to the base descent at that step)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from insertkit.errors import InsertkitError
+from insertkit.lastmile.demos import DemoSet
+from insertkit.lastmile.interface import Handoff
+from insertkit.lastmile.learned import GT_DIM, STATE_DIM, BaseConfig, Featurizer, PolicyKind
+from insertkit.lastmile.replay import FieldSpec, ReplayBuffer
+from insertkit.lastmile.rewards import label_transitions
+
+
+class PriorError(InsertkitError, ValueError):
+    """A demonstration folder that cannot become a prior (names what is wrong and the fix)."""
+
+
+def obs_specs(kind: PolicyKind, feature_shape: tuple[int, ...] | None) -> dict[str, FieldSpec]:
+    specs = {"state": FieldSpec((STATE_DIM,), "float32"), "plug_type": FieldSpec((), "int64")}
+    if kind.images:
+        assert feature_shape is not None
+        specs["features"] = FieldSpec(tuple(feature_shape), "float16")
+    if kind.gt_pose:
+        specs["gt"] = FieldSpec((GT_DIM,), "float32")
+    return specs
+
+
+def add_transitions(buffer: ReplayBuffer, transitions: list[tuple]) -> None:
+    for x, a, r, x2, term, trunc in transitions:
+        buffer.add(x, a, r, x2, term, trunc)
+
+
+def prior_from_demos(
+    path: str | os.PathLike[str],
+    kind: PolicyKind,
+    base: BaseConfig,
+    residual: bool,
+    action_scale: tuple[float, float],
+    features_fn: Callable[[NDArray[np.uint8]], Any] | None = None,
+    feature_shape: tuple[int, ...] | None = None,
+) -> ReplayBuffer:
+    """Every demonstration transition as the policy would have seen and done it (module docstring)."""
+    demos = DemoSet(path)
+    if tuple(demos.action_scale) != tuple(action_scale):
+        raise PriorError(
+            f"{path}: demonstrations use action scale {demos.action_scale}, training uses "
+            f"{tuple(action_scale)}; record them with the same scale"
+        )
+    rows: list[tuple] = []
+    for shard in demos.shards():
+        rewards = label_transitions(
+            shard["priv_tip_in_port"][shard["obs_index"]],
+            shard["priv_tip_in_port"][shard["next_obs_index"]],
+            shard["obs_plug_type"][shard["obs_index"]],
+            [("none", "correct", "wrong")[int(v)] for v in shard["priv_insertion"]],
+            shard["terminated"],
+        )
+        ep_of_row = {int(e): k for k, e in enumerate(shard["episode_index"])}
+        for ep in np.unique(shard["episode"]):
+            sel = np.flatnonzero(shard["episode"] == ep)
+            sel = sel[np.argsort(shard["obs_step"][shard["obs_index"][sel]])]
+            rows += _demo_episode_rows(
+                shard, sel, ep_of_row[int(ep)], rewards, kind, base, residual, features_fn, demos.action_scale
+            )
+    if not rows:
+        raise PriorError(f"{path}: the demonstration folder holds no transitions")
+    buffer = ReplayBuffer(obs_specs(kind, feature_shape), 6, len(rows))
+    add_transitions(buffer, rows)
+    return buffer
+
+
+DEMO_OBS = ("images", "ft", "tcp_pose", "tcp_vel", "plug_type")
+
+
+def _demo_episode_rows(
+    shard: Mapping[str, NDArray],
+    sel: NDArray[np.int64],
+    k: int,
+    rewards: NDArray[np.float32],
+    kind: PolicyKind,
+    base: BaseConfig,
+    residual: bool,
+    features_fn: Callable[[NDArray[np.uint8]], Any] | None,
+    action_scale: tuple[float, float],
+) -> list[tuple]:
+    """One demonstration episode's transitions (rows `sel`, in order) through a fresh Featurizer."""
+    first = shard["obs_index"][sel[0]]
+    world_T_port = shard["episode_world_T_port"][k]
+    handoff = Handoff(
+        standoff=float(max(shard["priv_standoff"][first], 0.0)),
+        world_T_tcp=shard["cmd_world_T_tcp"][first],
+        world_T_port=world_T_port,
+        port_cov=np.eye(6),
+        tcp_T_tip=shard["episode_tcp_T_tip"][k],
+        entrance_depth=float(shard["episode_entrance_depth"][k]),
+        plug_type=("sfp", "sc")[int(shard["obs_plug_type"][first])],
+        action_scale=action_scale,
+    )
+    feat = Featurizer(kind, base, residual)
+    feat.reset(handoff)
+
+    def inputs(i: int) -> dict[str, Any]:
+        o = {f: shard[f"obs_{f}"][i] for f in DEMO_OBS}
+        feats = features_fn(o["images"]) if kind.images and features_fn is not None else None
+        return feat.inputs(o, world_T_port=world_T_port, features=feats)
+
+    rows = []
+    x = inputs(first)
+    for r in sel:
+        a = feat.to_actor_action(shard["action"][r])
+        feat.advance()
+        x2 = inputs(shard["next_obs_index"][r])
+        rows.append((x, a, float(rewards[r]), x2, bool(shard["terminated"][r]), bool(shard["truncated"][r])))
+        x = x2
+    return rows
+
+
+def episode_ids_of(buffer: ReplayBuffer) -> NDArray[np.int64]:
+    """Episode index per prior row, from the start-relative pose resetting to zero (rows are in order)."""
+    rel = buffer.column("obs/state")[:, 6:12]
+    starts = np.flatnonzero(np.all(np.abs(rel) < 1e-6, axis=1))
+    ids = np.zeros(len(buffer), np.int64)
+    ids[starts] = 1
+    return np.cumsum(ids)
+
+
+__all__ = ["PriorError", "add_transitions", "episode_ids_of", "obs_specs", "prior_from_demos"]

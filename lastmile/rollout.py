@@ -1,0 +1,200 @@
+"""Last-mile episodes for training and evaluation: a fresh handoff in `insertkit/LastMile-v0`, the
+handoff the staged pipeline would give (`training_handoff`), an actor driven through a `Featurizer`,
+optional takeover by the privileged expert, and the challenge's Tier 3 of the final state.
+
+Privileged state (the true port and grasp) is read here for three things only: the in-hand estimate's
+simulated error, the expert, and `port_truth` for the ground-truth-pose ablation. The actor's inputs
+come from deploy observations (`tests/test_train.py::test_privileged_state_never_reaches_an_observation`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from insertkit.lastmile.interface import Handoff
+from insertkit.lastmile.intervention import PrivilegedExpert
+from insertkit.lastmile.learned import Featurizer
+from insertkit.sim.env import LastMileConfig, LastMileEnv
+from insertkit.sim.scoring import FULL_INSERTION_SCORE, WRONG_PORT_SCORE, partial_insertion, proximity_score
+from insertkit.transforms import Mat4, make_T, so3_exp, translation
+
+
+def episode_seed(seed: int, episode: int, salt: int = 0) -> int:
+    return int(np.random.default_rng([seed, episode, salt]).integers(2**31))
+
+
+def training_handoff(
+    env: LastMileEnv, rng: np.random.Generator, inhand_noise: tuple[float, float]
+) -> Handoff:
+    """What the staged pipeline would hand over at the env's handoff: the commanded TCP target, an in-hand
+    estimate (the true grasp with an estimation error of `inhand_noise`) and the port estimate that
+    geometry would have believed (the port on that estimate's axis). No ground truth beyond that."""
+    cell, cfg = env.cell, env.config
+    assert cell is not None
+    pos, rot = inhand_noise
+    tcp_T_tip = cell.tcp_T_tip_true @ make_T(so3_exp(rng.normal(0.0, rot, 3)), rng.normal(0.0, pos, 3))
+    world_T_tcp = env.commanded_world_T_tcp
+    E = cell.entrance_depth()
+    world_T_port = world_T_tcp @ tcp_T_tip @ translation(0.0, 0.0, cfg.handoff + E)
+    cov = np.diag([pos**2] * 3 + [rot**2] * 3)
+    return Handoff(
+        standoff=cfg.handoff,
+        world_T_tcp=world_T_tcp,
+        world_T_port=world_T_port,
+        port_cov=cov,
+        tcp_T_tip=tcp_T_tip,
+        entrance_depth=E,
+        plug_type=cell.plug_type,
+        policy_dt=cfg.policy_dt,
+        action_scale=tuple(cfg.action_scale),
+        gains=cfg.gains,
+    )
+
+
+def tier3_of(cell) -> tuple[float, str]:
+    """The challenge's Tier 3 of the cell's current state, as if the policy returned now."""
+    event = cell.event
+    if event is not None:
+        task = cell.task
+        right = (event.module, event.port) == (task.target_module_name, task.port_name)
+        return (FULL_INSERTION_SCORE, "full") if right else (WRONG_PORT_SCORE, "wrong_port")
+    port = cell.port().world_T_port
+    E = cell.entrance_depth()
+    entrance = (port @ translation(0, 0, -E))[:3, 3]
+    tip = cell.world_T_tip()[:3, 3]
+    partial = partial_insertion(tip, port[:3, 3], entrance, E)
+    if partial is not None:
+        return partial.score, "partial"
+    d0 = float(np.linalg.norm(cell.world_T_tip_start[:3, 3] - port[:3, 3]))
+    return proximity_score(float(np.linalg.norm(tip - port[:3, 3])), d0, E), "proximity"
+
+
+@dataclass
+class EpisodeResult:
+    index: int
+    plug_type: str
+    insertion: str
+    tier3: float
+    tier3_kind: str
+    ret: float
+    steps: int
+    intervened: bool
+    lateral_mm: float
+    depth_mm: float
+    transitions: list[tuple] = field(default_factory=list, repr=False)
+
+    def row(self) -> dict[str, Any]:
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "transitions"}
+
+
+# --- the online episode ----------------------------------------------------------------------------
+class Rollout:
+    """Runs last-mile episodes in the env with a Featurizer and an actor function (module docstring)."""
+
+    def __init__(
+        self,
+        env_config: LastMileConfig,
+        inhand_noise: tuple[float, float],
+        features_fn: Callable[[NDArray[np.uint8]], Any] | None = None,
+    ) -> None:
+        self.env = LastMileEnv(env_config)
+        self.inhand_noise = inhand_noise
+        self.features_fn = features_fn
+
+    def close(self) -> None:
+        self.env.close()
+
+    def _inputs(self, feat: Featurizer, obs, truth: Mat4, use_features: bool) -> dict[str, Any]:
+        features = None
+        if use_features and feat.kind.images and self.features_fn is not None:
+            features = self.features_fn(obs["images"])
+        return feat.inputs(obs, world_T_port=truth, features=features)
+
+    def episode(
+        self,
+        index: int,
+        actor: Callable[[Mapping[str, Any]], NDArray[np.float64]],
+        featurizer: Featurizer,
+        seed: int,
+        intervene_after: int | None = None,
+        record: bool = True,
+        port_truth: bool = True,
+        use_features: bool = True,
+    ) -> EpisodeResult:
+        """One episode from a fresh handoff. `actor(inputs) -> actor action`; with `intervene_after`, the
+        privileged expert acts from that step on. `port_truth`: gt_pose reads the true port pose.
+        `use_features`: image kinds get trunk features (the learner); False: raw images (a deployed actor)."""
+        rng = np.random.default_rng([seed, index, 7])
+        obs, info = self.env.reset(seed=episode_seed(seed, index))
+        cell = self.env.cell
+        handoff = training_handoff(self.env, rng, self.inhand_noise)
+        featurizer.reset(handoff)
+        truth = cell.port().world_T_port if port_truth else handoff.world_T_port
+        x = self._inputs(featurizer, obs, truth, use_features)
+        expert: PrivilegedExpert | None = None
+        transitions: list[tuple] = []
+        ret = 0.0
+        while True:
+            if intervene_after is not None and expert is None and featurizer.k >= intervene_after:
+                expert = PrivilegedExpert()
+                expert.start(cell, self.env.config.policy_dt)
+            if expert is not None:
+                a_env = expert.act(cell, self.env.commanded_world_T_tcp, self.env.config.action_scale)
+                a_actor = featurizer.to_actor_action(a_env)
+            else:
+                a_actor = np.asarray(actor(x), np.float32)
+                a_env = featurizer.compose(a_actor)
+            obs, reward, terminated, truncated, info = self.env.step(a_env)
+            featurizer.advance()
+            ret += reward
+            x2 = self._inputs(featurizer, obs, truth, use_features)
+            if record:
+                transitions.append((x, a_actor, reward, x2, terminated, truncated))
+            x = x2
+            if terminated or truncated:
+                break
+        tier3, kind = tier3_of(cell)
+        return EpisodeResult(
+            index,
+            cell.plug_type,
+            info["insertion"],
+            float(tier3),
+            kind,
+            float(ret),
+            featurizer.k,
+            expert is not None,
+            info["lateral_error_m"] * 1e3,
+            info["depth_m"] * 1e3,
+            transitions,
+        )
+
+
+def ladder_row(results: list[EpisodeResult]) -> dict[str, Any]:
+    full = sum(r.tier3_kind == "full" for r in results)
+    partial = sum(r.tier3_kind == "partial" for r in results)
+    by_plug = {}
+    for plug in ("sfp", "sc"):
+        sel = [r for r in results if r.plug_type == plug]
+        if sel:
+            by_plug[plug] = {
+                "n": len(sel),
+                "full": sum(r.tier3_kind == "full" for r in sel),
+                "mean_tier3": float(np.mean([r.tier3 for r in sel])),
+            }
+    return {
+        "n": len(results),
+        "full": full,
+        "partial": partial,
+        "wrong_port": sum(r.tier3_kind == "wrong_port" for r in results),
+        "mean_tier3": float(np.mean([r.tier3 for r in results])),
+        "by_plug": by_plug,
+    }
+
+
+__all__ = ["EpisodeResult", "Rollout", "episode_seed", "ladder_row", "tier3_of", "training_handoff"]
