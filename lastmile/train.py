@@ -87,7 +87,10 @@ class TrainConfig:
     max_episode_steps: int = 260  # 13 s: an SFP descent from 4 cm plus the 1 s touch event
     residual: bool | None = None  # None: the kind's default (residual_sac only)
     base: BaseConfig = BaseConfig()
-    sac: SACConfig = SACConfig()
+    # Initial temperature 0.01 (HIL-SERL's robot setting) instead of RLPD's 1.0 for state tasks: the dense
+    # rewards here are ~0.1 per step, and at alpha = 1 the entropy bonus dominated them; the residual
+    # actor's log-std ran to its maximum and the plug random-walked 30+ mm off the axis.
+    sac: SACConfig = SACConfig(init_temperature=0.01)
     batch_size: int = 256
     warmup_steps: int = 200  # online transitions before the first update
     intervene: float = 0.5  # probability of a privileged takeover per online episode (0: the research's RLPD)
@@ -205,6 +208,7 @@ class Trainer:
         if c.threads:
             torch.set_num_threads(int(c.threads))
         kind = c.kind
+        self._check_same_run()
         if kind.learner == "bc" and prior is None:
             raise TrainingError(
                 "--policy bc_probe clones demonstrations: pass --prior DIR (insertkit demos record)"
@@ -218,6 +222,20 @@ class Trainer:
             self.feature_shape = tuple(int(s) for s in f.shape[1:])
         self.prior = self._load_prior(prior)
         self.rollout = Rollout(c.env_config(), c.inhand_noise, self._features if kind.images else None)
+
+    def _check_same_run(self) -> None:
+        """A run folder resumes only the run that made it: the settings that shape the learning must match."""
+        path = self.logdir / "config.json"
+        if not path.is_file():
+            return
+        mine, theirs = self.config.to_json(), json.loads(path.read_text())
+        free = {"steps", "eval_episodes", "threads", "checkpoint_every"}
+        diff = sorted(k for k in set(mine) | set(theirs) if k not in free and mine.get(k) != theirs.get(k))
+        if diff:
+            raise TrainingError(
+                f"{self.logdir} holds a run with other settings ({', '.join(diff)}); resume it with the same "
+                "options or use a fresh --logdir"
+            )
 
     # trunk features of one observation's images, float16 like the buffers
     @torch.no_grad()

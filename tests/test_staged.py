@@ -153,6 +153,25 @@ def test_tracker_estimator_with_oracle_keypoints(sample_trials):
     cell.close()
 
 
+def test_learned_tracker_through_the_pipeline_seats_sample_trials(sample_trials):
+    """`--estimator tracker` (learned keypoints) drives `search` to a full insertion on an SFP and the SC
+    sample trial; the port error is recorded with its split in the port frame, and Tier 3 recomputes."""
+    if not _tracker_weights():
+        pytest.skip("the tracker's trained detector is not installed")
+    from insertkit.episodes.record import tier3_from_record
+
+    factory = staged_factory("search", estimator="tracker", plug_pose="vision")
+    for res in run_staged_batch([sample_trials.trials[0], sample_trials.trials[2]], factory, seed=3):
+        rec, pe = res.record, res.diagnostics["port_estimate"]
+        assert rec.full_insertion and not rec.offlimit_contacts
+        assert pe["pos_err_mm"] < 1.0 and pe["rot_err_deg"] < 2.0
+        assert (
+            pe["lateral_mm"] <= pe["pos_err_mm"] + 1e-9 and abs(pe["twist_deg"]) <= pe["rot_err_deg"] + 1e-9
+        )
+        assert res.diagnostics["pipeline"]["estimator"] == "tracker"  # learned: the default detector
+        assert tier3_from_record(json.loads(json.dumps(res.to_json()))).score == 75.0
+
+
 def test_cli_staged_episode_json_and_report(tmp_path):
     out, rep = tmp_path / "run.json", tmp_path / "report"
     main(

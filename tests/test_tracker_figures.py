@@ -2,7 +2,7 @@
 
 Thresholds are the issue's, not tuned to the measurements: position median <= 0.05 mm and p90 <= 0.25 mm,
 yaw median <= 0.05 deg and p90 <= 0.25 deg, no wrong-port pick. The learned detector's median yaw does not
-meet its figure (0.066 deg on the full set, docs/track.md): that check is a strict xfail, so it fails the
+meet its figure (0.062 deg on the full set, docs/track.md): that check is a strict xfail, so it fails the
 day it starts passing and the docs need updating.
 """
 

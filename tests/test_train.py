@@ -280,3 +280,12 @@ def test_train_cli_bad_input_is_one_line_and_exit_2(args, needle, tmp_path, caps
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1
+
+
+def test_a_run_folder_refuses_other_settings(tmp_path):
+    from insertkit.atomic import atomic_write_json
+
+    atomic_write_json(tmp_path / "config.json", tiny().to_json())
+    Trainer(dataclasses.replace(tiny(), steps=500), tmp_path)  # more steps: a longer run of the same
+    with pytest.raises(TrainingError, match="intervene"):
+        Trainer(dataclasses.replace(tiny(), intervene=0.0), tmp_path)

@@ -66,6 +66,7 @@ def train(
     max_episode_steps: Annotated[
         int, typer.Option(help="Steps before an episode is cut (50 ms each).")
     ] = 260,
+    init_temperature: Annotated[float, typer.Option(help="SAC's initial temperature alpha.")] = 0.01,
     threads: Annotated[int | None, typer.Option(help="torch threads (default: torch's).")] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
@@ -75,16 +76,17 @@ def train(
     from tqdm import tqdm
 
     from insertkit.lastmile.learned import KINDS
-    from insertkit.lastmile.sac import SACConfig
     from insertkit.lastmile.train import TrainConfig, Trainer, TrainingError
 
     if policy not in KINDS:
         raise UsageError(f"--policy {policy!r} is not a learned policy; use one of {', '.join(KINDS)}")
     if prior is not None and not (prior / "manifest.json").is_file():
         raise UsageError(f"--prior {prior}: no manifest.json there; record one with `insertkit demos record`")
-    if utd < 1 or critics < 2 or batch < 2:
-        raise UsageError("--utd must be >= 1, --critics >= 2 and --batch >= 2")
-    sac = dataclasses.replace(SACConfig(), utd_ratio=utd, num_critics=critics)
+    if utd < 1 or critics < 2 or batch < 2 or not init_temperature > 0:
+        raise UsageError("--utd must be >= 1, --critics >= 2, --batch >= 2 and --init-temperature > 0")
+    sac = dataclasses.replace(
+        TrainConfig().sac, utd_ratio=utd, num_critics=critics, init_temperature=init_temperature
+    )
     try:
         config = TrainConfig(
             policy=policy,
