@@ -352,19 +352,22 @@ def _hough(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig,
         np.add(flatS, INSTANCE_VOTE, out=flatS, where=mark)
     # best yaw per origin cell, then the strongest distinct cells
     yaw_best = S.argmax(0)
-    S2 = np.take_along_axis(S, yaw_best[None], 0)[0].reshape(-1)
+    # float64 for the selection: the same tie order as the float64 vote array this once was
+    S2 = np.take_along_axis(S, yaw_best[None], 0)[0].reshape(-1).astype(np.float64)
     n_top = min(20 * top, S2.size)
     best = np.argpartition(S2, -n_top)[-n_top:]
     order = best[np.argsort(S2[best])[::-1]]
+    ii, jj = np.unravel_index(order, (nx - 1, ny - 1))
+    scores = S2[order].tolist()
+    cand_yaw = yaws[yaw_best[ii, jj]].tolist()
+    cand_o = np.column_stack([x0 + (ii + 1) * b, y0 + (jj + 1) * b])
     kept: list[tuple[float, float, NDArray[np.float64]]] = []
-    for f in order:
-        i, j = np.unravel_index(f, S2.shape if S2.ndim > 1 else (nx - 1, ny - 1))
-        s = float(S2[f])
+    for n, s in enumerate(scores):
         if s <= 0:
             break
-        yaw, o = float(yaws[yaw_best[i, j]]), np.array([x0 + (i + 1) * b, y0 + (j + 1) * b])
+        o = cand_o[n]
         if all(np.linalg.norm(o - k[2]) > 0.006 for k in kept):
-            kept.append((s, yaw, o))
+            kept.append((s, cand_yaw[n], o.copy()))
         if len(kept) >= top:
             break
     return kept
@@ -390,7 +393,7 @@ def _score_hypothesis(
     for _ in range(4):
         R = rot2(hyp.yaw)
         members = {}
-        src, dst = [], []
+        src_parts, dst_parts = [], []
         if len(ks):
             d = np.linalg.norm(ms @ R.T + hyp.origin - P, axis=1)
             order = np.lexsort((d, ks))  # per detection, nearest candidate first
@@ -400,24 +403,26 @@ def _score_hypothesis(
             gate = 1.5 * (tol[ks[sel]] if tol is not None else config.plane_gate)
             sel = sel[d[sel] < gate]
             members = dict(zip(ks[sel].tolist(), js[sel].tolist(), strict=True))
-            src.extend(ms[sel])
-            dst.extend(P[sel])
+            src_parts.append(ms[sel])
+            dst_parts.append(P[sel])
         placed, dropped = [], []
         for inst in instances:
             rail, t, psi, ok = place_on_rail(inst, hyp.yaw, hyp.origin, config)
             if ok:
                 placed.append(Instance(inst.kind, inst.phi, inst.c, inst.members, rail, t, psi))
                 # the component origin sits on the rail line (its t read off the current estimate)
-                for _ in range(max(1, inst.support // 4)):
-                    src.append(_rail_origin(inst.kind, rail) + np.array([t, 0.0]))
-                    dst.append(inst.c)
+                reps = max(1, inst.support // 4)
+                src_parts.append(np.tile(_rail_origin(inst.kind, rail) + np.array([t, 0.0]), (reps, 1)))
+                dst_parts.append(np.tile(inst.c, (reps, 1)))
             else:
                 dropped.append(inst)
+        src = np.concatenate(src_parts) if src_parts else np.zeros((0, 2))
+        dst = np.concatenate(dst_parts) if dst_parts else np.zeros((0, 2))
         if len(src) >= 2 and (len(members) >= 2 or len({(i.kind, i.rail) for i in placed}) >= 2):
-            ang, o = rigid_2d(np.array(src), np.array(dst))
+            ang, o = rigid_2d(src, dst)
             hyp.yaw, hyp.origin = float(ang), o
         elif len(src) >= 1:  # one correspondence: shift only
-            hyp.origin = hyp.origin + np.mean(np.array(dst) - (np.array(src) @ R.T + hyp.origin), axis=0)
+            hyp.origin = hyp.origin + np.mean(dst - (src @ R.T + hyp.origin), axis=0)
     # two instances on one rail: keep the better supported
     by_rail: dict[tuple[str, int | None], Instance] = {}
     for inst in sorted(placed, key=lambda i: -i.support):
@@ -459,8 +464,8 @@ def board_hypothesis(
         scored.append(_score_hypothesis(lifted, instances, best.yaw, o, config, pairs))
     if views is not None:
         hulls = _occluders(instances, views, config)
-        for h in scored:
-            h.missing = _missing(h, lifted, views, hulls, config)
+        for h, miss in zip(scored, _missing_all(scored, lifted, views, hulls, config), strict=True):
+            h.missing = miss
             h.score -= config.missing_weight * h.missing
     best = max(scored, key=lambda h: h.score)
     best.rivals = [h for h in scored if h is not best]
@@ -524,6 +529,36 @@ def _missing(h: BoardHypothesis, lifted: Lifted, views, hulls, config: TrackerCo
     return miss
 
 
+def _missing_all(
+    hyps: Sequence[BoardHypothesis], lifted: Lifted, views, hulls, config: TrackerConfig
+) -> list[int]:
+    """``_missing`` of every hypothesis at once: one projection and one hull test per view."""
+    nh, nb = len(hyps), len(BOARD_POINTS)
+    if not nh:
+        return []
+    P = np.concatenate(
+        [BOARD_POINTS @ (T := h.world_T_board(config.board_z))[:3, :3].T + T[:3, 3] for h in hyps]
+    )
+    types = np.tile(BOARD_TYPES, nh)
+    miss = np.zeros(nh * nb, np.int64)  # per point: the views that miss it (each counts, as in _missing)
+    m = 24.0
+    for ci, (cam, T) in enumerate(views):
+        uv = project_world(cam, inv(T), P)
+        ok = np.all(np.isfinite(uv), axis=1)
+        ok &= (uv[:, 0] > m) & (uv[:, 0] < cam.width - m) & (uv[:, 1] > m) & (uv[:, 1] < cam.height - m)
+        for poly in hulls[ci]:
+            if ok.any():
+                ok[ok] &= ~_in_convex(poly, uv[ok])
+        if not ok.any():
+            continue
+        sel = lifted.cam == ci
+        du = uv[ok][:, None, :] - lifted.uv[sel][None, :, :]
+        same = types[ok][:, None] == lifted.type_id[sel][None, :]
+        near = same & (np.linalg.norm(du, axis=2) <= 24.0)
+        miss[np.flatnonzero(ok)[~near.any(axis=1)]] += 1
+    return [int(v) for v in miss.reshape(nh, nb).sum(1)]
+
+
 def assignment(h: BoardHypothesis) -> dict[tuple[str, int | None], frozenset[int]]:
     """Which detections each (kind, rail) got: two hypotheses disagree where these differ."""
     return {(i.kind, i.rail): frozenset(int(m) for m in i.members) for i in h.instances}
@@ -558,6 +593,7 @@ def cross_view_outliers(
 
     bad: set[int] = set()
     pinholes = [pinhole(c, T) for c, T in zip(cameras, world_T_cams, strict=True)]
+    rows_k, rows_X = [], []  # every member of a triangulated group, with its group's point
     for members in groups.values():
         if len(members) < 3:  # two views cannot say which one is wrong
             continue
@@ -571,10 +607,17 @@ def cross_view_outliers(
             )
         except RuntimeError:
             continue
-        for k, c in zip(members, cams, strict=True):
-            uv = project_world(cameras[c], cam_T_worlds[c], X[None])[0]
-            if not np.all(np.isfinite(uv)) or np.linalg.norm(uv - lifted.uv[k]) > gate_px * lifted.sigma[k]:
-                bad.add(int(k))
+        rows_k.extend(int(k) for k in members)
+        rows_X.extend([X] * len(members))
+    if not rows_k:
+        return bad
+    ks, Xs = np.array(rows_k), np.array(rows_X)
+    for c in np.unique(lifted.cam[ks]):  # one projection per view
+        m = lifted.cam[ks] == c
+        uv = project_world(cameras[c], cam_T_worlds[c], Xs[m])
+        err = np.linalg.norm(uv - lifted.uv[ks[m]], axis=1)
+        out = ~np.all(np.isfinite(uv), axis=1) | (err > gate_px * lifted.sigma[ks[m]])
+        bad.update(ks[m][out].tolist())
     return bad
 
 

@@ -280,7 +280,8 @@ class Tracker:
             parts.append(
                 (ct[0], ct[1], np.full(len(ct[0]), G.comp_key(s), np.uint64), ct[2], ct[3], T, ct[4])
             )
-        # catalogue order: by type position, board points and components' points as _predictions made them
+        # catalogue order (type by type; a component type's points slot by slot): the order the
+        # associations, hence the factors, come in
         order = np.concatenate([p[6] for p in parts])
         world = np.concatenate([p[4] @ p[5][:3, :3].T + p[5][:3, 3] for p in parts])
         cat = [np.concatenate([p[i] for p in parts]) for i in range(4)]
@@ -687,7 +688,7 @@ def _model_tables() -> dict[str, tuple]:
         models = t.model if t.kind == "board" else t.model[:1]
         for j, m in enumerate(models):
             rows.append((t.index, j, G.point_key(t.index, j), np.asarray(m, float), pos))
-    return {
+    tables = {
         k: (
             np.array([r[0] for r in rows], np.int64),
             np.array([r[1] for r in rows], np.int64),
@@ -697,6 +698,10 @@ def _model_tables() -> dict[str, tuple]:
         )
         for k, rows in out.items()
     }
+    for arrays in tables.values():  # shared by every tracker: read-only
+        for a in arrays:
+            a.setflags(write=False)
+    return tables
 
 
 def _replace(r: TrackResult, **kw) -> TrackResult:
