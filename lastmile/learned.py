@@ -44,10 +44,11 @@ from torch import Tensor, nn
 from insertkit.atomic import atomic_write, atomic_write_json
 from insertkit.board.config import Task
 from insertkit.errors import InsertkitError
+from insertkit.geometry_ctrl.actions import apply_delta, delta_action
 from insertkit.geometry_ctrl.standoff import DescentProfile, descent_standoffs
 from insertkit.lastmile.bc import pose7_to_T, relative_features
 from insertkit.lastmile.interface import Handoff
-from insertkit.transforms import Mat4, inv, so3_log
+from insertkit.transforms import Mat4, inv, make_T, so3_exp, so3_log
 
 DEPLOY_FORMAT = "insertkit.lastmile-actor/1"
 ACTOR_FILE = "actor.pt"
@@ -92,6 +93,12 @@ class BaseConfig:
     press_depth: float = 0.003  # m past the seat
     profile: DescentProfile = DescentProfile(free_speed=0.03, insert_speed=0.012)
     residual_scale: float = 0.3  # env action units of a residual at |a| = 1 (0.6 mm / 6 mrad per step)
+    # The commanded target stays in a box around the estimated axis through the handoff target (SERL's
+    # absolute pose clip): an untrained or exploring actor cannot walk the plug off across the board.
+    box_lateral: float = 0.004  # m off the axis
+    box_back: float = 0.010  # m back from the handoff along the axis
+    box_past_seat: float = 0.005  # m past the seat (plus the standoff and depth to it)
+    box_rotation: float = 0.06  # rad from the handoff orientation
 
 
 def kind_of(name: str) -> PolicyKind:
@@ -146,7 +153,9 @@ def gt_vector(obs: Mapping[str, Any], world_T_port: Mat4) -> NDArray[np.float32]
 
 class Featurizer:
     """Turns deploy observations into a learned policy's inputs and its actor output into an env action.
-    One per episode: `reset` at the handoff, then per step `inputs(obs)`, `compose(a)`, `advance()`."""
+    One per episode: `reset` at the handoff, then per step `inputs(obs)`, `compose(a)` (or an action from
+    elsewhere, `to_actor_action`), `advance(executed action)`. It integrates the commanded target the same
+    way the executor does, to keep it in the box of `BaseConfig`."""
 
     def __init__(self, kind: PolicyKind, base: BaseConfig, residual: bool | None = None) -> None:
         self.kind, self.base_config = kind, base
@@ -157,6 +166,9 @@ class Featurizer:
         self.base = AxialBase(handoff, self.base_config)
         self.k = 0
         self.start_pose: NDArray[np.float32] | None = None
+        self.world_T_cmd = np.asarray(handoff.world_T_tcp, float).copy()
+        b = self.base_config
+        self._deep = handoff.standoff + handoff.entrance_depth + b.box_past_seat
 
     def inputs(
         self, obs: Mapping[str, Any], world_T_port: Mat4 | None = None, features: Any = None
@@ -184,11 +196,37 @@ class Featurizer:
         return self.base.action(self.k) if self.residual else np.zeros(6)
 
     def compose(self, actor_action: Any) -> NDArray[np.float64]:
-        """The env action: base + residual_scale * a (residual), or a itself; clipped to [-1, 1]."""
+        """The env action: base + residual_scale * a (residual), or a itself; clipped to [-1, 1] and so
+        that the commanded target stays in the box."""
         a = np.asarray(actor_action, float).reshape(6)
-        if not self.residual:
-            return np.clip(a, -1.0, 1.0)
-        return np.clip(self.base_action() + self.base_config.residual_scale * a, -1.0, 1.0)
+        if self.residual:
+            a = self.base_action() + self.base_config.residual_scale * a
+        a = np.clip(a, -1.0, 1.0)
+        scale = self.handoff.action_scale
+        proposed = apply_delta(self.world_T_cmd, a, scale)
+        boxed = self.clip_to_box(proposed)
+        if boxed is proposed:
+            return a
+        return delta_action(self.world_T_cmd, boxed, scale)[0]
+
+    def clip_to_box(self, world_T_target: Mat4) -> Mat4:
+        """The target itself if inside the box around the handoff axis, else the nearest pose on it."""
+        b, H = self.base_config, np.asarray(self.handoff.world_T_tcp, float)
+        D = inv(H) @ world_T_target
+        p, axis = D[:3, 3], self.base.axis
+        axial = float(p @ axis)
+        lateral = p - axial * axis
+        rot = so3_log(D[:3, :3])
+        r_lat, r_rot = float(np.linalg.norm(lateral)), float(np.linalg.norm(rot))
+        inside = r_lat <= b.box_lateral and -b.box_back <= axial <= self._deep and r_rot <= b.box_rotation
+        if inside:
+            return world_T_target
+        if r_lat > b.box_lateral:
+            lateral = lateral * (b.box_lateral / r_lat)
+        if r_rot > b.box_rotation:
+            rot = rot * (b.box_rotation / r_rot)
+        p = lateral + float(np.clip(axial, -b.box_back, self._deep)) * axis
+        return H @ make_T(so3_exp(rot), p)
 
     def to_actor_action(self, env_action: Any) -> NDArray[np.float32]:
         """The actor output that would have produced `env_action` (demonstrations, interventions)."""
@@ -197,7 +235,9 @@ class Featurizer:
             a = (a - self.base_action()) / self.base_config.residual_scale
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
-    def advance(self) -> None:
+    def advance(self, executed_action: Any) -> None:
+        """Step k done: the commanded target moved by the action the cell executed."""
+        self.world_T_cmd = apply_delta(self.world_T_cmd, executed_action, self.handoff.action_scale)
         self.k += 1
 
 
@@ -270,11 +310,7 @@ def export_actor(
         "format": DEPLOY_FORMAT,
         "kind": kind.name,
         "residual": bool(residual),
-        "base": {
-            "press_depth": base.press_depth,
-            "residual_scale": base.residual_scale,
-            "profile": asdict(base.profile),
-        },
+        "base": asdict(base),
         "image_size": int(image_size),
         "action_scale": list(action_scale),
         "state_dim": STATE_DIM,
@@ -309,8 +345,9 @@ def read_meta(directory: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def base_config_from(meta: Mapping[str, Any]) -> BaseConfig:
-    b = meta["base"]
-    return BaseConfig(b["press_depth"], DescentProfile(**b["profile"]), b["residual_scale"])
+    b = dict(meta["base"])
+    b["profile"] = DescentProfile(**b["profile"])
+    return BaseConfig(**b)
 
 
 # --- the plugins --------------------------------------------------------------------------------------
@@ -356,7 +393,7 @@ class LearnedLastMile:
         x = self.featurizer.inputs(obs)
         a = self.actor_action(x)
         action = self.featurizer.compose(a)
-        self.featurizer.advance()
+        self.featurizer.advance(action)
         return action
 
     @torch.no_grad()

@@ -117,7 +117,7 @@ def _demo_episode_rows(
     x = inputs(first)
     for r in sel:
         a = feat.to_actor_action(shard["action"][r])
-        feat.advance()
+        feat.advance(shard["action"][r])
         x2 = inputs(shard["next_obs_index"][r])
         rows.append((x, a, float(rewards[r]), x2, bool(shard["terminated"][r]), bool(shard["truncated"][r])))
         x = x2

@@ -151,7 +151,7 @@ class Rollout:
                 a_actor = np.asarray(actor(x), np.float32)
                 a_env = featurizer.compose(a_actor)
             obs, reward, terminated, truncated, info = self.env.step(a_env)
-            featurizer.advance()
+            featurizer.advance(a_env)
             ret += reward
             x2 = self._inputs(featurizer, obs, truth, use_features)
             if record:

@@ -118,6 +118,23 @@ def test_residual_composition_and_its_inverse():
     np.testing.assert_array_equal(full.compose(a), a)
 
 
+def test_the_commanded_target_stays_in_the_box():
+    """An actor that always pushes sideways, twists and backs off: the target stops at the box."""
+    from insertkit.lastmile.interface import Handoff
+    from insertkit.transforms import so3_log
+
+    cfg = BaseConfig()
+    h = Handoff(0.04, np.eye(4), np.eye(4), np.eye(6), np.eye(4), 0.0458, "sfp")
+    f = Featurizer(KINDS["rlpd"], cfg)
+    f.reset(h)
+    for _ in range(100):
+        f.advance(f.compose(np.array([1.0, 1.0, -1.0, 1.0, 0.0, 1.0])))
+    p = f.world_T_cmd[:3, 3]
+    assert np.hypot(p[0], p[1]) <= cfg.box_lateral + 1e-9 and p[2] >= -cfg.box_back - 1e-9
+    assert np.linalg.norm(so3_log(f.world_T_cmd[:3, :3])) <= cfg.box_rotation + 1e-9
+    assert np.hypot(p[0], p[1]) > cfg.box_lateral - 1e-4  # it got there, and no further
+
+
 def test_expert_seats_from_the_handoff_and_from_off_axis():
     cfg = tiny(max_episode_steps=140, handoff_noise=0.001)
     r = Rollout(cfg.env_config(), cfg.inhand_noise)
