@@ -141,35 +141,82 @@ class TrackerPortEstimator:
                     "or use --estimator noisy (tracker-like noise) or truth"
                 ) from None
 
+    def cameras(self, cell: Any) -> dict[str, Any]:
+        return {n: c.scaled(self.scale / cell.options.camera_scale) for n, c in cell.spec.cameras.items()}
+
+    def session(self, cell: Any) -> TrackerSession:
+        """A fresh tracker for this trial, focused on the task's target (see `TrackerSession`)."""
+        return TrackerSession(self, cell)
+
     def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]:
-        cams = {n: c.scaled(self.scale / cell.options.camera_scale) for n, c in cell.spec.cameras.items()}
-        module, port = cell.task.target_module_name, cell.task.port_name
-        if self.detector == "learned":
+        s = self.session(cell)
+        s.observe(cell, self.frames)
+        return s.port()
+
+    stream = 0x5452434B  # "TRCK"
+
+
+class TrackerSession:
+    """One trial's tracker, fed from wherever the cell is: `observe(cell, frames)` renders the wrist views
+    at the current pose and updates; `port()` gives the target's `(world_T_port, cov)` (cov reordered to
+    [translation; rotation]) or raises the tracker's `UnknownTargetError` while the target is not found.
+    The staged pipeline uses it to look around from other poses and to re-track at a hover pose."""
+
+    def __init__(self, est: TrackerPortEstimator, cell: Any) -> None:
+        self.est = est
+        self.cams = cams = est.cameras(cell)
+        self.module, self.port_name = cell.task.target_module_name, cell.task.port_name
+        if est.detector == "learned":
             from insertkit.tracker.learned import LearnedDetector
 
-            tracker = self._tracker_cls(
-                cams, self._config_cls(), detector=LearnedDetector(cams, net=self._net)
+            self.tracker = est._tracker_cls(
+                cams, est._config_cls(), detector=LearnedDetector(cams, net=est._net)
             )
+            self._oracle = None
         else:
             from insertkit.tracker.oracle import OracleDetector
 
-            oracle, rng = OracleDetector(cams), trial_stream(cell, self.stream)
-            tracker = self._tracker_cls(cams, self._config_cls())
-        tracker.set_focus(module, port)
-        result = None
-        for _ in range(max(1, self.frames)):
+            self.tracker = est._tracker_cls(cams, est._config_cls())
+            self._oracle = OracleDetector(cams)
+        self._rng = trial_stream(cell, est.stream)
+        self.tracker.set_focus(self.module, self.port_name)
+        self.result: Any = None
+        self.updates = 0
+
+    def restart(self) -> None:
+        """Forget everything seen so far (a fresh tracker, same detector and focus)."""
+        self.tracker.reset()
+        self.result = None
+
+    def observe(self, cell: Any, frames: int = 1) -> Any:
+        for _ in range(max(1, int(frames))):
             world_T_tcp = cell.world_T_tcp()
-            if self.detector == "learned":
-                obs = {n: cell.render(n, c.width, c.height) for n, c in cams.items()}
+            if self._oracle is None:
+                obs = {n: cell.render(n, c.width, c.height) for n, c in self.cams.items()}
             else:
-                obs = oracle.detect(cell.trial.board, world_T_tcp, rng)
-            result = tracker.update(obs, world_T_tcp)
-        world_T_port, cov = result.port(module, port)
+                obs = self._oracle.detect(cell.trial.board, world_T_tcp, self._rng)
+            self.result = self.tracker.update(obs, world_T_tcp)
+            self.updates += 1
+        return self.result
+
+    @property
+    def found(self) -> bool:
+        r = self.result
+        return bool(r is not None and r.ok and self.module in r.components)
+
+    def world_T_board(self) -> Mat4 | None:
+        r = self.result
+        return None if r is None or r.world_T_board is None else np.asarray(r.world_T_board, float)
+
+    def port(self) -> tuple[Mat4, NDArray[np.float64]]:
+        if self.result is None:
+            from insertkit.tracker.errors import UnknownTargetError
+
+            raise UnknownTargetError("the tracker has not been updated yet")
+        world_T_port, cov = self.result.port(self.module, self.port_name)
         order = [3, 4, 5, 0, 1, 2]
         cov = np.asarray(cov, float)[np.ix_(order, order)]
         return np.asarray(world_T_port, float), cov
-
-    stream = 0x5452434B  # "TRCK"
 
 
 # --- plug in the hand ------------------------------------------------------------------------------

@@ -9,6 +9,13 @@ handoff); privileged values are computed for the diagnostics (`StagedPolicy.diag
 
 The pipeline returns True when the insertion event fires or the last-mile time cap passes, whatever
 happened: the challenge scores nothing of Tier 3 unless the policy returns success.
+
+With an estimator that has a tracking session (`tracker`) two stages are added: `look` (only when the
+start pose does not find the target: views with the cameras centred over where it should be,
+`episodes.viewing`; found nowhere, the policy returns False and `diagnostics["failure"]` says why) and
+`retrack` (the approach ends at a hover pose on the first estimate's axis, a fresh tracker measures the
+port there, and a short leg moves onto the refined axis at the handoff standoff). `StagedConfig.look_around`
+and `.retrack` switch them off.
 """
 
 from __future__ import annotations
@@ -26,8 +33,15 @@ from insertkit.board.config import Trial
 from insertkit.episodes.estimators import plug_pose_estimator, port_estimator
 from insertkit.episodes.record import EpisodeRecord
 from insertkit.episodes.runner import RunOptions, run_episode
+from insertkit.episodes.viewing import expected_port_position, look_poses
 from insertkit.geometry_ctrl.impedance import ImpedanceGains
-from insertkit.geometry_ctrl.standoff import ApproachConfig, axis_offset, plan_approach
+from insertkit.geometry_ctrl.standoff import (
+    ApproachConfig,
+    axis_offset,
+    plan_approach,
+    plan_move,
+    standoff_tcp_target,
+)
 from insertkit.lastmile import registry
 from insertkit.lastmile.interface import DEFAULT_GAINS, Handoff, LastMileExecutor
 from insertkit.transforms import inv, so3_log
@@ -61,12 +75,33 @@ class StagedConfig:
     lastmile_options: tuple[tuple[str, Any], ...] = ()
     estimator_options: tuple[tuple[str, Any], ...] = ()
     plug_pose_options: tuple[tuple[str, Any], ...] = ()
+    # Estimators with a tracking session (`tracker`) only; the others ignore these.
+    # Re-track at a hover pose on the first estimate's axis, then plan the handoff from the refined one.
+    retrack: bool = True
+    hover_standoff: float = 0.04  # m, tip standoff of the hover pose
+    retrack_frames: int = 2
+    retrack_fresh: bool = True  # a fresh tracker at the hover (else: aggregate with the earlier frames)
+    # A refined estimate further than this from the first one (m, rad) is not trusted (kept: the first).
+    retrack_gate: tuple[float, float] = (0.01, float(np.deg2rad(20.0)))
+    correction_min_time: float = 0.4  # s of the leg from the hover to the refined handoff, at least
+    # Target not found at the start pose: views with the cameras centred over where it should be, at
+    # these rises (m) above the start height, tried in order; the trial fails cleanly if none finds it.
+    look_around: bool = True
+    look_rises: tuple[float, ...] = (0.0, 0.06)
+    look_frames: int = 2
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.handoff) or self.handoff < 0:
             raise ValueError(f"StagedConfig.handoff must be a standoff >= 0 m, got {self.handoff!r}")
         if not np.isfinite(self.time_cap) or self.time_cap <= 0:
             raise ValueError(f"StagedConfig.time_cap must be > 0 s, got {self.time_cap!r}")
+        if not np.isfinite(self.hover_standoff) or self.hover_standoff < 0:
+            raise ValueError(f"StagedConfig.hover_standoff must be >= 0 m, got {self.hover_standoff!r}")
+        if self.retrack_frames < 1 or self.look_frames < 1:
+            raise ValueError("StagedConfig.retrack_frames and look_frames must be >= 1")
+        object.__setattr__(self, "look_rises", tuple(float(r) for r in self.look_rises))
+        if any(not np.isfinite(r) or r < 0 for r in self.look_rises):
+            raise ValueError(f"StagedConfig.look_rises must be rises >= 0 m, got {self.look_rises!r}")
         for name in ("lastmile_options", "estimator_options", "plug_pose_options"):
             object.__setattr__(self, name, _items(getattr(self, name)))
 
@@ -79,6 +114,11 @@ class StagedConfig:
             "plug_pose_options": dict(self.plug_pose_options),
             "handoff_m": self.handoff,
             "time_cap_s": self.time_cap,
+            "retrack": self.retrack,
+            "hover_standoff_m": self.hover_standoff,
+            "retrack_fresh": self.retrack_fresh,
+            "look_around": self.look_around,
+            "look_rises_m": list(self.look_rises),
         }
 
 
@@ -133,8 +173,20 @@ class StagedPolicy:
         wall: dict[str, float] = {}
         w0 = time.perf_counter()
         cell.mark_stage("estimate")
-        world_T_port, cov = self.port_estimator.estimate(cell)
-        tcp_T_tip = self.plug_estimator.estimate(cell)
+        session = self._session(cell)
+        if session is None:
+            world_T_port, cov = self.port_estimator.estimate(cell)
+            tcp_T_tip = self.plug_estimator.estimate(cell)
+        else:
+            session.observe(cell, self.port_estimator.frames)
+            tcp_T_tip = self.plug_estimator.estimate(cell)  # at the start pose, whatever happens next
+            if not session.found and c.look_around:
+                self._look_around(cell, session)
+            if not session.found:
+                diag["failure"] = self._not_found(session)
+                diag["wall_s"] = {"estimate": time.perf_counter() - w0}
+                return False
+            world_T_port, cov = session.port()
         true_port, E = cell.port().world_T_port, cell.entrance_depth()
         diag["port_estimate"] = _port_error(world_T_port, true_port)
         diag["plug_estimate"] = _pose_error(tcp_T_tip, cell.tcp_T_tip_true)
@@ -142,18 +194,34 @@ class StagedPolicy:
 
         w0 = time.perf_counter()
         cell.mark_stage("approach")
+        retrack = session is not None and c.retrack
         plan = plan_approach(
-            cell.world_T_tcp(), world_T_port, tcp_T_tip, E, c.handoff, cell.board_top_z(), c.approach
+            cell.world_T_tcp(),
+            world_T_port,
+            tcp_T_tip,
+            E,
+            c.hover_standoff if retrack else c.handoff,
+            cell.board_top_z(),
+            c.approach,
         )
-        diag["plan"] = {"duration_s": plan.duration, "path_length_m": plan.path_length}
-        stage = "approach"
-        for seg_name, target in plan.targets(c.policy_dt):
-            if seg_name != stage:
-                stage = seg_name
-                cell.mark_stage(stage)
-            cell.move(target, c.travel_gains, c.policy_dt)
-            if cell.event is not None:
-                break
+        legs = [plan]
+        self._follow(cell, plan, "approach")
+        if retrack and cell.event is None:
+            w1 = time.perf_counter()
+            cell.mark_stage("retrack")
+            world_T_port, cov = self._retrack(cell, session, world_T_port, cov, true_port)
+            diag["port_estimate"] = _port_error(world_T_port, true_port)
+            handoff_T = standoff_tcp_target(world_T_port, tcp_T_tip, E, c.handoff)
+            plan = plan_move(
+                plan.world_T_tcp_handoff, handoff_T, c.approach, "retrack", min_time=c.correction_min_time
+            )
+            legs.append(plan)
+            self._follow(cell, plan, "retrack")
+            wall["retrack"] = time.perf_counter() - w1
+        diag["plan"] = {
+            "duration_s": float(sum(p.duration for p in legs)),
+            "path_length_m": float(sum(p.path_length for p in legs)),
+        }
         settled = 0.0
         while cell.event is None and settled < c.max_settle and not self._tracking(cell, plan):
             cell.move(plan.world_T_tcp_handoff, c.travel_gains, c.policy_dt)
@@ -197,6 +265,99 @@ class StagedPolicy:
             diag["lastmile"]["states"] = [list(x) for x in log[:50]]
         diag["wall_s"] = wall
         return True
+
+    def _session(self, cell: Any) -> Any:
+        """A tracking session when the estimator has one and a re-track or look-around is on."""
+        c = self.config
+        if not (c.retrack or c.look_around) or not hasattr(self.port_estimator, "session"):
+            return None
+        return self.port_estimator.session(cell)
+
+    def _follow(self, cell: Any, plan: Any, stage: str) -> None:
+        """Track a plan's targets every `policy_dt`, marking each new segment's stage."""
+        c = self.config
+        for seg_name, target in plan.targets(c.policy_dt):
+            if seg_name != stage:
+                stage = seg_name
+                cell.mark_stage(stage)
+            cell.move(target, c.travel_gains, c.policy_dt)
+            if cell.event is not None:
+                break
+
+    def _look_around(self, cell: Any, session: Any) -> None:
+        """Views over where the target should be (`episodes.viewing`) until the tracker finds it. Each
+        view first updates the running tracker (it discovers components it had not seen); if that does not
+        find the target, a fresh tracker tries the same view (the first frames may have settled on a
+        wrong board)."""
+        c = self.config
+        cell.mark_stage("look")
+        start = cell.world_T_tcp()
+        commanded = start
+        views, length, duration = [], 0.0, 0.0
+        for rise in c.look_rises:
+            target = expected_port_position(session.world_T_board(), session.module, session.port_name)
+            (pose,) = look_poses(start, session.cams, target, [rise])
+            plan = plan_move(commanded, pose, c.approach, "look")
+            self._follow(cell, plan, "look")
+            commanded, length, duration = pose, length + plan.path_length, duration + plan.duration
+            if cell.event is not None:
+                break
+            session.observe(cell, c.look_frames)
+            how = "running"
+            if not session.found:
+                session.restart()
+                session.observe(cell, c.look_frames)
+                how = "fresh"
+            views.append(
+                {
+                    "rise_m": rise,
+                    "tcp_xyz": [round(float(v), 4) for v in pose[:3, 3]],
+                    "found": how if session.found else None,
+                }
+            )
+            if session.found:
+                break
+        self.diagnostics["look_around"] = {
+            "views": len(views),
+            "found": session.found,
+            "path_length_m": length,
+            "duration_s": duration,
+            "tried": views,
+        }
+
+    def _not_found(self, session: Any) -> str:
+        r = session.result
+        seen = list(r.modules) if r is not None else []
+        views = self.diagnostics.get("look_around", {}).get("views", 0)
+        return (
+            f"target module {session.module!r} not found by the tracker at the start pose"
+            f"{f' nor in {views} look-around views' if views else ''} (found: {seen or 'none'})"
+        )
+
+    def _retrack(
+        self, cell: Any, session: Any, world_T_port: Any, cov: Any, true_port: Any
+    ) -> tuple[Any, Any]:
+        """Track at the hover pose; return the refined estimate, or the first one when the tracker does
+        not find the target there or the refined one jumps further than `retrack_gate` from it."""
+        c = self.config
+        if c.retrack_fresh:
+            session.restart()
+        session.observe(cell, c.retrack_frames)
+        info: dict[str, Any] = {"first": _port_error(world_T_port, true_port), "fresh": c.retrack_fresh}
+        self.diagnostics["retrack"] = info
+        if not session.found:
+            info["used"], info["why"] = False, "target not found at the hover pose"
+            return world_T_port, cov
+        T2, cov2 = session.port()
+        d = inv(world_T_port) @ T2
+        jump = (float(np.linalg.norm(d[:3, 3])), float(np.linalg.norm(so3_log(d[:3, :3]))))
+        info["refined"] = _port_error(T2, true_port)
+        info["jump_mm_deg"] = [jump[0] * 1e3, float(np.rad2deg(jump[1]))]
+        if jump[0] > c.retrack_gate[0] or jump[1] > c.retrack_gate[1]:
+            info["used"], info["why"] = False, "refined estimate beyond retrack_gate of the first"
+            return world_T_port, cov
+        info["used"] = True
+        return T2, cov2
 
     def _tracking(self, cell: Any, plan: Any) -> bool:
         """True once the measured TCP is within `settle_tol` of the handoff target (proprioception)."""

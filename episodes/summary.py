@@ -11,7 +11,8 @@ from rich.table import Table
 
 from insertkit.episodes.record import EpisodeRecord
 
-STAGE_ORDER = ("estimate", "approach", "descend", "lastmile")  # staged pipeline; others sort after
+# The staged pipeline's stages in order; others sort after.
+STAGE_ORDER = ("estimate", "look", "approach", "descend", "retrack", "lastmile")
 
 
 def summarize(records: Sequence[EpisodeRecord]) -> dict[str, dict[str, Any]]:

@@ -218,6 +218,24 @@ def plan_approach(
     return ApproachPlan((travel, descent), handoff, float(height))
 
 
+def plan_move(
+    world_T_tcp_start: Mat4,
+    world_T_tcp_goal: Mat4,
+    config: ApproachConfig | None = None,
+    name: str = "move",
+    min_time: float | None = None,
+) -> ApproachPlan:
+    """One straight minimum-jerk leg between two TCP poses, timed by `config`'s travel and angular
+    speeds (at least `min_time`, default `config.min_travel_time`). For short moves whose straight line
+    is known to be clear: a look-around view at the start height, or a correction on the port axis
+    below the travel height (which `plan_approach` would route back up over the board)."""
+    c = config or ApproachConfig()
+    a, b = np.asarray(world_T_tcp_start, float), np.asarray(world_T_tcp_goal, float)
+    t_min = c.min_travel_time if min_time is None else float(min_time)
+    seg = Segment(name, a, b, _leg_duration(a, b, c.travel_speed, t_min, c.angular_speed))
+    return ApproachPlan((seg,), b.copy(), float("nan"))
+
+
 # --- the compliant descent on the axis ------------------------------------------------------------
 @dataclass(frozen=True)
 class DescentProfile:

@@ -63,6 +63,7 @@ def _staged_options(
     port_noise_deg: float,
     time_cap: float,
     tracker_detector: str = "learned",
+    retrack: bool = True,
 ) -> dict:
     import numpy as np
 
@@ -87,13 +88,16 @@ def _staged_options(
         est_opts = {"pos_sigma": port_noise_mm * 1e-3, "rot_sigma": float(np.deg2rad(port_noise_deg))}
     elif estimator == "tracker":
         est_opts = {"detector": tracker_detector}
-    return {
+    out = {
         "handoff": handoff,
         "estimator": estimator,
         "plug_pose": plug_pose,
         "estimator_options": est_opts,
         "time_cap": time_cap,
     }
+    if estimator == "tracker" and not retrack:
+        out.update(retrack=False, look_around=False)
+    return out
 
 
 @app.command()
@@ -137,6 +141,14 @@ def episode(
         ),
     ] = "learned",
     time_cap: Annotated[float, typer.Option(help="Staged: seconds the last-mile policy has.")] = 30.0,
+    retrack: Annotated[
+        bool,
+        typer.Option(
+            "--retrack/--no-retrack",
+            help="Staged, --estimator tracker: look around when the target is not in view and re-track "
+            "the port at a hover pose before the handoff (default on).",
+        ),
+    ] = True,
     policy_path: Annotated[
         Path | None,
         typer.Option(help="Staged, learned policies: the deploy folder `insertkit train` exported."),
@@ -170,7 +182,7 @@ def episode(
     staged = kind(policy) == "lastmile"
     options = (
         _staged_options(
-            handoff, estimator, plug_pose, port_noise_mm, port_noise_deg, time_cap, tracker_detector
+            handoff, estimator, plug_pose, port_noise_mm, port_noise_deg, time_cap, tracker_detector, retrack
         )
         if staged
         else {}
