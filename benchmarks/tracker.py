@@ -13,12 +13,15 @@ detections (oracle or learned) and the same camera rig:
 It prints the target port's position and yaw errors of both, and ours / peer (below 1 means ours is better).
 
     python benchmarks/tracker.py [--n 30] [--seed 2026] [--detector oracle|learned] [--frames 4] [--json PATH]
+    python benchmarks/tracker.py --pixel-errors 20               # the learned detector's pixel errors
+    python benchmarks/tracker.py --fine-bias 240 --seed 5000 --write-bias tracker/weights/fine_bias.json
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import sys
 import time
 
@@ -27,7 +30,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import pycolmap
 
-from insertkit.atomic import atomic_write_json
+from insertkit.atomic import atomic_write_json, atomic_write_text
 from insertkit.board.config import random_trial_set
 from insertkit.calib.camera import CameraModel
 from insertkit.tracker.calibration import tracker_cameras
@@ -82,9 +85,12 @@ def peer_pose(
     return world_T_rig @ rig_T_comp
 
 
-def pixel_errors(vset, cameras, learned, n: int) -> dict:
+def pixel_errors(vset, cameras, learned, n: int, coarse: bool = True) -> dict:
     """The learned detector's pixel error against the true (depth-tested) projections, per pass: the coarse
-    pass on whole views and the fine pass on windows placed from the truth. Sets the detector's sigmas."""
+    pass on whole views and the fine pass on windows placed from the truth (as the tracker places them,
+    with each group's keypoints from its own window). Sets the detector's sigmas; ``fine_by`` holds the
+    fine pass's (detected - true) offsets per (camera, type), the data of the bias table.
+    Scenes: ``random_trial_set(seed + 1, n)``, cells seeded ``seed + 1000 + i``."""
     from insertkit.tracker.learned import focus_groups
     from insertkit.tracker.oracle import visible_projection
     from insertkit.tracker.scene import placed_components, scene_keypoints
@@ -97,6 +103,7 @@ def pixel_errors(vset, cameras, learned, n: int) -> dict:
         "fine_found": 0,
         "coarse_n": 0,
         "fine_n": 0,
+        "fine_by": {},
     }
     trials = random_trial_set(vset.seed + 1, n, None if vset.plug == "mixed" else vset.plug).trials
     for i, trial in enumerate(trials):
@@ -111,8 +118,10 @@ def pixel_errors(vset, cameras, learned, n: int) -> dict:
         }
         scene = scene_keypoints(trial.board)
         comp = trial.board.pose.to_matrix() @ placed_components(trial.board)[module][2]
-        windows = learned.fine_windows(world_T_tcp, comp, module, port)
-        passes = {"coarse": learned.coarse(imgs), "fine": learned.fine(imgs, windows)}
+        windows = learned.fine_windows(world_T_tcp, comp, module, port, with_groups=True)
+        passes = {"fine": learned.fine(imgs, windows)}
+        if coarse:
+            passes["coarse"] = learned.coarse(imgs)
         focus = {int(t) for g in focus_groups(module, port) for t in g}
         from insertkit.tracker.keypoints import type_index
 
@@ -130,7 +139,7 @@ def pixel_errors(vset, cameras, learned, n: int) -> dict:
                 if is_fine and name in windows:
                     size = learned.config.fine_crop
                     inside = np.zeros(len(uv), bool)
-                    for x0, y0 in windows[name]:
+                    for x0, y0, _ in windows[name]:
                         inside |= (
                             (uv[:, 0] >= x0)
                             & (uv[:, 0] < x0 + size)
@@ -153,6 +162,7 @@ def pixel_errors(vset, cameras, learned, n: int) -> dict:
                         out[f"{kind}_found"] += 1
                         if is_fine:
                             out["fine_xy"].append(d[j].tolist())
+                            out["fine_by"].setdefault((name, scene.names[k]), []).append(d[j].tolist())
         cell.close()
     res = {}
     for kind in ("coarse", "fine"):
@@ -166,7 +176,37 @@ def pixel_errors(vset, cameras, learned, n: int) -> dict:
     xy = np.array(out["fine_xy"]).reshape(-1, 2)
     res["fine"]["bias_px"] = xy.mean(0).tolist() if len(xy) else None
     res["fine"]["sigma_axis_px"] = float(np.sqrt(np.mean(xy**2))) if len(xy) else None
+    res["fine_by"] = out["fine_by"]
     return res
+
+
+def compact_json(blob: dict) -> str:
+    """JSON with one line per (camera, type) entry of the table."""
+    import json
+
+    cams = blob["cameras"]
+    head = json.dumps({k: v for k, v in blob.items() if k != "cameras"}, indent=2)[:-2]
+    parts = []
+    for cam, types in cams.items():
+        rows = ",\n".join(f"      {json.dumps(n)}: {json.dumps(e)}" for n, e in types.items())
+        parts.append(f"    {json.dumps(cam)}: {{\n{rows}\n    }}")
+    return head + ',\n  "cameras": {\n' + ",\n".join(parts) + "\n  }\n}\n"
+
+
+def bias_table(fine_by: dict, shrink: float = 5.0) -> dict:
+    """Per camera and type: the mean offset shrunk towards 0 by n / (n + ``shrink``) (a type seen a few
+    times gets a small correction) and the per-axis RMS left after subtracting it."""
+    cams: dict[str, dict] = {}
+    for (cam, name), rows in sorted(fine_by.items()):
+        e = np.array(rows, float).reshape(-1, 2)
+        b = e.mean(0) * len(e) / (len(e) + shrink)
+        rms = float(np.sqrt(np.mean((e - b) ** 2)))
+        cams.setdefault(cam, {})[name] = {
+            "bias_px": b.round(4).tolist(),
+            "rms_px": round(rms, 4),
+            "n": len(e),
+        }
+    return cams
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -184,6 +224,16 @@ def main(argv: list[str] | None = None) -> int:
         metavar="N",
         help="instead: the learned detector's pixel errors on N fresh standoff scenes",
     )
+    ap.add_argument(
+        "--fine-bias",
+        type=int,
+        default=0,
+        metavar="N",
+        help="instead: measure the fine pass's bias table (uncorrected detector) on N fresh standoff scenes",
+    )
+    ap.add_argument(
+        "--write-bias", default=None, metavar="PATH", help="with --fine-bias: write the table here"
+    )
     a = ap.parse_args(argv)
     vset = load_set(SET).with_(n=a.n, seed=a.seed, frames=a.frames)
     cameras = tracker_cameras(scale=vset.camera_scale)
@@ -192,10 +242,41 @@ def main(argv: list[str] | None = None) -> int:
         from insertkit.tracker.learned import LearnedDetector
 
         learned = LearnedDetector(cameras, a.weights)
+    if a.fine_bias:
+        from insertkit.tracker.learned import BIAS_FORMAT, LearnedConfig, LearnedDetector
+
+        raw = LearnedDetector(cameras, a.weights, LearnedConfig(fine_bias=False))
+        res = pixel_errors(vset, cameras, raw, a.fine_bias, coarse=False)
+        table = bias_table(res.pop("fine_by"))
+        e_all = np.array([r["rms_px"] for c in table.values() for r in c.values()])
+        print(f"fine (uncorrected): {res['fine']}")
+        n_entries = sum(len(c) for c in table.values())
+        print(f"{n_entries} (camera, type) entries; RMS after: median {np.median(e_all):.3f}")
+        blob = {
+            "format": BIAS_FORMAT,
+            "command": "python benchmarks/tracker.py "
+            + shlex.join(argv if argv is not None else sys.argv[1:]),
+            "what": "fine pass (detected - true) pixel offset per camera and keypoint type, mean shrunk by "
+            "n / (n + 5); rms_px: per-axis RMS after subtracting it; full-resolution pixels",
+            "weights_sha256": raw.net.weights_sha256,
+            "scenes": {
+                "trials": f"random_trial_set({vset.seed + 1}, {a.fine_bias}, None)",
+                "standoff_m": vset.standoff_m,
+            },
+            "fine_crop": raw.config.fine_crop,
+            "fine_refine": raw.config.fine_refine,
+            "uncorrected": res["fine"],
+            "cameras": table,
+        }
+        if a.write_bias:
+            atomic_write_text(a.write_bias, compact_json(blob))
+            print(f"wrote {a.write_bias}")
+        return 0
     if a.pixel_errors:
         from insertkit.tracker.learned import LearnedDetector
 
         res = pixel_errors(vset, cameras, learned or LearnedDetector(cameras, a.weights), a.pixel_errors)
+        res.pop("fine_by")
         for kind, r in res.items():
             print(
                 f"{kind:>7}: "

@@ -1,9 +1,10 @@
 """The issue's figures on a slice of the 2 cm standoff set (slow: `python -m pytest -m slow`).
 
 Thresholds are the issue's, not tuned to the measurements: position median <= 0.05 mm and p90 <= 0.25 mm,
-yaw median <= 0.05 deg and p90 <= 0.25 deg, no wrong-port pick. The learned detector's median yaw does not
-meet its figure (0.062 deg on the full set, docs/track.md): that check is a strict xfail, so it fails the
-day it starts passing and the docs need updating.
+yaw median <= 0.05 deg and p90 <= 0.25 deg, no wrong-port pick. The learned detector's median yaw meets its
+figure on the full set only just (0.049 deg on 100 configurations, docs/track.md) and not on this slice
+(0.0525 deg on the first 30): that check is a strict xfail, so it fails the day it starts passing here and
+the docs need updating.
 """
 
 import pytest
@@ -48,6 +49,6 @@ def test_learned_meets_position_p90_yaw_and_wrong_port_figures(learned_summary):
     _check(learned_summary)
 
 
-@pytest.mark.xfail(strict=True, reason="learned median yaw ~0.06 deg, above the 0.05 deg figure")
+@pytest.mark.xfail(strict=True, reason="learned median yaw 0.0525 deg on this 30-config slice (0.049 on 100)")
 def test_learned_median_yaw(learned_summary):
     assert learned_summary["yaw_err_deg"]["median"] <= 0.05

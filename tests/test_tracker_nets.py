@@ -4,6 +4,7 @@ training's checkpoint/resume; and, with the committed weights, the learned detec
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from insertkit.tracker.keypoints import catalog
@@ -34,11 +35,31 @@ def test_targets_decode_back_to_the_labelled_subpixel_positions():
         np.array([[10.3, 20.7], [45.9, 40.1], [31.25, 8.6]], np.float32),
     )
     heat, off, _ = build_targets([s], N, 64, 1.0)
-    got = decode(_logit(heat), off, threshold=0.5)[0]
-    assert len(got) == 3
-    for t, (u, v) in zip(s.types, s.uv, strict=True):
-        best = min((abs(u - gu) + abs(v - gv), gt) for gt, gu, gv, _ in got if gt == t)
-        assert best[0] < 1e-4 and best[1] == t
+    # the offsets are trained on the peak's 3 x 3 neighbourhood, so the neighbours' votes agree too
+    for refine in ("peak", "vote3"):
+        got = decode(_logit(heat), off, threshold=0.5, refine=refine)[0]
+        assert len(got) == 3
+        for t, (u, v) in zip(s.types, s.uv, strict=True):
+            best = min((abs(u - gu) + abs(v - gv), gt) for gt, gu, gv, _ in got if gt == t)
+            assert best[0] < 1e-4 and best[1] == t
+
+
+def test_vote3_decode_is_the_probability_weighted_mean_of_the_neighbours_votes():
+    heat = torch.full((1, 1, 6, 6), -10.0)
+    off = torch.zeros((1, 1, 2, 6, 6))
+    heat[0, 0, 0, 0], heat[0, 0, 0, 1] = 3.0, 0.0  # a corner peak: only 4 cells of its 3 x 3 are in the map
+    off[0, 0, 0, 0, 1] = -0.5  # the right neighbour votes half a cell left of its own centre
+    ((t, u, v, score),) = decode(heat, off, threshold=0.5, refine="vote3")[0]
+    p0, p1, e = (torch.sigmoid(torch.tensor(x)).item() for x in (3.0, 0.0, -10.0))
+    # votes (cell centre + offset, x stride, pixel centres at integers): (0,0) 1.5, (0,1) 3.5, (1,0) 1.5,
+    # (1,1) 5.5 in u; rows 0 and 1 give 1.5 and 5.5 in v
+    want_u = (p0 * 1.5 + p1 * 3.5 + e * 1.5 + e * 5.5) / (p0 + p1 + 2 * e)
+    want_v = (p0 * 1.5 + p1 * 1.5 + 2 * e * 5.5) / (p0 + p1 + 2 * e)
+    assert t == 0 and abs(score - p0) < 1e-6
+    assert abs(u - want_u) < 1e-4 and abs(v - want_v) < 1e-4
+    assert decode(heat, off, threshold=0.5)[0][0][1:3] == (1.5, 1.5)  # "peak": the peak cell's own offset
+    with pytest.raises(ValueError, match="refine"):
+        decode(heat, off, refine="soft")
 
 
 def test_subcrop_moves_labels_with_the_window():

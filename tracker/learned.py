@@ -7,15 +7,30 @@ Two passes of the same network:
   association and the first fit (``sigma_coarse_px`` in full-resolution pixels);
 * **fine** (a prior that has the focus module): per view two full-resolution ``fine_crop`` windows
   centred on where the prior puts the focus card's two SFP ports (or the SC port's two channel halves);
-  the sub-pixel keypoints found there refine the target (``sigma_fine_px``).
+  the sub-pixel keypoints found there refine the target (``sigma_fine_px``). Peaks are refined by a 3 x 3
+  probability-weighted vote of the offsets (``fine_refine``); a focus keypoint is taken from its own
+  group's window only (not from the sibling window it may overlap); and each keypoint is corrected by the
+  measured mean error of its (camera, type) (``fine_bias.json`` next to the weights, below).
 
 Weights: ``tracker/weights/keypoint_trunk.pt`` (the ResNet18-GN trunk, saved apart for the RL policy) and
 ``tracker/weights/keypoint_head.pt`` (neck, head and the catalogue they were trained on), both int8 per
 channel; or a training checkpoint (``runs/.../last.pt``).
+
+The fine pass's bias table, ``fine_bias.json`` in the weights folder (:data:`BIAS_FILE`): per camera and
+keypoint type, the mean (detected - true) pixel offset of the fine pass and the RMS left after removing
+it, measured on fresh standoff renders of a seed disjoint from the validation seeds (the command that made
+it is in the file; ``python benchmarks/tracker.py --fine-bias N --write-bias PATH``). It carries the
+SHA-256 of the weights it was measured with and is applied only to those weights. Fallback, with a
+``UserWarning`` saying why: no table (or one for other weights) leaves the fine keypoints uncorrected
+with the fixed ``sigma_fine_px``; a malformed table raises ``CheckpointError``. A ``net`` passed in without
+the provenance :func:`load_net` attaches gets no correction unless ``fine_bias`` names a table.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +51,8 @@ from insertkit.transforms import Mat4, inv
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 TRUNK_FILE = "keypoint_trunk.pt"
 HEAD_FILE = "keypoint_head.pt"
+BIAS_FILE = "fine_bias.json"
+BIAS_FORMAT = "insertkit-fine-bias/1"
 
 
 @dataclass(frozen=True)
@@ -48,12 +65,23 @@ class LearnedConfig:
     threshold: float = 0.3
     # Full-resolution pixels, per axis, measured on fresh renders (`benchmarks/tracker.py --pixel-errors`).
     # Committed weights on 20 fresh standoff scenes (`benchmarks/tracker.py --pixel-errors 20`): coarse RMS
-    # 8.3 px (5.8 per axis), fine 0.60 px per axis. The fine sigma is inflated 1.5x: the frames of one
-    # standoff are nearly the same image (their errors correlate) and per keypoint type and view there are
-    # biases of ~0.3 px; with 0.6 the covariance was overconfident (normalized position error 6.6 instead
-    # of 3 over 100 configurations).
+    # 8.3 px (5.8 per axis), fine 0.60 px per axis before the bias correction, 0.31 after it (with the
+    # 3 x 3 vote). ``sigma_fine_px`` is the sigma without a bias table: 0.6 inflated 1.5x, because the
+    # frames of one standoff are nearly the same image (their errors correlate) and the per (camera, type)
+    # biases (up to ~0.75 px, `fine_bias.json`) are then left in; with 0.6 the covariance was
+    # overconfident (normalized position error 6.6 instead of 3 over 100 configurations).
     sigma_coarse_px: float = 5.8
     sigma_fine_px: float = 0.9
+    # Fine-pass decoding (``nets.decode``'s ``refine``) and the per (camera, type) bias correction from
+    # ``fine_bias.json`` (module docstring).
+    fine_refine: str = "vote3"
+    fine_bias: bool = True
+    # With a bias table: the fine sigma per (camera, type) is this factor times the table's RMS left after
+    # the correction (at least ``sigma_fine_min_px``); None keeps ``sigma_fine_px`` for all. Chosen on
+    # seeds 99 + 777 (40 configurations each; docs/track.md): 1.0 / 1.5 / 2.0 / 3.0 gave median yaw
+    # 0.058 / 0.049 / 0.046 / 0.052 deg. ``sigma_fine_px`` (0.9) stays the sigma without a table.
+    sigma_fine_table_scale: float | None = 2.0
+    sigma_fine_min_px: float = 0.4
     # One thread: a second OpenMP thread stalls at every barrier when another process holds the other
     # core. bfloat16 weights and activations with channels-last tensors are ~3x faster than float32 on
     # CPUs with AMX (and ~1.4x faster than float32 weights under bfloat16 autocast, which re-casts every
@@ -62,8 +90,62 @@ class LearnedConfig:
     bf16: bool = True
 
 
+def weights_sha256(path: str | Path | None = None) -> str:
+    """SHA-256 of the weight files (trunk then head of a weights folder, or a checkpoint file): the
+    identity a bias table is tied to."""
+    path = Path(path) if path is not None else WEIGHTS_DIR
+    files = [path / TRUNK_FILE, path / HEAD_FILE] if path.is_dir() else [path]
+    h = hashlib.sha256()
+    for f in files:
+        with open(f, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class FineBias:
+    """A loaded ``fine_bias.json``: per camera, type name -> (mean offset (2,), RMS after removing it)."""
+
+    path: Path
+    weights_sha256: str
+    table: dict[str, dict[str, tuple[NDArray[np.float64], float]]]
+
+    def offsets(self, camera: str, names) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(N, 2) offsets to subtract (0 for types not in the table) and (N,) RMS (NaN where absent)."""
+        cam = self.table.get(camera, {})
+        off = np.zeros((len(names), 2))
+        rms = np.full(len(names), np.nan)
+        for i, n in enumerate(names):
+            e = cam.get(n)
+            if e is not None:
+                off[i], rms[i] = e
+        return off, rms
+
+
+def load_fine_bias(path: str | Path) -> FineBias:
+    """Read and check a bias table: ``CheckpointError`` if malformed, ``FileNotFoundError`` if absent."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(d, dict) or d.get("format") != BIAS_FORMAT:
+        raise CheckpointError(f"{path}: not a fine-pass bias table (format {BIAS_FORMAT!r} expected)")
+    try:
+        table = {
+            cam: {n: (np.array(e["bias_px"], float).reshape(2), float(e["rms_px"])) for n, e in types.items()}
+            for cam, types in d["cameras"].items()
+        }
+        sha = str(d["weights_sha256"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: malformed bias table ({exc!r})") from None
+    return FineBias(path, sha, table)
+
+
 def load_net(path: str | Path | None = None) -> KeypointNet:
-    """The network from ``tracker/weights`` (default), a weights folder, or a training checkpoint."""
+    """The network from ``tracker/weights`` (default), a weights folder, or a training checkpoint. The
+    returned net carries ``weights_path`` and ``weights_sha256`` (for the bias table's check)."""
     path = Path(path) if path is not None else WEIGHTS_DIR
     names = [t.name for t in catalog()]
     net = KeypointNet(len(names))
@@ -88,6 +170,8 @@ def load_net(path: str | Path | None = None) -> KeypointNet:
         net.load_state_dict(blob["model"])
     else:
         raise CheckpointError(f"no detector weights at {path}")
+    net.weights_path = path
+    net.weights_sha256 = weights_sha256(path)
     return net.eval()
 
 
@@ -131,11 +215,14 @@ class LearnedDetector:
         weights: str | Path | None = None,
         config: LearnedConfig | None = None,
         net: KeypointNet | None = None,
+        fine_bias: str | Path | None = None,
     ) -> None:
+        """``fine_bias``: a bias table to use instead of the weights folder's ``fine_bias.json``."""
         self.cameras = dict(cameras)
         self.config = config or LearnedConfig()
         self.net = net if net is not None else load_net(weights)
         self.net.eval()
+        self.bias: FineBias | None = self._load_bias(fine_bias)
         # In place (a net passed in is converted too): channels-last, and bfloat16 weights when ``bf16``.
         self.net = self.net.to(memory_format=torch.channels_last)
         if self.config.bf16:
@@ -144,6 +231,29 @@ class LearnedDetector:
         self.focus: tuple[str, str] | None = None
         self.names = [t.name for t in catalog()]
         torch.set_num_threads(self.config.threads)
+
+    def _load_bias(self, path: str | Path | None) -> FineBias | None:
+        if not self.config.fine_bias:
+            return None
+        src = getattr(self.net, "weights_path", None)
+        sha = getattr(self.net, "weights_sha256", None)
+        if path is None:
+            if src is None:
+                return None  # a net without provenance (training, tests): uncorrected, by design
+            path = (src if src.is_dir() else src.parent) / BIAS_FILE
+        path = Path(path)
+        fix = (
+            "the fine keypoints stay uncorrected; measure a table with `python benchmarks/tracker.py "
+            f"--fine-bias 240 --seed 5000 --write-bias {path}`"
+        )
+        if not path.is_file():
+            warnings.warn(f"no fine-pass bias table at {path}: {fix}", stacklevel=3)
+            return None
+        bias = load_fine_bias(path)
+        if sha is not None and bias.weights_sha256 != sha:
+            warnings.warn(f"{path} was measured with other weights (SHA-256 differs): {fix}", stacklevel=3)
+            return None
+        return bias
 
     def set_focus(self, module: str, port: str) -> None:
         self.focus = (module, port)
@@ -168,12 +278,12 @@ class LearnedDetector:
         )
 
     @torch.inference_mode()
-    def _run(self, batch: list[NDArray[np.uint8]]):
+    def _run(self, batch: list[NDArray[np.uint8]], refine: str = "peak"):
         """One forward of the whole batch (all views' windows together) and the decoded peaks."""
         x = to_input(torch.from_numpy(np.stack(batch)))
         x = x.to(self._dtype).contiguous(memory_format=torch.channels_last)
         heat, off = self.net(x)
-        return decode(heat.float(), off.float(), self.config.threshold)
+        return decode(heat.float(), off.float(), self.config.threshold, refine=refine)
 
     def coarse(self, images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Detection]:
         s = self.config.coarse_scale
@@ -191,13 +301,14 @@ class LearnedDetector:
         return out
 
     def fine_windows(
-        self, world_T_tcp: Mat4, world_T_comp: Mat4, module: str, port: str
-    ) -> dict[str, list[tuple[int, int]]]:
+        self, world_T_tcp: Mat4, world_T_comp: Mat4, module: str, port: str, with_groups: bool = False
+    ) -> dict[str, list[tuple]]:
         """Top-left corners of each camera's fine windows, one per keypoint group of the focus module
-        (``focus_groups``) whose predicted pixels fall in the image."""
+        (``focus_groups``) whose predicted pixels fall in the image. ``with_groups``: each window is
+        ``(x0, y0, types)``, the group's type ids, which :meth:`fine` takes from that window only."""
         cat = catalog()
         size = self.config.fine_crop
-        out: dict[str, list[tuple[int, int]]] = {}
+        out: dict[str, list[tuple]] = {}
         groups = focus_groups(module, port) if self.config.both_ports else [focus_type_ids(module, port)]
         for tids in groups:
             pts = np.array([world_T_comp[:3, :3] @ cat[t].model[0] + world_T_comp[:3, 3] for t in tids])
@@ -212,25 +323,44 @@ class LearnedDetector:
                 c = uv[ok].mean(0)
                 x0 = int(np.clip(round(c[0] - size / 2), 0, cam.width - size))
                 y0 = int(np.clip(round(c[1] - size / 2), 0, cam.height - size))
-                out.setdefault(n, []).append((x0, y0))
+                out.setdefault(n, []).append(
+                    (x0, y0, frozenset(int(t) for t in tids)) if with_groups else (x0, y0)
+                )
         return out
 
     def fine(
-        self, images: Mapping[str, NDArray[np.uint8]], windows: Mapping[str, list[tuple[int, int]]]
+        self, images: Mapping[str, NDArray[np.uint8]], windows: Mapping[str, list[tuple]]
     ) -> dict[str, Detection]:
-        size = self.config.fine_crop
+        """Keypoints in the windows (``(x0, y0)`` or ``(x0, y0, types)`` per window, ``fine_windows``): a
+        type some window of the camera owns comes from that window only; then the bias correction."""
+        c = self.config
+        size = c.fine_crop
         jobs = [(n, w) for n in images if n in windows for w in windows[n]]
         out = {n: Detection.empty(n) for n in images}
         if not jobs:
             return out
-        crops = [images[n][y0 : y0 + size, x0 : x0 + size] for n, (x0, y0) in jobs]
+        crops = [images[n][w[1] : w[1] + size, w[0] : w[0] + size] for n, w in jobs]
+        owned: dict[str, set[int]] = {}
+        for n, w in jobs:
+            owned.setdefault(n, set()).update(w[2] if len(w) > 2 else ())
         per_cam: dict[str, tuple[list, list]] = {}
-        for (n, (x0, y0)), dets in zip(jobs, self._run(crops), strict=True):
+        for (n, w), dets in zip(jobs, self._run(crops, c.fine_refine), strict=True):
+            x0, y0 = w[0], w[1]
+            mine = w[2] if len(w) > 2 else frozenset()
+            dets = [dt for dt in dets if dt[0] in mine or dt[0] not in owned[n]]
             d, uv = per_cam.setdefault(n, ([], []))
             d.extend(dets)
             uv.extend([u + x0, v + y0] for _, u, v, _ in dets)
         for n, (dets, uv) in per_cam.items():
-            out[n] = self._detection(n, dets, np.array(uv, float).reshape(-1, 2), self.config.sigma_fine_px)
+            det = self._detection(n, dets, np.array(uv, float).reshape(-1, 2), c.sigma_fine_px)
+            if self.bias is not None and len(det):
+                off, rms = self.bias.offsets(n, det.names)
+                sigma = det.sigma_px
+                if c.sigma_fine_table_scale is not None:
+                    s = np.maximum(c.sigma_fine_table_scale * rms, c.sigma_fine_min_px)
+                    sigma = np.where(np.isfinite(s), s, c.sigma_fine_px)
+                det = Detection(n, det.names, det.uv - off, det.confidence, sigma)
+            out[n] = det
         return out
 
     # --- the Detector protocol ------------------------------------------------------------------
@@ -239,10 +369,23 @@ class LearnedDetector:
     ) -> dict[str, Detection]:
         if self.focus is not None and prior is not None and prior.ok and self.focus[0] in prior.components:
             module, port = self.focus
-            windows = self.fine_windows(world_T_tcp, prior.components[module].world_T_component, module, port)
+            windows = self.fine_windows(
+                world_T_tcp, prior.components[module].world_T_component, module, port, with_groups=True
+            )
             if windows:
                 return self.fine(images, windows)
         return self.coarse(images)
 
 
-__all__ = ["LearnedConfig", "LearnedDetector", "export_weights", "focus_groups", "focus_type_ids", "load_net"]
+__all__ = [
+    "BIAS_FILE",
+    "FineBias",
+    "LearnedConfig",
+    "LearnedDetector",
+    "export_weights",
+    "focus_groups",
+    "focus_type_ids",
+    "load_fine_bias",
+    "load_net",
+    "weights_sha256",
+]

@@ -114,23 +114,49 @@ def to_input(images: torch.Tensor) -> torch.Tensor:
     return (images.permute(0, 3, 1, 2).float() / 255.0 - 0.5) / 0.25
 
 
+REFINE = ("peak", "vote3")
+
+
 @torch.no_grad()
 def decode(
-    heat: torch.Tensor, offset: torch.Tensor, threshold: float = 0.3, max_per_type: int = 8
+    heat: torch.Tensor,
+    offset: torch.Tensor,
+    threshold: float = 0.3,
+    max_per_type: int = 8,
+    refine: str = "peak",
 ) -> list[list[tuple[int, float, float, float]]]:
     """Per image, ``(type, u, v, score)`` for every local maximum of the heatmap above ``threshold``.
 
-    ``u, v`` are input-image pixels: the cell's centre plus its offset, times the stride.
+    ``u, v`` are input-image pixels. ``refine="peak"``: the peak cell's centre plus its offset, times the
+    stride. ``refine="vote3"``: every cell of the peak's 3 x 3 neighbourhood votes for its own centre plus
+    its own offset, weighted by its heatmap probability (cells outside the map weigh 0); the average is the
+    keypoint (on fresh standoff renders it lowers the fine pass's per-axis RMS error by ~7% before, and
+    ~20% after, the per-type bias correction: ``benchmarks/tracker.py --pixel-errors``).
     """
+    if refine not in REFINE:
+        raise ValueError(f"refine {refine!r}; use one of {REFINE}")
     prob = torch.sigmoid(heat)
     peak = prob == F.max_pool2d(prob, 3, 1, 1)
     keep = peak & (prob > threshold)
     b_all, t_all, i_all, j_all = torch.nonzero(keep, as_tuple=True)
     s_all = prob[b_all, t_all, i_all, j_all]
-    ox_all = offset[b_all, t_all, 0, i_all, j_all].double()
-    oy_all = offset[b_all, t_all, 1, i_all, j_all].double()
-    u_all = ((j_all.double() + 0.5 + ox_all) * STRIDE - 0.5).tolist()
-    v_all = ((i_all.double() + 0.5 + oy_all) * STRIDE - 0.5).tolist()
+    if refine == "vote3" and len(b_all):
+        # the 3 x 3 neighbourhood of each peak only (zero-padded maps: cells outside do not vote)
+        h, w = prob.shape[-2:]
+        d = torch.tensor([-1, 0, 1])
+        ii = (i_all[:, None] + d.repeat_interleave(3)[None, :]).clamp(-1, h)  # (K, 9)
+        jj = (j_all[:, None] + d.repeat(3)[None, :]).clamp(-1, w)
+        bb, tt = b_all[:, None].expand_as(ii), t_all[:, None].expand_as(ii)
+        p = F.pad(prob, (1, 1, 1, 1))[bb, tt, ii + 1, jj + 1].double()
+        o = F.pad(offset, (1, 1, 1, 1))
+        ou, ov = o[bb, tt, 0, ii + 1, jj + 1].double(), o[bb, tt, 1, ii + 1, jj + 1].double()
+        u_all = ((p * ((jj + 0.5 + ou) * STRIDE - 0.5)).sum(1) / p.sum(1)).tolist()
+        v_all = ((p * ((ii + 0.5 + ov) * STRIDE - 0.5)).sum(1) / p.sum(1)).tolist()
+    else:
+        ox_all = offset[b_all, t_all, 0, i_all, j_all].double()
+        oy_all = offset[b_all, t_all, 1, i_all, j_all].double()
+        u_all = ((j_all.double() + 0.5 + ox_all) * STRIDE - 0.5).tolist()
+        v_all = ((i_all.double() + 0.5 + oy_all) * STRIDE - 0.5).tolist()
     b_l, t_l, s_l = b_all.tolist(), t_all.tolist(), s_all.tolist()
     per_image: list[list[int]] = [[] for _ in range(prob.shape[0])]
     for k, b in enumerate(b_l):
@@ -199,6 +225,7 @@ def dequantize_state(blob: dict[str, dict]) -> dict[str, torch.Tensor]:
 
 
 __all__ = [
+    "REFINE",
     "STRIDE",
     "KeypointNet",
     "ResNet18GN",
