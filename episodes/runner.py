@@ -13,15 +13,15 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Protocol
 
-import numpy as np
 import yaml
 
 from insertkit.board.config import ENGINE_SAMPLE_LIMITS, Trial, TrialSet, dump_trials
 from insertkit.episodes.record import EpisodeRecord
-from insertkit.sim.scoring import InsertionOutcome, TrialTrace, score_trial
+from insertkit.sim.scoring import score_trial
+from insertkit.sim.trace import scoring_trace
 from insertkit.sim.workcell import SimulationUnstableError, TaskTimeoutError, Workcell
 from insertkit.sim.world import WorldOptions
-from insertkit.transforms import inv, pose_to_dict, translation
+from insertkit.transforms import inv, pose_to_dict
 
 
 class EpisodePolicy(Protocol):
@@ -34,35 +34,6 @@ class EpisodePolicy(Protocol):
 class RunOptions:
     grasp_noise: bool = True
     world: WorldOptions = WorldOptions()
-
-
-def _trace_for_scoring(cell: Workcell, success: bool, policy_ok: bool, duration: float) -> TrialTrace:
-    a = cell.trace.arrays()
-    port = cell.port().world_T_port
-    entrance = port @ translation(0, 0, -cell.entrance_depth())
-    if cell.event is None:
-        outcome = InsertionOutcome.NONE
-    elif (cell.event.module, cell.event.port) == (cell.task.target_module_name, cell.task.port_name):
-        outcome = InsertionOutcome.CORRECT
-    else:
-        outcome = InsertionOutcome.WRONG
-    return TrialTrace(
-        plug_type=cell.plug_type,
-        policy_ok=policy_ok,
-        success_returned=success,
-        duration_s=duration,
-        d0_m=float(np.linalg.norm(cell.world_T_tip_start[:3, 3] - port[:3, 3])),
-        world_p_tip_end=cell.world_T_tip()[:3, 3],
-        world_p_port_end=port[:3, 3],
-        world_p_entrance_end=entrance[:3, 3],
-        insertion=outcome,
-        t_vel=a["t"],
-        tcp_vel=a["tcp_vel"],
-        tcp_pos=a["tcp_pos"],
-        t_force=a["t_force"],
-        force=a["force"],
-        off_limit_contact=bool(cell.offlimit_contacts),
-    )
 
 
 def trial_document(trial: Trial) -> dict:
@@ -114,7 +85,7 @@ def run_episode(
         record.insertion_event = f"{cell.event.module}/{cell.event.port}"
         record.insertion_correct = record.insertion_event == record.target
     if record.status == "ok":
-        trace = _trace_for_scoring(cell, success, policy_ok, duration)
+        trace = scoring_trace(cell, success, policy_ok, duration)
         record.d0_m = trace.d0_m
         record.score = score_trial(trace).to_dict()
         record.arrays = cell.trace.arrays()

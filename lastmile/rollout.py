@@ -21,7 +21,8 @@ from insertkit.lastmile.interface import Handoff
 from insertkit.lastmile.intervention import PrivilegedExpert
 from insertkit.lastmile.learned import Featurizer
 from insertkit.sim.env import LastMileConfig, LastMileEnv
-from insertkit.sim.scoring import FULL_INSERTION_SCORE, WRONG_PORT_SCORE, partial_insertion, proximity_score
+from insertkit.sim.scoring import tier3_score
+from insertkit.sim.trace import scoring_trace
 from insertkit.transforms import Mat4, make_T, so3_exp, translation
 
 
@@ -58,21 +59,9 @@ def training_handoff(
 
 
 def tier3_of(cell) -> tuple[float, str]:
-    """The challenge's Tier 3 of the cell's current state, as if the policy returned now."""
-    event = cell.event
-    if event is not None:
-        task = cell.task
-        right = (event.module, event.port) == (task.target_module_name, task.port_name)
-        return (FULL_INSERTION_SCORE, "full") if right else (WRONG_PORT_SCORE, "wrong_port")
-    port = cell.port().world_T_port
-    E = cell.entrance_depth()
-    entrance = (port @ translation(0, 0, -E))[:3, 3]
-    tip = cell.world_T_tip()[:3, 3]
-    partial = partial_insertion(tip, port[:3, 3], entrance, E)
-    if partial is not None:
-        return partial.score, "partial"
-    d0 = float(np.linalg.norm(cell.world_T_tip_start[:3, 3] - port[:3, 3]))
-    return proximity_score(float(np.linalg.norm(tip - port[:3, 3])), d0, E), "proximity"
+    """The challenge's Tier 3 of the cell's current state, as if the policy returned success now."""
+    result = tier3_score(scoring_trace(cell, success=True, policy_ok=True, duration=cell.time))
+    return result.score, result.kind
 
 
 @dataclass

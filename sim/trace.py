@@ -1,0 +1,41 @@
+"""The scoring input of a workcell episode (`sim.scoring.TrialTrace`) from the live cell: shared by the
+episode runner and the last-mile training harness, so both score the same way."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from insertkit.sim.scoring import InsertionOutcome, TrialTrace
+from insertkit.sim.workcell import Workcell
+from insertkit.transforms import translation
+
+
+def scoring_trace(cell: Workcell, success: bool, policy_ok: bool, duration: float) -> TrialTrace:
+    """What the challenge scores of a cell's episode so far: its trace arrays, the final tip and port,
+    the insertion outcome, off-limit contacts; `success` is whether the policy returned success."""
+    a = cell.trace.arrays()
+    port = cell.port().world_T_port
+    entrance = port @ translation(0, 0, -cell.entrance_depth())
+    if cell.event is None:
+        outcome = InsertionOutcome.NONE
+    elif (cell.event.module, cell.event.port) == (cell.task.target_module_name, cell.task.port_name):
+        outcome = InsertionOutcome.CORRECT
+    else:
+        outcome = InsertionOutcome.WRONG
+    return TrialTrace(
+        plug_type=cell.plug_type,
+        policy_ok=policy_ok,
+        success_returned=success,
+        duration_s=duration,
+        d0_m=float(np.linalg.norm(cell.world_T_tip_start[:3, 3] - port[:3, 3])),
+        world_p_tip_end=cell.world_T_tip()[:3, 3],
+        world_p_port_end=port[:3, 3],
+        world_p_entrance_end=entrance[:3, 3],
+        insertion=outcome,
+        t_vel=a["t"],
+        tcp_vel=a["tcp_vel"],
+        tcp_pos=a["tcp_pos"],
+        t_force=a["t_force"],
+        force=a["force"],
+        off_limit_contact=bool(cell.offlimit_contacts),
+    )
