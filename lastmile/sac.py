@@ -72,6 +72,10 @@ class SACConfig:
     action_low: tuple[float, ...] | None = None  # None: -1 per dimension
     action_high: tuple[float, ...] | None = None  # None: +1 per dimension
     grad_clip_norm: float | None = None
+    # TD3+BC-style pull of the actor toward the prior's actions: actor loss += w * mean|Q| * MSE(actor's
+    # deterministic action, prior action) over the batch's prior rows (`batch["source"] == 0`). 0 is the
+    # RLPD recipe; TD3+BC's alpha 2.5 corresponds to w = 0.4.
+    actor_bc_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_min_critics <= self.num_critics:
@@ -225,6 +229,13 @@ class SACAgent:
         q = self.critic(torch.cat([z, a], -1), detach=True).mean(0)
         alpha = self.log_alpha.detach().exp()
         actor_loss = (alpha * logp - q).mean()
+        bc = q.new_zeros(())
+        if cfg.actor_bc_weight > 0 and "source" in batch:
+            prior = batch["source"] == 0
+            if bool(prior.any()):
+                det = self.actor.deterministic(z[prior])
+                bc = (det - batch["action"][prior].to(det.dtype)).square().mean()
+                actor_loss = actor_loss + cfg.actor_bc_weight * q.detach().abs().mean() * bc
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         if cfg.grad_clip_norm is not None:
@@ -241,13 +252,15 @@ class SACAgent:
             "entropy": entropy,
             "temperature_loss": temperature_loss.detach(),
             "actor_q_mean": q.detach().mean(),
+            "actor_bc_mse": bc.detach(),
         }
 
     def update(self, batch: Mapping[str, Any]) -> dict[str, float]:
         """`utd_ratio` critic updates (one per slice of a (G, B, ...) numpy batch, G = utd_ratio) and one
         actor + temperature update on the last slice. Returns the learner-health metrics."""
         G = self.config.utd_ratio
-        tb = to_torch({k: batch[k] for k in ("obs", "action", "reward", "next_obs", "terminated")})
+        keys = ("obs", "action", "reward", "next_obs", "terminated", "source")
+        tb = to_torch({k: batch[k] for k in keys if k in batch})
         if tb["action"].shape[0] != G or tb["action"].dim() != 3:
             raise ValueError(
                 f"update needs a (utd_ratio={G}, B, ...) batch, got action {tuple(tb['action'].shape)}"

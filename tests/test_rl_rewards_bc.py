@@ -107,3 +107,33 @@ def test_bc_loss_and_a_quick_fit():
         last = bc_update(policy, opt, {"obs": {"rel": x}, "action": y})
     assert last["mse"] < first["mse"] / 10
     assert policy.act({"rel": x[0].numpy()}).shape == (6,)
+
+
+def test_actor_bc_weight_pulls_the_actor_toward_the_prior_actions():
+    """With the TD3+BC-style term, actor updates on batches whose prior rows all take action c bring the
+    deterministic action toward c; without it (RLPD), they do not."""
+    import torch
+
+    from insertkit.lastmile.nets import StateEncoder, StateKey
+    from insertkit.lastmile.sac import SACAgent, SACConfig
+
+    rng = np.random.default_rng(0)
+    c = np.array([0.6, -0.4], np.float32)
+    B = 64
+    obs = {"s": rng.standard_normal((B, 3)).astype(np.float32)}
+    batch = {
+        "obs": {k: torch.from_numpy(v) for k, v in obs.items()},
+        "action": torch.from_numpy(np.tile(c, (B, 1))),
+        "source": torch.from_numpy(np.r_[np.zeros(B // 2), np.ones(B // 2)].astype(np.int8)),
+    }
+    errors = {}
+    for w in (0.0, 50.0):
+        cfg = SACConfig(actor_hidden=(32,), critic_hidden=(32,), num_critics=2, actor_bc_weight=w)
+        torch.manual_seed(0)
+        agent = SACAgent(StateEncoder([StateKey("s", 3)]), 2, cfg, seed=0)
+        for _ in range(300):
+            m = agent.actor_step(batch)
+        det = agent.act_batch(batch["obs"], deterministic=True)
+        errors[w] = float(np.abs(det - c).mean())
+        assert ("actor_bc_mse" in m) and (w == 0.0 or float(m["actor_bc_mse"]) > 0)
+    assert errors[50.0] < 0.3 * errors[0.0], errors

@@ -67,6 +67,12 @@ def train(
         int, typer.Option(help="Steps before an episode is cut (50 ms each).")
     ] = 260,
     init_temperature: Annotated[float, typer.Option(help="SAC's initial temperature alpha.")] = 0.01,
+    actor_bc_weight: Annotated[
+        float,
+        typer.Option(
+            help="Pull the actor toward the prior's actions (TD3+BC style; 0.4 ~ its alpha 2.5; 0: RLPD)."
+        ),
+    ] = 0.0,
     threads: Annotated[int | None, typer.Option(help="torch threads (default: torch's).")] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
@@ -82,10 +88,16 @@ def train(
         raise UsageError(f"--policy {policy!r} is not a learned policy; use one of {', '.join(KINDS)}")
     if prior is not None and not (prior / "manifest.json").is_file():
         raise UsageError(f"--prior {prior}: no manifest.json there; record one with `insertkit demos record`")
-    if utd < 1 or critics < 2 or batch < 2 or not init_temperature > 0:
-        raise UsageError("--utd must be >= 1, --critics >= 2, --batch >= 2 and --init-temperature > 0")
+    if utd < 1 or critics < 2 or batch < 2 or not init_temperature > 0 or actor_bc_weight < 0:
+        raise UsageError(
+            "--utd must be >= 1, --critics >= 2, --batch >= 2, --init-temperature > 0 and --actor-bc-weight >= 0"
+        )
     sac = dataclasses.replace(
-        TrainConfig().sac, utd_ratio=utd, num_critics=critics, init_temperature=init_temperature
+        TrainConfig().sac,
+        utd_ratio=utd,
+        num_critics=critics,
+        init_temperature=init_temperature,
+        actor_bc_weight=actor_bc_weight,
     )
     try:
         config = TrainConfig(
