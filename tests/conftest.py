@@ -15,3 +15,15 @@ def sample_trials():
     from insertkit.board.config import load_trials
 
     return load_trials(SAMPLE_CONFIG)
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread: on a shared 2-core machine two OpenMP threads spin against other work, and the
+    small updates of the RL tests gain nothing from a second thread."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import torch
 
 from insertkit.lastmile.nets import StateEncoder, StateKey
 from insertkit.lastmile.replay import FieldSpec, ReplayBuffer
@@ -13,14 +12,7 @@ HORIZON, STEP = 10, 0.25
 SPECS = {"s": FieldSpec((4,), "float32"), "plug_type": FieldSpec((), "int64")}
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared 2-core machine two OpenMP threads spin against other work, and these
-    small updates gain nothing from a second thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class PointReach:

@@ -27,14 +27,7 @@ SPECS = {
 }
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared 2-core machine two OpenMP threads spin against other work, and these
-    small updates gain nothing from a second thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def make_agent(visual: bool, seed: int) -> SACAgent:

@@ -24,15 +24,7 @@ from insertkit.lastmile.rewards import label_episode, label_transitions, shaped_
 from insertkit.sim.env import LastMileConfig, LastMileEnv
 from insertkit.transforms import make_T, rot_to_quat_wxyz, rpy_to_rot, so3_exp
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One torch thread: on a shared 2-core machine two OpenMP threads spin against other work, and these
-    small updates gain nothing from a second thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_relabelled_rewards_equal_the_env_rewards():
