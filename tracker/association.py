@@ -450,7 +450,7 @@ def board_hypothesis(
     so a view that sees neither a board corner nor the end of the rail pattern cannot tell them apart).
 
     With ``views`` (camera, world_T_cam per ``lifted.camera_names``) a hypothesis also pays for board
-    features it predicts in plain view that no detection shows (``_missing``): what separates a board
+    features it predicts in plain view that no detection shows (``_missing_all``): what separates a board
     shifted by one rail from the true one when both explain every detection."""
     pairs = _board_pairs(lifted)
     cands = _hough(lifted, instances, config, pairs=pairs)
@@ -505,34 +505,15 @@ def _in_convex(poly: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.
     return np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
 
 
-def _missing(h: BoardHypothesis, lifted: Lifted, views, hulls, config: TrackerConfig) -> int:
-    """Board features the hypothesis puts in plain view (inside an image, off every component's hull)
-    with no detection of their type within 24 px."""
-    wTb = h.world_T_board(config.board_z)
-    P = BOARD_POINTS @ wTb[:3, :3].T + wTb[:3, 3]
-    miss = 0
-    for ci, (cam, T) in enumerate(views):
-        uv = project_world(cam, inv(T), P)
-        m = 24.0
-        ok = np.all(np.isfinite(uv), axis=1)
-        ok &= (uv[:, 0] > m) & (uv[:, 0] < cam.width - m) & (uv[:, 1] > m) & (uv[:, 1] < cam.height - m)
-        for poly in hulls[ci]:
-            if ok.any():
-                ok[ok] &= ~_in_convex(poly, uv[ok])
-        if not ok.any():
-            continue
-        sel = lifted.cam == ci
-        du = uv[ok][:, None, :] - lifted.uv[sel][None, :, :]
-        same = BOARD_TYPES[ok][:, None] == lifted.type_id[sel][None, :]
-        near = same & (np.linalg.norm(du, axis=2) <= 24.0)
-        miss += int((~near.any(axis=1)).sum())
-    return miss
+MISSING_GATE_PX = 24.0  # image margin and detection radius of a board feature counted as missing
 
 
 def _missing_all(
     hyps: Sequence[BoardHypothesis], lifted: Lifted, views, hulls, config: TrackerConfig
 ) -> list[int]:
-    """``_missing`` of every hypothesis at once: one projection and one hull test per view."""
+    """Per hypothesis, the board features it puts in plain view (inside an image by `MISSING_GATE_PX`,
+    off every found component's hull) with no detection of their type within `MISSING_GATE_PX`; a
+    feature counts once per view that misses it. All hypotheses in one projection per view."""
     nh, nb = len(hyps), len(BOARD_POINTS)
     if not nh:
         return []
@@ -540,8 +521,8 @@ def _missing_all(
         [BOARD_POINTS @ (T := h.world_T_board(config.board_z))[:3, :3].T + T[:3, 3] for h in hyps]
     )
     types = np.tile(BOARD_TYPES, nh)
-    miss = np.zeros(nh * nb, np.int64)  # per point: the views that miss it (each counts, as in _missing)
-    m = 24.0
+    miss = np.zeros(nh * nb, np.int64)  # per point: the views that miss it
+    m = MISSING_GATE_PX
     for ci, (cam, T) in enumerate(views):
         uv = project_world(cam, inv(T), P)
         ok = np.all(np.isfinite(uv), axis=1)
@@ -554,7 +535,7 @@ def _missing_all(
         sel = lifted.cam == ci
         du = uv[ok][:, None, :] - lifted.uv[sel][None, :, :]
         same = types[ok][:, None] == lifted.type_id[sel][None, :]
-        near = same & (np.linalg.norm(du, axis=2) <= 24.0)
+        near = same & (np.linalg.norm(du, axis=2) <= m)
         miss[np.flatnonzero(ok)[~near.any(axis=1)]] += 1
     return [int(v) for v in miss.reshape(nh, nb).sum(1)]
 
