@@ -59,8 +59,11 @@ REL_POSE_SCALE = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05)  # m, rad
 TWIST_SCALE = (0.05, 0.05, 0.05, 0.5, 0.5, 0.5)  # m/s, rad/s
 STANDOFF_SCALE = 0.05  # m
 GT_SCALE = (0.05, 0.05, 0.05, 1.0, 1.0, 1.0)  # m, rad
+# The port relative to the pipeline's estimate is a sub-millimetre quantity: at GT_SCALE it would be
+# ~0.006 and an MLP would not resolve it, yet it is the whole correction a residual has to make.
+GT_FINE_SCALE = (0.001, 0.001, 0.001, 0.01, 0.01, 0.01)  # m, rad
 STATE_DIM = 19
-GT_DIM = 6
+GT_DIM = 12
 
 
 class PolicyArtifactError(InsertkitError, FileNotFoundError):
@@ -145,10 +148,17 @@ def state_vector(
     return np.clip(out, -50.0, 50.0).astype(np.float32)
 
 
-def gt_vector(obs: Mapping[str, Any], world_T_port: Mat4) -> NDArray[np.float32]:
-    """(6,) float32: the port pose in the TCP frame (xyz, rotation vector), scaled."""
-    T = inv(pose7_to_T(obs["tcp_pose"])) @ np.asarray(world_T_port, float)
-    return (np.concatenate([T[:3, 3], so3_log(T[:3, :3])]) / GT_SCALE).astype(np.float32)
+def _pose6(T: Mat4) -> NDArray[np.float64]:
+    return np.concatenate([T[:3, 3], so3_log(T[:3, :3])])
+
+
+def gt_vector(obs: Mapping[str, Any], world_T_port: Mat4, world_T_estimate: Mat4) -> NDArray[np.float32]:
+    """(GT_DIM,) float32: the port pose in the TCP frame (xyz, rotation vector) at GT_SCALE, and the port
+    pose in the frame of the pipeline's port estimate (the error of the handoff) at GT_FINE_SCALE."""
+    port = np.asarray(world_T_port, float)
+    coarse = _pose6(inv(pose7_to_T(obs["tcp_pose"])) @ port) / GT_SCALE
+    fine = _pose6(inv(np.asarray(world_T_estimate, float)) @ port) / GT_FINE_SCALE
+    return np.clip(np.concatenate([coarse, fine]), -50.0, 50.0).astype(np.float32)
 
 
 class Featurizer:
@@ -189,7 +199,7 @@ class Featurizer:
                 out["images"] = np.asarray(obs["images"], np.uint8)
         if self.kind.gt_pose:
             port = self.handoff.world_T_port if world_T_port is None else world_T_port
-            out["gt"] = gt_vector(obs, port)
+            out["gt"] = gt_vector(obs, port, self.handoff.world_T_port)
         return out
 
     def base_action(self) -> NDArray[np.float64]:

@@ -1,7 +1,13 @@
 """The prior buffer from recorded demonstrations: every transition as a learned policy would have seen
 and done it (through the same `Featurizer` as the deployed actor; images replaced by float16 trunk
 features), rewards labelled from the privileged fields with the funnel potential, actions expressed as
-actor outputs (for a residual policy: relative to the base descent at that step)."""
+actor outputs (for a residual policy: relative to the base descent at that step).
+
+With `inhand_noise`, each demonstration starts from the handoff the staged pipeline would have given
+(`rollout.estimated_axis`: the true grasp with an in-hand estimation error), as online episodes do, so
+the base descends the estimated axis while the teacher followed the true one: a residual target then
+holds the correction of that error, and `gt_pose`'s port-relative-to-estimate input says what it is.
+Without it, the handoff is the truth (the error and the correction are zero)."""
 
 from __future__ import annotations
 
@@ -18,6 +24,7 @@ from insertkit.lastmile.interface import Handoff
 from insertkit.lastmile.learned import GT_DIM, STATE_DIM, BaseConfig, Featurizer, PolicyKind
 from insertkit.lastmile.replay import FieldSpec, ReplayBuffer
 from insertkit.lastmile.rewards import label_transitions
+from insertkit.lastmile.rollout import estimated_axis
 
 
 class PriorError(InsertkitError, ValueError):
@@ -47,8 +54,11 @@ def prior_from_demos(
     action_scale: tuple[float, float],
     features_fn: Callable[[NDArray[np.uint8]], Any] | None = None,
     feature_shape: tuple[int, ...] | None = None,
+    inhand_noise: tuple[float, float] | None = None,
+    seed: int = 0,
 ) -> ReplayBuffer:
-    """Every demonstration transition as the policy would have seen and done it (module docstring)."""
+    """Every demonstration transition as the policy would have seen and done it (module docstring);
+    `inhand_noise` (m, rad sigma) and `seed`: the simulated handoff estimate of each episode."""
     demos = DemoSet(path)
     if tuple(demos.action_scale) != tuple(action_scale):
         raise PriorError(
@@ -68,8 +78,20 @@ def prior_from_demos(
         for ep in np.unique(shard["episode"]):
             sel = np.flatnonzero(shard["episode"] == ep)
             sel = sel[np.argsort(shard["obs_step"][shard["obs_index"][sel]])]
+            estimate = None
+            if inhand_noise is not None:
+                estimate = (np.random.default_rng([seed, int(ep), 17]), inhand_noise)
             rows += _demo_episode_rows(
-                shard, sel, ep_of_row[int(ep)], rewards, kind, base, residual, features_fn, demos.action_scale
+                shard,
+                sel,
+                ep_of_row[int(ep)],
+                rewards,
+                kind,
+                base,
+                residual,
+                features_fn,
+                demos.action_scale,
+                estimate,
             )
     if not rows:
         raise PriorError(f"{path}: the demonstration folder holds no transitions")
@@ -91,17 +113,27 @@ def _demo_episode_rows(
     residual: bool,
     features_fn: Callable[[NDArray[np.uint8]], Any] | None,
     action_scale: tuple[float, float],
+    estimate: tuple[np.random.Generator, tuple[float, float]] | None = None,
 ) -> list[tuple]:
-    """One demonstration episode's transitions (rows `sel`, in order) through a fresh Featurizer."""
+    """One demonstration episode's transitions (rows `sel`, in order) through a fresh Featurizer, from the
+    true handoff or, with `estimate` (rng, in-hand noise), from a simulated estimate of it."""
     first = shard["obs_index"][sel[0]]
     world_T_port = shard["episode_world_T_port"][k]
+    standoff = float(max(shard["priv_standoff"][first], 0.0))
+    entrance_depth = float(shard["episode_entrance_depth"][k])
+    world_T_tcp = shard["cmd_world_T_tcp"][first]
+    tcp_T_tip, world_T_port_est, cov = shard["episode_tcp_T_tip"][k], world_T_port, np.eye(6)
+    if estimate is not None:
+        tcp_T_tip, world_T_port_est, cov = estimated_axis(
+            world_T_tcp, tcp_T_tip, standoff, entrance_depth, *estimate
+        )
     handoff = Handoff(
-        standoff=float(max(shard["priv_standoff"][first], 0.0)),
-        world_T_tcp=shard["cmd_world_T_tcp"][first],
-        world_T_port=world_T_port,
-        port_cov=np.eye(6),
-        tcp_T_tip=shard["episode_tcp_T_tip"][k],
-        entrance_depth=float(shard["episode_entrance_depth"][k]),
+        standoff=standoff,
+        world_T_tcp=world_T_tcp,
+        world_T_port=world_T_port_est,
+        port_cov=cov,
+        tcp_T_tip=tcp_T_tip,
+        entrance_depth=entrance_depth,
         plug_type=("sfp", "sc")[int(shard["obs_plug_type"][first])],
         action_scale=action_scale,
     )

@@ -38,12 +38,11 @@ def training_handoff(
     geometry would have believed (the port on that estimate's axis). No ground truth beyond that."""
     cell, cfg = env.cell, env.config
     assert cell is not None
-    pos, rot = inhand_noise
-    tcp_T_tip = cell.tcp_T_tip_true @ make_T(so3_exp(rng.normal(0.0, rot, 3)), rng.normal(0.0, pos, 3))
     world_T_tcp = env.commanded_world_T_tcp
     E = cell.entrance_depth()
-    world_T_port = world_T_tcp @ tcp_T_tip @ translation(0.0, 0.0, cfg.handoff + E)
-    cov = np.diag([pos**2] * 3 + [rot**2] * 3)
+    tcp_T_tip, world_T_port, cov = estimated_axis(
+        world_T_tcp, cell.tcp_T_tip_true, cfg.handoff, E, rng, inhand_noise
+    )
     return Handoff(
         standoff=cfg.handoff,
         world_T_tcp=world_T_tcp,
@@ -56,6 +55,23 @@ def training_handoff(
         action_scale=tuple(cfg.action_scale),
         gains=cfg.gains,
     )
+
+
+def estimated_axis(
+    world_T_tcp: Mat4,
+    tcp_T_tip_true: Mat4,
+    standoff: float,
+    entrance_depth: float,
+    rng: np.random.Generator,
+    inhand_noise: tuple[float, float],
+) -> tuple[Mat4, Mat4, NDArray[np.float64]]:
+    """(estimated tcp_T_tip, the port geometry would believe, its covariance): the true grasp with an
+    in-hand estimation error of `inhand_noise` (m, rad sigma), and the port on that estimate's axis
+    `standoff` past the mouth."""
+    pos, rot = inhand_noise
+    tcp_T_tip = tcp_T_tip_true @ make_T(so3_exp(rng.normal(0.0, rot, 3)), rng.normal(0.0, pos, 3))
+    world_T_port = world_T_tcp @ tcp_T_tip @ translation(0.0, 0.0, standoff + entrance_depth)
+    return tcp_T_tip, world_T_port, np.diag([pos**2] * 3 + [rot**2] * 3)
 
 
 def tier3_of(cell) -> tuple[float, str]:
@@ -186,4 +202,12 @@ def ladder_row(results: list[EpisodeResult]) -> dict[str, Any]:
     }
 
 
-__all__ = ["EpisodeResult", "Rollout", "episode_seed", "ladder_row", "tier3_of", "training_handoff"]
+__all__ = [
+    "EpisodeResult",
+    "Rollout",
+    "episode_seed",
+    "estimated_axis",
+    "ladder_row",
+    "tier3_of",
+    "training_handoff",
+]

@@ -107,9 +107,10 @@ def to_torch(tree: Any) -> Any:
     return torch.from_numpy(np.ascontiguousarray(tree))
 
 
-def _index(tree: Any, i: int) -> Any:
+def index_batch(tree: Any, i: int) -> Any:
+    """Slice i of every array of a (nested) (G, ...) batch."""
     if isinstance(tree, Mapping):
-        return {k: _index(v, i) for k, v in tree.items()}
+        return {k: index_batch(v, i) for k, v in tree.items()}
     return tree[i]
 
 
@@ -165,11 +166,17 @@ class SACAgent:
         self.critic_updates = 0
         self.actor_updates = 0
 
+    @torch.no_grad()
+    def sync_targets(self) -> None:
+        """Target encoder and critics set to the online ones (after a warm start moved them)."""
+        ema_update(self._ema_target, self._ema_online, 1.0)
+
     @property
     def alpha(self) -> float:
         return float(self.log_alpha.detach().exp())
 
-    def _pre(self, obs: Mapping[str, Tensor]) -> Mapping[str, Tensor]:
+    def preprocess(self, obs: Mapping[str, Tensor]) -> Mapping[str, Tensor]:
+        """The encoder's `preprocess` (e.g. the frozen trunk, run once), if it has one."""
         pre = getattr(self.encoder, "preprocess", None)
         return pre(obs) if pre is not None else obs
 
@@ -182,7 +189,7 @@ class SACAgent:
 
     @torch.no_grad()
     def act_batch(self, obs: Mapping[str, Tensor], deterministic: bool = False) -> np.ndarray:
-        z = self.encoder(self._pre(obs))
+        z = self.encoder(self.preprocess(obs))
         a = self.actor.deterministic(z) if deterministic else self.actor.sample(z, self.generator)[0]
         return a.numpy()
 
@@ -190,7 +197,7 @@ class SACAgent:
     def critic_step(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """One critic update on a (B, ...) batch of tensors, then the EMA step of the targets."""
         cfg = self.config
-        obs, next_obs = self._pre(batch["obs"]), self._pre(batch["next_obs"])
+        obs, next_obs = self.preprocess(batch["obs"]), self.preprocess(batch["next_obs"])
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():
             next_a, next_logp = self.actor.sample(self.encoder(next_obs), self.generator)
@@ -224,7 +231,7 @@ class SACAgent:
         """One actor update and one temperature update on a (B, ...) batch of tensors."""
         cfg = self.config
         with torch.no_grad():
-            z = self.encoder(self._pre(batch["obs"]))
+            z = self.encoder(self.preprocess(batch["obs"]))
         a, logp = self.actor.sample(z, self.generator)
         q = self.critic(torch.cat([z, a], -1), detach=True).mean(0)
         alpha = self.log_alpha.detach().exp()
@@ -265,8 +272,8 @@ class SACAgent:
             raise ValueError(
                 f"update needs a (utd_ratio={G}, B, ...) batch, got action {tuple(tb['action'].shape)}"
             )
-        slices = [_index(tb, g) for g in range(G)]
-        last = slices[-1] = {**slices[-1], "obs": self._pre(slices[-1]["obs"])}  # trunk once for both
+        slices = [index_batch(tb, g) for g in range(G)]
+        last = slices[-1] = {**slices[-1], "obs": self.preprocess(slices[-1]["obs"])}  # trunk once for both
         crit = [self.critic_step(b) for b in slices]
         act = self.actor_step(last)
         per = torch.stack([c["critic_loss_per"] for c in crit]).mean(0).tolist()

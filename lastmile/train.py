@@ -66,10 +66,12 @@ from insertkit.lastmile.sac import (
     train_step,
 )
 from insertkit.lastmile.samplers import SamplerConfig, SymmetricSampler
+from insertkit.lastmile.warmstart import WarmStartConfig, warm_start
 from insertkit.sim.env import LastMileConfig
 
 EPISODES_CSV = "episodes.csv"
 LEARNER_CSV = "learner.csv"
+WARM_START_JSON = "warm_start.json"
 EVAL_SEED_OFFSET = 1_000_003  # evaluation trials never coincide with training ones
 
 
@@ -91,6 +93,10 @@ class TrainConfig:
     # rewards here are ~0.1 per step, and at alpha = 1 the entropy bonus dominated them; the residual
     # actor's log-std ran to its maximum and the plug random-walked 30+ mm off the axis.
     sac: SACConfig = SACConfig(init_temperature=0.01)
+    warm_start: WarmStartConfig = WarmStartConfig()  # offline BC of the actor + critic warm-up (prior)
+    # The prior's demonstrations start from a simulated handoff estimate (`inhand_noise`), as online
+    # episodes do; False: from the truth (the research's prior).
+    prior_estimate: bool = True
     batch_size: int = 256
     warmup_steps: int = 200  # online transitions before the first update
     intervene: float = 0.5  # probability of a privileged takeover per online episode (0: the research's RLPD)
@@ -209,6 +215,10 @@ class Trainer:
             torch.set_num_threads(int(c.threads))
         kind = c.kind
         self._check_same_run()
+        if c.warm_start.enabled and (kind.learner == "bc" or prior is None):
+            raise TrainingError(
+                "a warm start (--pretrain-actor/--critic-warmup) needs a SAC policy and --prior DIR to learn from"
+            )
         if kind.learner == "bc" and prior is None:
             raise TrainingError(
                 "--policy bc_probe clones demonstrations: pass --prior DIR (insertkit demos record)"
@@ -259,6 +269,8 @@ class Trainer:
             tuple(c.env_config().action_scale),
             self._features if c.kind.images else None,
             self.feature_shape,
+            c.inhand_noise if c.prior_estimate else None,
+            c.seed,
         )
         buf.save(cached)
         self.progress("prior", {"transitions": len(buf), "seconds": time.perf_counter() - t0})
@@ -271,17 +283,18 @@ class Trainer:
             start_at_base(agent.actor.net, self.config.residual_init_log_std)
         return agent
 
-    def _sampler(self, online: ReplayBuffer) -> SymmetricSampler:
-        c = self.config
-        fraction = 0.5 if self.prior is not None else 0.0
-        strata = (0, 1)
-        stratify: str | None = "plug_type"
+    def _stratify_key(self) -> str | None:
         if self.prior is not None:
             present = set(np.unique(self.prior.column("obs/plug_type")).tolist())
             if present != {0, 1}:
-                stratify = None  # one plug type only: nothing to balance
+                return None  # one plug type only: nothing to balance
+        return "plug_type"
+
+    def _sampler(self, online: ReplayBuffer) -> SymmetricSampler:
+        c = self.config
+        fraction = 0.5 if self.prior is not None else 0.0
         cfg = SamplerConfig(
-            batch_size=c.batch_size, prior_fraction=fraction, stratify_key=stratify, strata=strata
+            batch_size=c.batch_size, prior_fraction=fraction, stratify_key=self._stratify_key(), strata=(0, 1)
         )
         return SymmetricSampler(self.prior, online, cfg, c.seed + 1)
 
@@ -344,6 +357,12 @@ class Trainer:
         else:
             truncate(self.logdir / EPISODES_CSV)
             truncate(self.logdir / LEARNER_CSV)
+            if c.warm_start.enabled:
+                log = warm_start(
+                    agent, self.prior, c.warm_start, c.batch_size, self._stratify_key(), c.seed + 2
+                )
+                atomic_write_json(self.logdir / WARM_START_JSON, log)
+                self.progress("warm_start", {k: v[-1] for k, v in log.items() if v})
             self.export("deploy_initial", agent, stage="initial")
         writer = tensorboard_writer(self.logdir)
         feat = Featurizer(c.kind, c.base, c.is_residual)

@@ -306,3 +306,59 @@ def test_a_run_folder_refuses_other_settings(tmp_path):
     Trainer(dataclasses.replace(tiny(), steps=500), tmp_path)  # more steps: a longer run of the same
     with pytest.raises(TrainingError, match="intervene"):
         Trainer(dataclasses.replace(tiny(), intervene=0.0), tmp_path)
+
+
+def _prior_mse(agent, prior):
+    from insertkit.lastmile.sac import to_torch
+
+    b = to_torch(prior.gather(np.arange(len(prior))))
+    with torch.no_grad():
+        det = agent.actor.deterministic(agent.encoder(agent.preprocess(b["obs"])))
+    return float((det - b["action"].float()).square().mean())
+
+
+def _prior_q(agent, prior):
+    from insertkit.lastmile.sac import to_torch
+
+    b = to_torch(prior.gather(np.arange(len(prior))))
+    with torch.no_grad():
+        z = agent.encoder(agent.preprocess(b["obs"]))
+        q = agent.critic(torch.cat([z, b["action"].float()], -1)).mean(0)
+    return q.numpy(), b["terminated"].numpy().astype(bool)
+
+
+def test_warm_start_clones_the_prior_into_the_actor_and_fits_the_critic(demos, tmp_path):
+    from insertkit.lastmile.warmstart import WarmStartConfig, warm_start
+
+    ws = WarmStartConfig(actor_steps=300, critic_steps=1000)
+    # alpha 0.01 as in real runs: at 1.0 the entropy backup of a cloned, narrow actor swamps the rewards
+    sac = dataclasses.replace(TINY, init_temperature=0.01)
+    cfg = tiny("gt_pose", warm_start=ws, steps=30, eval_episodes=0, sac=sac)
+    trainer = Trainer(cfg, tmp_path / "ws", prior=demos)
+    agent = trainer._agent()
+    before = _prior_mse(agent, trainer.prior)
+    log = warm_start(agent, trainer.prior, ws, cfg.batch_size, "plug_type", seed=3)
+    after = _prior_mse(agent, trainer.prior)
+    assert after < 0.2 * before
+    assert log["critic"][-1]["bc_mse"] < 0.2 * before  # the actor followed the encoder the critic moved
+    # The warmed critic has found the seat: Q of the seating transitions (+75) above the others.
+    q, term = _prior_q(agent, trainer.prior)
+    assert q[term].mean() > q[~term].mean() + 2.0
+    for t, o in zip(agent.target_critic.parameters(), agent.critic.parameters(), strict=True):
+        assert torch.equal(t, o)  # targets synced to the warmed critic
+    # In a run, the warm start happens once, before the initial export: deploy_initial is the cloned actor.
+    trainer.run()
+    assert json.loads((tmp_path / "ws" / "warm_start.json").read_text())["actor"][-1]["step"] == 300
+    initial = LearnedLastMile(tmp_path / "ws" / "deploy_initial")
+    feat = Featurizer(cfg.kind, cfg.base, cfg.is_residual)
+    assert initial.featurizer.kind.name == feat.kind.name
+    with pytest.raises(TrainingError, match="--prior"):
+        Trainer(cfg, tmp_path / "no_prior")
+    with pytest.raises(TrainingError, match="SAC policy"):
+        Trainer(
+            tiny("bc_probe", warm_start=ws),
+            tmp_path / "bc",
+            prior=demos,
+            trunk=TinyConvTrunk(8),
+            trunk_channels=8,
+        )

@@ -73,6 +73,12 @@ def train(
             help="Pull the actor toward the prior's actions (TD3+BC style; 0.4 ~ its alpha 2.5; 0: RLPD)."
         ),
     ] = 0.0,
+    pretrain_actor: Annotated[
+        int, typer.Option(help="Warm start: BC updates of the SAC actor on the prior before going online.")
+    ] = 0,
+    critic_warmup: Annotated[
+        int, typer.Option(help="Warm start: critic-only updates on the prior after the actor's BC.")
+    ] = 0,
     threads: Annotated[int | None, typer.Option(help="torch threads (default: torch's).")] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
@@ -83,6 +89,7 @@ def train(
 
     from insertkit.lastmile.learned import KINDS
     from insertkit.lastmile.train import TrainConfig, Trainer, TrainingError
+    from insertkit.lastmile.warmstart import WarmStartConfig
 
     if policy not in KINDS:
         raise UsageError(f"--policy {policy!r} is not a learned policy; use one of {', '.join(KINDS)}")
@@ -115,6 +122,7 @@ def train(
             intervene_after=intervene_after,
             eval_episodes=eval_episodes,
             threads=threads,
+            warm_start=WarmStartConfig(actor_steps=pretrain_actor, critic_steps=critic_warmup),
         )
     except (TrainingError, ValueError) as e:
         raise UsageError(str(e)) from None
@@ -139,6 +147,13 @@ def train(
             console.print(f"resuming {run_dir} at episode {data['episode']} ({data['env_steps']} env steps)")
         elif event == "prior":
             console.print(f"prior: {data['transitions']} demonstration transitions ({data['seconds']:.0f} s)")
+        elif event == "warm_start":
+            a, q = data.get("actor", {}), data.get("critic", {})
+            console.print(
+                "warm start: "
+                + (f"actor BC mse {a['bc_mse']:.4f} " if a else "")
+                + (f"critic loss {q['critic_loss']:.3f}, mean Q {q['q_mean']:.1f}" if q else "")
+            )
         elif event == "eval":
             console.print(
                 f"ladder {data['rung']:>9}: {data['full']}/{data['n']} full, {data['partial']} partial, "
