@@ -73,6 +73,7 @@ EPISODES_CSV = "episodes.csv"
 LEARNER_CSV = "learner.csv"
 WARM_START_JSON = "warm_start.json"
 EVAL_SEED_OFFSET = 1_000_003  # evaluation trials never coincide with training ones
+EXPERT_SEED_OFFSET = 2_000_003  # nor do the expert prior's
 
 
 class TrainingError(InsertkitError, ValueError):
@@ -97,6 +98,11 @@ class TrainConfig:
     # The prior's demonstrations start from a simulated handoff estimate (`inhand_noise`), as online
     # episodes do; False: from the truth (the research's prior).
     prior_estimate: bool = True
+    # Without --prior: this many episodes of the privileged expert (`lastmile.intervention`) from fresh
+    # handoffs of the training env as the prior. Its descent is the base's on the true axis, so a residual
+    # target is the correction of the handoff's error and nothing else (teacher demonstrations also hold
+    # the teacher's own approach and speed).
+    expert_prior: int = 0
     batch_size: int = 256
     warmup_steps: int = 200  # online transitions before the first update
     intervene: float = 0.5  # probability of a privileged takeover per online episode (0: the research's RLPD)
@@ -126,8 +132,8 @@ class TrainConfig:
         for name in ("steps", "max_episode_steps", "batch_size", "checkpoint_every", "round_episodes"):
             if int(getattr(self, name)) < 1:
                 raise TrainingError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.eval_episodes < 0 or self.warmup_steps < 0:
-            raise TrainingError("TrainConfig.eval_episodes and warmup_steps must be >= 0")
+        if self.eval_episodes < 0 or self.warmup_steps < 0 or self.expert_prior < 0:
+            raise TrainingError("TrainConfig.eval_episodes, warmup_steps and expert_prior must be >= 0")
         for name in ("intervene", "intervene_final"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise TrainingError(f"TrainConfig.{name} must be a probability in [0, 1]")
@@ -215,11 +221,15 @@ class Trainer:
             torch.set_num_threads(int(c.threads))
         kind = c.kind
         self._check_same_run()
-        if c.warm_start.enabled and (kind.learner == "bc" or prior is None):
+        has_prior = prior is not None or c.expert_prior > 0
+        if c.warm_start.enabled and (kind.learner == "bc" or not has_prior):
             raise TrainingError(
-                "a warm start (--pretrain-actor/--critic-warmup) needs a SAC policy and --prior DIR to learn from"
+                "a warm start (--pretrain-actor/--critic-warmup) needs a SAC policy and a prior to learn from: "
+                "--prior DIR or --expert-prior N"
             )
-        if kind.learner == "bc" and prior is None:
+        if prior is not None and c.expert_prior > 0:
+            raise TrainingError("pass --prior DIR or --expert-prior N, not both")
+        if kind.learner == "bc" and not has_prior:
             raise TrainingError(
                 "--policy bc_probe clones demonstrations: pass --prior DIR (insertkit demos record)"
             )
@@ -230,8 +240,8 @@ class Trainer:
             with torch.no_grad():
                 f = vision.features(torch.zeros(1, 3, c.image_size, c.image_size, 3, dtype=torch.uint8))
             self.feature_shape = tuple(int(s) for s in f.shape[1:])
-        self.prior = self._load_prior(prior)
         self.rollout = Rollout(c.env_config(), c.inhand_noise, self._features if kind.images else None)
+        self.prior = self._load_prior(prior)
 
     def _check_same_run(self) -> None:
         """A run folder resumes only the run that made it: the settings that shape the learning must match."""
@@ -254,13 +264,18 @@ class Trainer:
         return vision.features(torch.from_numpy(np.asarray(images)[None]))[0].numpy().astype(np.float16)
 
     def _load_prior(self, prior: str | os.PathLike[str] | None) -> ReplayBuffer | None:
-        if prior is None:
+        c = self.config
+        if prior is None and c.expert_prior == 0:
             return None
         cached = self.logdir / "prior.npz"
         if cached.is_file():
             return ReplayBuffer.load(cached)
         t0 = time.perf_counter()
-        c = self.config
+        if prior is None:
+            buf = self._expert_prior()
+            buf.save(cached)
+            self.progress("prior", {"transitions": len(buf), "seconds": time.perf_counter() - t0})
+            return buf
         buf = prior_from_demos(
             prior,
             c.kind,
@@ -274,6 +289,27 @@ class Trainer:
         )
         buf.save(cached)
         self.progress("prior", {"transitions": len(buf), "seconds": time.perf_counter() - t0})
+        return buf
+
+    def _expert_prior(self) -> ReplayBuffer:
+        """`expert_prior` seated episodes of the privileged expert from the first step, as actor outputs."""
+        c = self.config
+        feat = Featurizer(c.kind, c.base, c.is_residual)
+        rows: list[tuple] = []
+        seated = tried = 0
+        while seated < c.expert_prior and tried < 4 * c.expert_prior:
+            res = self.rollout.episode(tried, lambda x: np.zeros(6), feat, c.seed + EXPERT_SEED_OFFSET, 0)
+            tried += 1
+            if res.insertion == "correct":  # the expert rarely fails; keep seated episodes only
+                rows += res.transitions
+                seated += 1
+                self.progress("expert_prior", {"episodes": seated, "transitions": len(rows)})
+        if not rows:
+            raise TrainingError(
+                f"the privileged expert seated none of {tried} episodes; check the env settings"
+            )
+        buf = ReplayBuffer(obs_specs(c.kind, self.feature_shape), 6, len(rows))
+        add_transitions(buf, rows)
         return buf
 
     # --- SAC -----------------------------------------------------------------------------------------

@@ -362,3 +362,16 @@ def test_warm_start_clones_the_prior_into_the_actor_and_fits_the_critic(demos, t
             trunk=TinyConvTrunk(8),
             trunk_channels=8,
         )
+
+
+def test_expert_prior_holds_seated_expert_episodes_as_actor_outputs(tmp_path):
+    cfg = tiny("gt_pose", residual=True, expert_prior=1, max_episode_steps=160, eval_episodes=0)
+    trainer = Trainer(cfg, tmp_path / "ep")
+    prior = trainer.prior
+    assert prior.column("terminated").sum() == 1 and bool(prior.column("terminated")[-1])
+    assert np.all(np.abs(prior.column("action")) <= 1.0)
+    fine = prior.column("obs/gt")[:, 6:]  # the handoff's error, what the residual has to correct
+    assert np.abs(fine).max() > 0.05
+    assert (tmp_path / "ep" / "prior.npz").is_file()
+    with pytest.raises(TrainingError, match="not both"):
+        Trainer(cfg, tmp_path / "both", prior=tmp_path)

@@ -59,16 +59,34 @@ def diagnose(
     ] = None,
     sigma_px: Annotated[float | None, typer.Option(help="Oracle: pixel noise (default: the set's).")] = None,
     robust: Annotated[str, typer.Option(help="Robust loss: huber, cauchy, tukey or none.")] = "huber",
+    icp: Annotated[
+        bool,
+        typer.Option(
+            "--icp", help="Also refine each estimate by depth ICP (tracker/icp.py) and compare the two."
+        ),
+    ] = False,
+    depth_noise_mm: Annotated[
+        float | None,
+        typer.Option(help="With --icp: Gaussian noise per depth pixel, in mm (default: the set's, 0)."),
+    ] = None,
 ) -> None:
     """Place the plug at the set's standoff from each target port, track, and report the errors."""
-    from dataclasses import replace
+    from dataclasses import asdict, replace
 
     from tqdm import tqdm
 
     from insertkit.atomic import atomic_write_json
     from insertkit.tracker.calibration import tracker_cameras
     from insertkit.tracker.config import TrackerConfig
-    from insertkit.tracker.diagnose import save_histograms, save_overlay, summarize, summary_rows
+    from insertkit.tracker.diagnose import (
+        comparison_rows,
+        icp_summary,
+        save_histograms,
+        save_overlay,
+        summarize,
+        summary_rows,
+    )
+    from insertkit.tracker.icp import IcpConfig
     from insertkit.tracker.synth.diagnose import run_set
     from insertkit.tracker.validation import load_set
 
@@ -76,7 +94,14 @@ def diagnose(
         raise UsageError(f"--detector {detector!r}: use learned or oracle")
     if robust not in ("huber", "cauchy", "tukey", "none"):
         raise UsageError(f"--robust {robust!r}: use huber, cauchy, tukey or none")
-    vset = load_set(set_path).with_(n=n, seed=seed, frames=frames)
+    if depth_noise_mm is not None and not (icp and depth_noise_mm >= 0):
+        raise UsageError(f"--depth-noise-mm {depth_noise_mm}: use a sigma >= 0 together with --icp")
+    vset = load_set(set_path).with_(
+        n=n,
+        seed=seed,
+        frames=frames,
+        depth_noise_sigma_m=None if depth_noise_mm is None else depth_noise_mm * 1e-3,
+    )
     if vset.n < 1 or vset.frames < 1:
         raise UsageError("--n and --frames must be >= 1")
     if outliers is not None or sigma_px is not None or outlier_px is not None:
@@ -110,20 +135,33 @@ def diagnose(
         if rec["pos_err_mm"] is not None:
             bar.set_postfix_str(f"{rec['pos_err_mm']:.3f} mm {rec['yaw_err_deg']:.3f} deg")
 
-    records, overlay = run_set(vset, cameras, detector, config, learned, drop_camera, tick)
+    records, overlay = run_set(
+        vset, cameras, detector, config, learned, drop_camera, tick, IcpConfig() if icp else None
+    )
     bar.close()
     summary = summarize(records)
-    table = Table(title=f"{vset.name}: {detector} detector, {vset.n} configurations, seed {vset.seed}")
+    refined = icp_summary(records) if icp else None
+    noise = f", depth noise {vset.depth_noise_sigma_m * 1e3:g} mm" if icp and vset.depth_noise_sigma_m else ""
+    table = Table(title=f"{vset.name}: {detector} detector, {vset.n} configurations, seed {vset.seed}{noise}")
     table.add_column("quantity")
-    table.add_column("median", justify="right")
-    table.add_column("p90", justify="right")
-    for row in summary_rows(summary):
+    if refined is None:
+        table.add_column("median", justify="right")
+        table.add_column("p90", justify="right")
+        rows = summary_rows(summary)
+    else:
+        for col in ("tracker median", "tracker p90", "+ ICP median", "+ ICP p90"):
+            table.add_column(col, justify="right")
+        rows = comparison_rows(summary, refined)
+    for row in rows:
         table.add_row(*row)
     console.print(table)
     console.print(
         f"wrong-port picks: {summary['wrong_port']}   missing targets: {summary['missing']}   "
         f"degraded updates: {summary['degraded_updates']}"
     )
+    if refined is not None:
+        status = ", ".join(f"{k} {v}" for k, v in sorted(refined["status"].items()))
+        console.print(f"ICP: {status or 'not run'}   wrong-port picks after ICP: {refined['wrong_port']}")
     if json_path is not None:
         atomic_write_json(
             json_path,
@@ -137,7 +175,10 @@ def diagnose(
                 "drop_camera": drop_camera,
                 "oracle": vars(vset.oracle) if detector == "oracle" else None,
                 "robust": robust,
+                "icp": asdict(IcpConfig()) if icp else None,
+                "depth_noise_sigma_m": vset.depth_noise_sigma_m if icp else None,
                 "summary": summary,
+                "summary_icp": refined,
                 "configs": records,
             },
         )
@@ -145,6 +186,8 @@ def diagnose(
     if plots is not None:
         title = f"{vset.name}, {detector} detector, n={vset.n}, seed {vset.seed}"
         save_histograms(records, plots / "errors.png", title)
+        if icp:
+            save_histograms([r["icp"] for r in records], plots / "errors_icp.png", f"{title}, + depth ICP")
         if overlay is not None:
             save_overlay(
                 overlay.image,
@@ -154,7 +197,8 @@ def diagnose(
                 overlay.title,
                 overlay.crop,
             )
-        console.print(f"wrote {plots}/errors.png" + (", overlay.png" if overlay is not None else ""))
+        extra = (", errors_icp.png" if icp else "") + (", overlay.png" if overlay is not None else "")
+        console.print(f"wrote {plots}/errors.png{extra}")
 
 
 @app.command("train-keypoints")

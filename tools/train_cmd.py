@@ -73,6 +73,10 @@ def train(
             help="Pull the actor toward the prior's actions (TD3+BC style; 0.4 ~ its alpha 2.5; 0: RLPD)."
         ),
     ] = 0.0,
+    expert_prior: Annotated[
+        int,
+        typer.Option(help="Without --prior: N seated episodes of the privileged expert as the prior."),
+    ] = 0,
     pretrain_actor: Annotated[
         int, typer.Option(help="Warm start: BC updates of the SAC actor on the prior before going online.")
     ] = 0,
@@ -123,6 +127,7 @@ def train(
             eval_episodes=eval_episodes,
             threads=threads,
             warm_start=WarmStartConfig(actor_steps=pretrain_actor, critic_steps=critic_warmup),
+            expert_prior=expert_prior,
         )
     except (TrainingError, ValueError) as e:
         raise UsageError(str(e)) from None

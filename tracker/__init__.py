@@ -30,6 +30,9 @@ _EXPORTS = {
     "LearnedDetector": "insertkit.tracker.learned",
     "LearnedConfig": "insertkit.tracker.learned",
     "tracker_cameras": "insertkit.tracker.calibration",
+    "IcpConfig": "insertkit.tracker.icp",
+    "IcpReport": "insertkit.tracker.icp",
+    "refine_port": "insertkit.tracker.icp",
 }
 
 

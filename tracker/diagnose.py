@@ -8,6 +8,10 @@ Pure functions over poses and results; the loop that renders the validation set 
 * ``rot_err_deg``: the whole rotation difference (angle of ``R_est^T R_true``);
 * a *wrong-port pick*: the estimated target port origin is nearer to another port's true origin than to the
   target's (the seed's nearest-target check); a target the tracker did not find counts as *missing*.
+
+With the depth ICP refinement (``--icp``) each record holds an ``icp`` part with the same fields for the
+refined estimate (its ``latency_ms`` is the ICP step's); ``icp_summary`` and ``comparison_rows`` put the
+two side by side.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.atomic import atomic_write
-from insertkit.transforms import Mat4, so3_log
+from insertkit.transforms import Mat4, pose_to_dict, so3_log
 
 
 def pose_errors(est: Mat4, true: Mat4) -> dict[str, float]:
@@ -37,6 +41,17 @@ def pose_errors(est: Mat4, true: Mat4) -> dict[str, float]:
 def wrong_port(est: Mat4, target: tuple[str, str], true_ports: Mapping[tuple[str, str], Mat4]) -> bool:
     d = {k: np.linalg.norm(est[:3, 3] - T[:3, 3]) for k, T in true_ports.items()}
     return min(d, key=d.get) != tuple(target)
+
+
+def estimate_fields(
+    est: Mat4, true: Mat4, target: tuple[str, str], true_ports: Mapping[tuple[str, str], Mat4]
+) -> dict:
+    """A record's fields for an estimated target port: the pose, its errors and the wrong-port check."""
+    return {
+        "est_world_T_port": pose_to_dict(est),
+        **pose_errors(est, true),
+        "wrong_port": wrong_port(est, target, true_ports),
+    }
 
 
 def _stats(x: Sequence[float]) -> dict[str, float]:
@@ -84,6 +99,36 @@ def summary_rows(summary: dict) -> list[tuple[str, str, str]]:
     ):
         s = summary[key]
         rows.append((label, f"{s['median']:.4f}", f"{s['p90']:.4f}"))
+    return rows
+
+
+def icp_summary(configs: Sequence[dict]) -> dict:
+    """The summary of the ICP-refined estimates (``latency_ms``: the ICP step) and what the gates did:
+    ``status`` counts over the configurations the tracker found (``applied`` or the gate that failed)."""
+    refined = [c["icp"] for c in configs]
+    status: dict[str, int] = {}
+    for c in refined:
+        if c["report"] is not None:
+            status[c["report"]["status"]] = status.get(c["report"]["status"], 0) + 1
+    return {**summarize(refined), "status": status}
+
+
+def comparison_rows(tracker: dict, icp: dict) -> list[tuple[str, str, str, str, str]]:
+    """(quantity, tracker median, tracker p90, tracker + ICP median, p90) rows for a table."""
+
+    def cells(s: dict) -> tuple[str, str]:
+        return f"{s['median']:.4f}", f"{s['p90']:.4f}"
+
+    rows = [
+        (label, *cells(tracker[key]), *cells(icp[key]))
+        for key, label in (
+            ("pos_err_mm", "position error (mm)"),
+            ("yaw_err_deg", "yaw error (deg)"),
+            ("rot_err_deg", "rotation error (deg)"),
+        )
+    ]
+    rows.append(("tracker update (ms)", *cells(tracker["latency_ms"]), "", ""))
+    rows.append(("ICP step (ms)", "", "", *cells(icp["latency_ms"])))
     return rows
 
 
@@ -160,4 +205,14 @@ def _save_fig(fig, path: Path) -> Path:
     return path
 
 
-__all__ = ["pose_errors", "save_histograms", "save_overlay", "summarize", "summary_rows", "wrong_port"]
+__all__ = [
+    "comparison_rows",
+    "estimate_fields",
+    "icp_summary",
+    "pose_errors",
+    "save_histograms",
+    "save_overlay",
+    "summarize",
+    "summary_rows",
+    "wrong_port",
+]

@@ -37,6 +37,7 @@ class ValidationSet:
     hover_rot_sigma_rad: float = 0.0005
     camera_scale: float = 1.0
     image_noise_sigma: float = 2.0
+    depth_noise_sigma_m: float = 0.0  # Gaussian noise per depth pixel (m) in what the ICP refinement gets
     oracle: OracleNoise = field(default_factory=OracleNoise)
     source: str = ""
 
@@ -88,6 +89,7 @@ def load_set(path: str | os.PathLike[str]) -> ValidationSet:
             float(d.get("hover_rot_sigma_rad", 0.0005)),
             float(d.get("camera_scale", 1.0)),
             float(d.get("image_noise_sigma", 2.0)),
+            float(d.get("depth_noise_sigma_m", 0.0)),
             oracle,
             str(f),
         )
@@ -95,6 +97,8 @@ def load_set(path: str | os.PathLike[str]) -> ValidationSet:
         raise ValidationSetError(f"{f}: {exc}") from None
     if vs.n < 1 or vs.frames < 1:
         raise ValidationSetError(f"{f}: n and frames must be >= 1")
+    if not vs.depth_noise_sigma_m >= 0:
+        raise ValidationSetError(f"{f}: depth_noise_sigma_m {vs.depth_noise_sigma_m}; use a sigma >= 0 (m)")
     return vs
 
 

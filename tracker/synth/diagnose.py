@@ -5,7 +5,9 @@ teleport the plug tip to ``standoff_m`` before the target port's mouth, then for
 move by a small hover twist, render the wrist views and update a fresh tracker (focused on the task's
 target) with either the learned detector on the images (with sensor noise) or the oracle's detections.
 Rendering and the oracle are outside the timed update; ``TrackResult.latency_s`` (detection + geometry) is
-the latency reported.
+the latency reported. With an ``IcpConfig`` the last frame's depth also goes to the ICP refinement
+(``tracker/icp.py``), with the set's depth noise, and each record gets an ``icp`` part with the same fields
+for the refined estimate.
 """
 
 from __future__ import annotations
@@ -15,15 +17,16 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from insertkit.board.config import random_trial_set
 from insertkit.calib.camera import CameraModel
 from insertkit.tracker.config import TrackerConfig
-from insertkit.tracker.diagnose import pose_errors, wrong_port
+from insertkit.tracker.diagnose import estimate_fields
 from insertkit.tracker.errors import UnknownTargetError
+from insertkit.tracker.icp import IcpConfig, refine_port
 from insertkit.tracker.oracle import OracleConfig, OracleDetector, visible_projection
 from insertkit.tracker.scene import scene_keypoints
 from insertkit.tracker.synth.scenes import jittered, make_cell, render_views, standoff_tcp, teleport
@@ -49,6 +52,7 @@ def run_set(
     learned=None,
     drop_camera: str | None = None,
     progress: Callable[[int, dict], None] | None = None,
+    icp: IcpConfig | None = None,
 ) -> tuple[list[dict], OverlayData | None]:
     """Per-configuration records (see ``tracker/diagnose.py`` for the error definitions)."""
     if detector not in ("oracle", "learned"):
@@ -75,7 +79,8 @@ def run_set(
             for f in range(vset.frames):
                 T = T0 if f == 0 else jittered(T0, rng, vset.hover_pos_sigma_m, vset.hover_rot_sigma_rad)
                 world_T_tcp = teleport(cell, T)
-                views = render_views(cell, depth=detector == "oracle" or i == 0)
+                last = f == vset.frames - 1
+                views = render_views(cell, depth=detector == "oracle" or i == 0 or (icp is not None and last))
                 if detector == "oracle":
                     obs = oracle.detect(trial.board, world_T_tcp, rng, views.depth)
                 else:
@@ -83,8 +88,10 @@ def run_set(
                     for n, img in views.rgb.items():
                         noisy = img.astype(np.float32) + rng.normal(0, vset.image_noise_sigma, img.shape)
                         obs[n] = np.clip(noisy, 0, 255).round().astype(np.uint8)
+                depth = dict(views.depth or {})
                 if drop_camera is not None:
                     obs.pop(drop_camera, None)
+                    depth.pop(drop_camera, None)
                 result = tracker.update(obs, world_T_tcp)
                 lat.append(result.latency_s * 1e3)
                 degraded += int(result.degraded)
@@ -113,10 +120,24 @@ def run_set(
                 except UnknownTargetError as exc:
                     rec["warnings"].append(str(exc))
                 else:
-                    rec.update(pose_errors(est, world_T_port_true))
-                    rec["est_world_T_port"] = pose_to_dict(est)
+                    rec.update(estimate_fields(est, world_T_port_true, (module, port), true_ports))
                     rec["cov6"] = cov.tolist()
-                    rec["wrong_port"] = wrong_port(est, (module, port), true_ports)
+                    if icp is not None:
+                        # drawn after the last update, so the tracker's inputs are the same with or without
+                        sigma = vset.depth_noise_sigma_m
+                        if sigma > 0:
+                            depth = {
+                                k: (d + rng.normal(0, sigma, d.shape)).astype(d.dtype)
+                                for k, d in depth.items()
+                            }
+                        refined, report = refine_port(result, module, port, depth, cameras, world_T_tcp, icp)
+                        rec["icp"] = {
+                            **estimate_fields(refined, world_T_port_true, (module, port), true_ports),
+                            "latency_ms": [report.latency_s * 1e3],
+                            "report": asdict(report),
+                        }
+            if icp is not None and "icp" not in rec:
+                rec["icp"] = {"est_world_T_port": None, "latency_ms": [], "report": None}
             records.append(rec)
             if i == 0:
                 overlay = _overlay(cell, trial, tracker, views, cameras, module, detector)
