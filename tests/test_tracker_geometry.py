@@ -19,6 +19,7 @@ from insertkit.tracker.geometry import (
     backproject_to_heights,
     project_world,
     triangulate,
+    triangulate_many,
     undistort_normalized,
 )
 from insertkit.tracker.keypoints import board_T_component, catalog, type_index
@@ -77,6 +78,31 @@ def test_backprojection_and_triangulation_recover_a_point_with_distortion():
     assert np.allclose(triangulate([cam] * 3, poses, uvs), X[0], atol=1e-7)
 
 
+def test_batched_triangulation_matches_gtsam_with_noise_and_outliers():
+    rng = np.random.default_rng(3)
+    cam = CameraModel("c", 1152, 1024, 1200.0, 1210.0, 570.0, 515.0, (-0.08, 0.02, 0.001, -0.0005))
+    poses = [
+        make_T(rot_z(a) @ np.diag([1.0, -1.0, -1.0]), (0.1 + 0.1 * np.cos(a), 0.1 * np.sin(a), 1.5))
+        for a in (0, 2, 4)
+    ]
+    X = rng.normal([0.1, 0.0, 1.2], 0.05, (12, 3))
+    view = np.tile(np.arange(3), len(X))
+    point = np.repeat(np.arange(len(X)), 3)
+    uv = np.array(
+        [project_world(cam, inv(poses[c]), X[i][None])[0] for i, c in zip(point, view, strict=True)]
+    )
+    uv += rng.normal(0.0, 6.0, uv.shape)
+    uv[::7] += 60.0  # a gross outlier now and then
+    # one point seen twice by the same view only: not fixed
+    view = np.r_[view, 0, 0]
+    point = np.r_[point, len(X), len(X)]
+    uv = np.r_[uv, uv[:1], uv[:1] + 5.0]
+    got, ok = triangulate_many([cam] * 3, poses, view, uv, point, len(X) + 1)
+    assert ok[: len(X)].all() and not ok[len(X)]
+    want = np.array([triangulate([cam] * 3, poses, list(uv[point == i])) for i in range(len(X))])
+    assert np.allclose(got[: len(X)], want, atol=1e-6)
+
+
 def test_rail_constraint_jacobians_match_numeric_differences():
     f = G.Factors(TrackerConfig(), {})
     for kind, rail in (("nic_card", 3), ("sc_port", 1)):
@@ -110,6 +136,31 @@ def test_rail_constraint_jacobians_match_numeric_differences():
         assert np.allclose(J, -np.array(num).T, atol=1e-4 * np.abs(J).max()) or np.allclose(
             J, np.array(num).T, atol=1e-4 * np.abs(J).max()
         )
+
+
+def test_board_prior_jacobian_matches_numeric_differences():
+    factor = G.Factors(TrackerConfig(), {}).board_prior()
+    sigmas = factor.noiseModel().sigmas()
+    for yaw, pitch, roll in ((3.05, 0.02, -0.03), (-3.1, -0.01, 0.02), (2.9, 0.0, 0.0)):
+        c, s = np.cos(pitch), np.sin(pitch)
+        R_pitch = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        c, s = np.cos(roll), np.sin(roll)
+        R_roll = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+        world_T_board = make_T(rot_z(yaw) @ R_pitch @ R_roll, (0.16, -0.1, 1.14))
+        v = gtsam.Values()
+        v.insert(G.B_KEY, gtsam.Pose3(inv(world_T_board)))
+        J = factor.linearize(v).jacobian()[0]
+        num = np.zeros((6, 6))
+        for d in range(6):
+            h = np.zeros(6)
+            h[d] = 1e-6
+            errs = []
+            for sgn in (1, -1):
+                w = gtsam.Values()
+                w.insert(G.B_KEY, v.atPose3(G.B_KEY).retract(sgn * h))
+                errs.append(factor.unwhitenedError(w))
+            num[:, d] = (errs[0] - errs[1]) / 2e-6 / sigmas
+        assert np.allclose(J, num, atol=1e-6 * np.abs(J).max())
 
 
 def test_exact_detections_give_the_exact_port_pose(trials):

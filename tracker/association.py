@@ -17,8 +17,9 @@ tracker has to find the cards and the rail each one stands on. The method:
    instance votes along the segment of origins that put it on one of its kind's rails within the translation
    and yaw limits. The best-voted hypotheses are refined and re-scored by explained detections; the winner
    fixes the rail of every instance (the rail index is never a continuous variable).
-4. **Cross-view check.** Detections of the same (instance, keypoint) in two or more views are triangulated
-   (``gtsam.triangulatePoint3``); one whose reprojection disagrees by more than the pixel gate is dropped.
+4. **Cross-view check.** Detections of the same (instance, keypoint) in three or more views are triangulated
+   (``geometry.triangulate_many``: all keypoints at once); one whose reprojection disagrees by more than
+   the pixel gate is dropped.
 
 The result initializes the GTSAM fit (``graph.py``), which then re-associates by projection.
 """
@@ -38,11 +39,10 @@ from insertkit.tracker.config import TrackerConfig
 from insertkit.tracker.detection import Detection
 from insertkit.tracker.geometry import (
     backproject_to_heights,
-    pinhole,
     project_world,
     rigid_2d,
     rot2,
-    triangulate,
+    triangulate_many,
     wrap_angle,
 )
 from insertkit.tracker.keypoints import KIND_RAILS, board_T_component, catalog
@@ -163,27 +163,51 @@ class Instance:
         return len(self.members)
 
 
+@cache
+def _type_pairs(code: int) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Per pair of catalogue types (indexed by type id) of one component kind: the distance of their
+    in-plane model points, and whether they may propose a pose (two types, model points apart). Rows of
+    other kinds are never read. Read-only."""
+    mask = TABLES.kind == code
+    M = np.where(mask[:, None], TABLES.model_xy, 0.0)
+    d = M[:, None] - M[None]
+    dM = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+    usable = (np.arange(len(M))[:, None] != np.arange(len(M))[None]) & (dM > 0.004)
+    for a in (dM, usable):
+        a.setflags(write=False)
+    return dM, usable
+
+
 def find_instances(lifted: Lifted, kind: str, config: TrackerConfig, seed: int = 0) -> list[Instance]:
     """Multi-instance RANSAC of one component kind's rigid in-plane pose (see the module docstring)."""
     code = KIND_CODE[kind]
     rng = np.random.default_rng(seed)
-    pool = np.flatnonzero((lifted.kind == code) & lifted.valid)
+    pool0 = np.flatnonzero((lifted.kind == code) & lifted.valid)
     out: list[Instance] = []
     tol_all = lifted.tol if lifted.tol is not None else np.full(len(lifted.cam), config.plane_gate)
-    while len(pool) >= config.min_instance_support:
-        gate = tol_all[pool]
-        P = lifted.p[pool, :2]
-        M = TABLES.model_xy[lifted.type_id[pool]]
-        tp = lifted.type_id[pool]
-        dP = np.linalg.norm(P[:, None] - P[None], axis=2)
-        dM = np.linalg.norm(M[:, None] - M[None], axis=2)
-        ok = (
-            (tp[:, None] != tp[None])
-            & (dM > 0.004)
-            & (np.abs(dP - dM) < gate[:, None] + gate[None])
-            & (dP < 0.1)
-        )
-        ii, jj = np.nonzero(np.triu(ok, 1))
+    # Which pairs may propose a pose: every test is pairwise, so it is made once for the whole pool (the
+    # pairs i < j, row by row) and each round keeps the pairs of detections still left.
+    gate0 = tol_all[pool0]
+    P0 = lifted.p[pool0, :2]
+    tp0 = lifted.type_id[pool0]
+    dM_types, usable = _type_pairs(code)
+    pi, pj = np.triu_indices(len(pool0), 1)
+    dx, dy = P0[pj, 0] - P0[pi, 0], P0[pj, 1] - P0[pi, 1]
+    dP = np.sqrt(dx * dx + dy * dy)
+    ok = (
+        usable[tp0[pi], tp0[pj]]
+        & (np.abs(dP - dM_types[tp0[pi], tp0[pj]]) < gate0[pi] + gate0[pj])
+        & (dP < 0.1)
+    )
+    pi, pj = pi[ok], pj[ok]
+    left = np.ones(len(pool0), bool)  # detections of ``pool0`` not yet taken by an instance
+    while left.sum() >= config.min_instance_support:
+        pool = pool0[left]
+        gate, P, tp = gate0[left], P0[left], tp0[left]
+        M = TABLES.model_xy[tp]
+        both = left[pi] & left[pj]
+        rank = np.cumsum(left) - 1  # index in ``pool`` of a detection left
+        ii, jj = rank[pi[both]], rank[pj[both]]
         if len(ii) == 0:
             break
         if len(ii) > config.ransac_pairs:
@@ -191,16 +215,17 @@ def find_instances(lifted: Lifted, kind: str, config: TrackerConfig, seed: int =
             ii, jj = ii[pick], jj[pick]
         vp, vm = P[jj] - P[ii], M[jj] - M[ii]
         phi = np.arctan2(vp[:, 1], vp[:, 0]) - np.arctan2(vm[:, 1], vm[:, 0])
-        cs, sn = np.cos(phi), np.sin(phi)
-        # c = P_i - R(phi) M_i
-        cx = P[ii, 0] - (cs * M[ii, 0] - sn * M[ii, 1])
-        cy = P[ii, 1] - (sn * M[ii, 0] + cs * M[ii, 1])
-        px = cx[:, None] + cs[:, None] * M[None, :, 0] - sn[:, None] * M[None, :, 1]
-        py = cy[:, None] + sn[:, None] * M[None, :, 0] + cs[:, None] * M[None, :, 1]
-        res = np.hypot(px - P[None, :, 0], py - P[None, :, 1])
+        # as complex numbers: c = P_i - R(phi) M_i, and every detection's residual |c + R(phi) M - P|
+        rot = np.cos(phi) + 1j * np.sin(phi)
+        Mc, Pc = M[:, 0] + 1j * M[:, 1], P[:, 0] + 1j * P[:, 1]
+        cz = Pc[ii] - rot * Mc[ii]
+        z = rot[:, None] * Mc[None]  # (pairs, detections), built in place: it is the big array here
+        z += cz[:, None]
+        z -= Pc[None]
+        res = np.abs(z)
         best = int(np.argmax((res < gate[None]).sum(1)))
         inl = res[best] < gate
-        ang, c = float(phi[best]), np.array([cx[best], cy[best]])
+        ang, c = float(phi[best]), np.array([cz[best].real, cz[best].imag])
         for _ in range(3):
             if inl.sum() < 2:
                 break
@@ -210,7 +235,7 @@ def find_instances(lifted: Lifted, kind: str, config: TrackerConfig, seed: int =
         if inl.sum() < config.min_instance_support or len(set(tp[inl])) < config.min_instance_types:
             break
         out.append(Instance(kind, float(wrap_angle(ang)), c, pool[inl]))
-        pool = pool[~inl]
+        left[np.flatnonzero(left)[inl]] = False
     return out
 
 
@@ -239,34 +264,76 @@ def _rail_origin(kind: str, rail: int) -> NDArray[np.float64]:
     return np.array(_rail_origin_t(kind, rail))
 
 
+@dataclass(frozen=True)
+class _Rails:
+    """One component kind's rails in the board frame, as arrays over the rail index (read-only)."""
+
+    x: NDArray[np.float64]  # the component origin at t = 0
+    y: NDArray[np.float64]  # the rail line
+    t_min: NDArray[np.float64]  # accepted translations, the margin included
+    t_max: NDArray[np.float64]
+
+
 @cache
-def _rail_ys(kind: str) -> NDArray[np.float64]:
-    """Board-frame y of each rail line of ``kind`` (read-only)."""
-    ys = np.array([_rail_origin_t(kind, i)[1] for i in range(len(KIND_RAILS[kind]))])
-    ys.setflags(write=False)
-    return ys
+def _rails(kind: str, config: TrackerConfig) -> _Rails:
+    origins = np.array([_rail_origin_t(kind, i) for i in range(len(KIND_RAILS[kind]))])
+    lims = [config.limits.for_rail(r) for r in KIND_RAILS[kind]]
+    rails = _Rails(
+        origins[:, 0],
+        origins[:, 1],
+        np.array([lim.min_translation - config.limit_margin for lim in lims]),
+        np.array([lim.max_translation + config.limit_margin for lim in lims]),
+    )
+    for a in (rails.x, rails.y, rails.t_min, rails.t_max):
+        a.setflags(write=False)
+    return rails
 
 
 def _yaw_limit(kind: str, config: TrackerConfig) -> float:
     return config.nic_yaw_limit if kind == "nic_card" else 3.0 * config.sc_yaw_sigma
 
 
+def _placements(
+    instances: Sequence[Instance],
+    yaws: NDArray[np.float64],
+    origins: NDArray[np.float64],
+    config: TrackerConfig,
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """(rail, t, psi, ok), each (H, N), of N instances under H board poses (``yaws`` (H,), ``origins``
+    (H, 2)): each instance's nearest rail of its kind, its translation and yaw there, and whether it
+    stands on that rail within the limits."""
+    shape = (len(yaws), len(instances))
+    rail, ok = np.zeros(shape, np.int64), np.zeros(shape, bool)
+    t, psi = np.zeros(shape), np.zeros(shape)
+    if not len(instances):
+        return rail, t, psi, ok
+    cs, sn = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
+    c = np.array([inst.c for inst in instances])
+    dx, dy = c[None, :, 0] - origins[:, 0, None], c[None, :, 1] - origins[:, 1, None]
+    qx, qy = cs * dx + sn * dy, cs * dy - sn * dx  # R(yaw)^T (c - origin)
+    psi[:] = wrap_angle(np.array([inst.phi for inst in instances])[None] - yaws[:, None])
+    for kind in KIND_RAILS:
+        cols = np.array([inst.kind == kind for inst in instances])
+        if not cols.any():
+            continue
+        r = _rails(kind, config)
+        off = np.abs(qy[:, cols, None] - r.y)  # (H, n, rails)
+        i = np.argmin(off, axis=2)
+        tk = qx[:, cols] - r.x[i]
+        rail[:, cols], t[:, cols] = i, tk
+        ok[:, cols] = (
+            (np.take_along_axis(off, i[..., None], 2)[..., 0] < config.rail_gate)
+            & (r.t_min[i] <= tk)
+            & (tk <= r.t_max[i])
+            & (np.abs(psi[:, cols]) <= _yaw_limit(kind, config) + config.yaw_margin)
+        )
+    return rail, t, psi, ok
+
+
 def place_on_rail(inst: Instance, yaw: float, origin: NDArray[np.float64], config: TrackerConfig):
     """(rail, t, psi, ok) of an instance under a board pose: its nearest rail of the kind."""
-    R = rot2(yaw)
-    q = R.T @ (inst.c - origin)
-    psi = float(wrap_angle(inst.phi - yaw))
-    rails = KIND_RAILS[inst.kind]
-    ys = _rail_ys(inst.kind)
-    i = int(np.argmin(np.abs(q[1] - ys)))
-    t = float(q[0] - _rail_origin(inst.kind, i)[0])
-    lim = config.limits.for_rail(rails[i])
-    ok = (
-        abs(q[1] - ys[i]) < config.rail_gate
-        and lim.min_translation - config.limit_margin <= t <= lim.max_translation + config.limit_margin
-        and abs(psi) <= _yaw_limit(inst.kind, config) + config.yaw_margin
-    )
-    return i, t, psi, ok
+    rail, t, psi, ok = _placements([inst], np.array([yaw]), np.asarray(origin, float)[None], config)
+    return int(rail[0, 0]), float(t[0, 0]), float(psi[0, 0]), bool(ok[0, 0])
 
 
 def _board_pairs(lifted: Lifted) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
@@ -295,148 +362,231 @@ def _rail_segments(kind: str, config: TrackerConfig, step: float) -> NDArray[np.
     return np.concatenate(out)
 
 
-INSTANCE_VOTE = 3.0  # Hough weight of one component instance, in board-feature detections
+INSTANCE_VOTE = 3  # Hough weight of one component instance, in board-feature detections
 
 
-def _hough(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig, top: int = 8, pairs=None):
-    """Peaks of the (yaw, x, y) vote array for the board origin (see the module docstring)."""
+@dataclass(frozen=True)
+class _HoughGrid:
+    """The (x, y, yaw) bins of the board-origin vote, and what the votes of every frame share."""
+
+    x0: float
+    y0: float
+    step: float  # m, the bin size
+    nx: int
+    ny: int
+    yaws: NDArray[np.float64]
+    cs: NDArray[np.float64]
+    sn: NDArray[np.float64]
+    # per component kind, R(yaw) @ the rail-segment origins (``_rail_segments``): x and y, (Y, S) each
+    rotated_segments: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]
+
+    def bins(
+        self,
+        P: NDArray[np.float64],
+        RMx: NDArray[np.float64],
+        RMy: NDArray[np.float64],
+        yi: NDArray[np.int64],
+    ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        """Flat bins of the votes ``o = P - R(yaw) M`` (``RMx``, ``RMy``: R(yaw) M at the yaw indices
+        ``yi``, (Y', K)) and which of them fall inside the grid. Yaw is the fastest axis of a flat bin,
+        so the best yaw of each origin cell is a reduction over contiguous memory."""
+        ix = np.floor((P[None, :, 0] - RMx - self.x0) / self.step).astype(np.int64)
+        iy = np.floor((P[None, :, 1] - RMy - self.y0) / self.step).astype(np.int64)
+        ok = (ix >= 0) & (ix < self.nx) & (iy >= 0) & (iy < self.ny)
+        return (ix * self.ny + iy) * len(self.yaws) + yi[:, None], ok
+
+
+@cache
+def _hough_grid(config: TrackerConfig) -> _HoughGrid:
     b = config.hough_bin
     m = config.hough_margin
     x0, x1 = config.board_x_range[0] - m, config.board_x_range[1] + m
     y0, y1 = config.board_y_range[0] - m, config.board_y_range[1] + m
-    nx, ny = int(np.ceil((x1 - x0) / b)), int(np.ceil((y1 - y0) / b))
     yaws = np.arange(
         config.board_yaw_range[0] - config.yaw_margin,
         config.board_yaw_range[1] + config.yaw_margin + 1e-9,
         config.hough_yaw_step,
     )
-    ny_, cs, sn = len(yaws), np.cos(yaws), np.sin(yaws)
-    size = ny_ * nx * ny
+    cs, sn = np.cos(yaws), np.sin(yaws)
+    rotated = {}
+    for kind in KIND_RAILS:
+        seg = _rail_segments(kind, config, b / 2)
+        rotated[kind] = (
+            cs[:, None] * seg[None, :, 0] - sn[:, None] * seg[None, :, 1],
+            sn[:, None] * seg[None, :, 0] + cs[:, None] * seg[None, :, 1],
+        )
+    grid = _HoughGrid(
+        x0, y0, b, int(np.ceil((x1 - x0) / b)), int(np.ceil((y1 - y0) / b)), yaws, cs, sn, rotated
+    )
+    for a in (yaws, cs, sn, *(r for pair in rotated.values() for r in pair)):  # shared: read-only
+        a.setflags(write=False)
+    return grid
 
-    def cells(P: NDArray[np.float64], M: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-        # votes o = P - R(yaw) M for every yaw: (Y, K, 2)
-        vx = P[None, :, 0] - (cs[:, None] * M[None, :, 0] - sn[:, None] * M[None, :, 1])
-        vy = P[None, :, 1] - (sn[:, None] * M[None, :, 0] + cs[:, None] * M[None, :, 1])
-        ix = np.floor((vx - x0) / b).astype(np.int64)
-        iy = np.floor((vy - y0) / b).astype(np.int64)
-        ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        flat = (np.arange(ny_)[:, None] * nx + ix) * ny + iy
-        return flat, ok
 
-    H = np.zeros(size, np.float32)  # small integer counts (+ multiples of 3): exact in float32
+def _hough(lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig, top: int = 8, pairs=None):
+    """Peaks of the (yaw, x, y) vote array for the board origin (see the module docstring)."""
+    g = _hough_grid(config)
+    nx, ny, n_yaw = g.nx, g.ny, len(g.yaws)
+    size = nx * ny * n_yaw
     ks, ms, _ = pairs if pairs is not None else _board_pairs(lifted)
+    # integer votes: a (detection, model point) pair votes once per yaw and an instance once per box, so
+    # no box holds more than len(ks) + INSTANCE_VOTE * len(instances)
+    votes_max = len(ks) + INSTANCE_VOTE * len(instances)
+    dtype = np.int16 if votes_max < np.iinfo(np.int16).max else np.int32
     if len(ks):
-        flat, ok = cells(lifted.p[ks, :2], ms)
-        H += np.bincount(flat[ok], minlength=size)
-    H = H.reshape(ny_, nx, ny)
-    S = H[:, :-1, :-1] + H[:, 1:, :-1] + H[:, :-1, 1:] + H[:, 1:, 1:]
-    segs = {kind: _rail_segments(kind, config, b / 2) for kind in KIND_RAILS}
-    for inst in instances:
-        seg = segs[inst.kind]
-        flat, ok = cells(np.repeat(inst.c[None], len(seg), 0), seg)
-        psi = wrap_angle(inst.phi - yaws)
-        ok &= (np.abs(psi) <= _yaw_limit(inst.kind, config) + config.yaw_margin)[:, None]
-        yi, rem = np.divmod(flat[ok], nx * ny)
-        ix, iy = np.divmod(rem, ny)
-        # a vote in bin (a, b) lies in the boxes (a-1..a, b-1..b); count each instance once per box
-        boxes = []
-        for da in (0, -1):
-            for db in (0, -1):
-                a, c = ix + da, iy + db
-                good = (a >= 0) & (a < nx - 1) & (c >= 0) & (c < ny - 1)
-                boxes.append((yi[good] * (nx - 1) + a[good]) * (ny - 1) + c[good])
-        mark = np.zeros(S.size, bool)
-        for bx in boxes:
-            mark[bx] = True
-        flatS = S.reshape(-1)
-        np.add(flatS, INSTANCE_VOTE, out=flatS, where=mark)
-    # best yaw per origin cell, then the strongest distinct cells
-    yaw_best = S.argmax(0)
-    # float64 for the selection: the same tie order as the float64 vote array this once was
-    S2 = np.take_along_axis(S, yaw_best[None], 0)[0].reshape(-1).astype(np.float64)
+        cs, sn = g.cs[:, None], g.sn[:, None]
+        RMx = cs * ms[None, :, 0] - sn * ms[None, :, 1]
+        RMy = sn * ms[None, :, 0] + cs * ms[None, :, 1]
+        flat, ok = g.bins(lifted.p[ks, :2], RMx, RMy, np.arange(n_yaw))
+        H = np.bincount(flat[ok], minlength=size).astype(dtype).reshape(nx, ny, n_yaw)
+    else:
+        H = np.zeros((nx, ny, n_yaw), dtype)
+    # box (a, b) of 2 x 2 bins: (a..a+1, b..b+1); the big arrays are summed in place
+    S = H[:-1, :-1] + H[1:, :-1]
+    S += H[:-1, 1:]
+    S += H[1:, 1:]
+    # instances voting in each box, each once however many of its votes fall there: a bit per instance
+    # (eight at a time) marks the bins it votes in, and a box holds the bits of its four bins
+    for start in range(0, len(instances), 8):
+        hit = np.zeros(size, np.uint8)
+        for bit, inst in enumerate(instances[start : start + 8]):
+            psi = wrap_angle(inst.phi - g.yaws)
+            yi = np.flatnonzero(np.abs(psi) <= _yaw_limit(inst.kind, config) + config.yaw_margin)
+            RSx, RSy = g.rotated_segments[inst.kind]
+            flat, ok = g.bins(inst.c[None], RSx[yi], RSy[yi], yi)
+            hit[flat[ok]] |= np.uint8(1 << bit)
+        hit = hit.reshape(nx, ny, n_yaw)
+        box = hit[:-1, :-1] | hit[1:, :-1]
+        box |= hit[:-1, 1:]
+        box |= hit[1:, 1:]
+        count = np.bitwise_count(box, out=box)
+        S += np.multiply(count, INSTANCE_VOTE, out=count)  # at most 8 instances x 3: fits uint8
+    # the best yaw's votes per origin cell, then the strongest distinct cells
+    # (float64 for the selection: the same tie order as the float64 vote array this once was)
+    S2 = S.max(-1).reshape(-1).astype(np.float64)
     n_top = min(20 * top, S2.size)
     best = np.argpartition(S2, -n_top)[-n_top:]
     order = best[np.argsort(S2[best])[::-1]]
     ii, jj = np.unravel_index(order, (nx - 1, ny - 1))
     scores = S2[order].tolist()
-    cand_yaw = yaws[yaw_best[ii, jj]].tolist()
-    cand_o = np.column_stack([x0 + (ii + 1) * b, y0 + (jj + 1) * b])
+    cand_yaw = g.yaws[S[ii, jj].argmax(-1)].tolist()  # the first of equally voted yaws
+    cand_o = np.column_stack([g.x0 + (ii + 1) * g.step, g.y0 + (jj + 1) * g.step])
+    taken = np.zeros(len(scores), bool)  # within 6 mm of a candidate kept before
     kept: list[tuple[float, float, NDArray[np.float64]]] = []
     for n, s in enumerate(scores):
         if s <= 0:
             break
-        o = cand_o[n]
-        if all(np.linalg.norm(o - k[2]) > 0.006 for k in kept):
-            kept.append((s, cand_yaw[n], o.copy()))
+        if not taken[n]:
+            kept.append((s, cand_yaw[n], cand_o[n].copy()))
+            taken |= np.linalg.norm(cand_o - cand_o[n], axis=1) <= 0.006
         if len(kept) >= top:
             break
     return kept
 
 
-def _score_hypothesis(
+def _score_hypotheses(
     lifted: Lifted,
     instances: Sequence[Instance],
-    yaw: float,
-    origin: NDArray[np.float64],
+    yaws: NDArray[np.float64],
+    origins: NDArray[np.float64],
     config: TrackerConfig,
-    pairs=None,
-) -> BoardHypothesis:
-    """Refine (yaw, origin) on the detections it explains and count them (``pairs``: ``_board_pairs``
-    of ``lifted``, computed once per frame by the caller)."""
-    hyp = BoardHypothesis(yaw, origin.copy())
-    ks, ms, js = pairs if pairs is not None else _board_pairs(lifted)
-    P = lifted.p[ks, :2] if len(ks) else np.zeros((0, 2))
-    tol = lifted.tol
-    members: dict[int, int] = {}
-    placed: list[Instance] = []
-    dropped: list[Instance] = []
+    pairs,
+) -> list[BoardHypothesis]:
+    """Refine each start (``yaws`` (H,), ``origins`` (H, 2)) on the detections it explains and count
+    them, all starts at once (``pairs``: ``_board_pairs`` of ``lifted``, made once per frame).
+
+    Four rounds of: each board detection takes its nearest candidate model point (within 1.5x its plane
+    tolerance), each instance its nearest rail, and a weighted 2-D Procrustes fit of the board pose to
+    them (an instance weighs a quarter of its support, as its origin on the rail line)."""
+    ks, ms, js = pairs
+    # in-plane points as complex numbers x + iy: a rotation is a product with exp(i yaw)
+    yaw = np.array(yaws, float)
+    origin = np.asarray(origins, float).reshape(-1, 2) @ np.array([1.0, 1j])
+    n_hyp, n_inst = len(yaw), len(instances)
+    P = lifted.p[ks, :2] @ np.array([1.0, 1j])
+    Mb = ms @ np.array([1.0, 1j])
+    new_group = np.r_[True, ks[1:] != ks[:-1]] if len(ks) else np.zeros(0, bool)
+    starts, group = np.flatnonzero(new_group), np.cumsum(new_group) - 1
+    tol = lifted.tol[ks[starts]] if lifted.tol is not None else np.full(len(starts), config.plane_gate)
+    gate = 1.5 * tol
+    c_inst = np.array([complex(*inst.c) for inst in instances], complex)
+    reps = np.array([max(1, inst.support // 4) for inst in instances], float)
+    kind_of = np.array([inst.kind for inst in instances], dtype=object)
+    # (kind, rail) as one number, to count the distinct rails the placed instances take
+    slot_base = np.array([0 if inst.kind == "nic_card" else 1000 for inst in instances], np.int64)
+    first = np.zeros((n_hyp, len(starts)), np.int64)
+    near = np.zeros((n_hyp, len(starts)), bool)
     for _ in range(4):
-        R = rot2(hyp.yaw)
-        members = {}
-        src_parts, dst_parts = [], []
+        rot = np.exp(1j * yaw)[:, None]
+        # board detections: the nearest candidate of each (the first of equals), within its gate
         if len(ks):
-            d = np.linalg.norm(ms @ R.T + hyp.origin - P, axis=1)
-            order = np.lexsort((d, ks))  # per detection, nearest candidate first
-            first = np.ones(len(order), bool)
-            first[1:] = ks[order][1:] != ks[order][:-1]
-            sel = order[first]
-            gate = 1.5 * (tol[ks[sel]] if tol is not None else config.plane_gate)
-            sel = sel[d[sel] < gate]
-            members = dict(zip(ks[sel].tolist(), js[sel].tolist(), strict=True))
-            src_parts.append(ms[sel])
-            dst_parts.append(P[sel])
-        placed, dropped = [], []
-        for inst in instances:
-            rail, t, psi, ok = place_on_rail(inst, hyp.yaw, hyp.origin, config)
-            if ok:
-                placed.append(Instance(inst.kind, inst.phi, inst.c, inst.members, rail, t, psi))
-                # the component origin sits on the rail line (its t read off the current estimate)
-                reps = max(1, inst.support // 4)
-                src_parts.append(np.tile(_rail_origin(inst.kind, rail) + np.array([t, 0.0]), (reps, 1)))
-                dst_parts.append(np.tile(inst.c, (reps, 1)))
+            d = np.abs(Mb[None] * rot + origin[:, None] - P[None])
+            dmin = np.minimum.reduceat(d, starts, axis=1)
+            first = np.minimum.reduceat(
+                np.where(d == dmin[:, group], np.arange(len(ks)), len(ks)), starts, axis=1
+            )
+            near = dmin < gate
+        rail, t, psi, placed = _placements(
+            instances, yaw, np.column_stack([origin.real, origin.imag]), config
+        )
+        # correspondences (model -> world) with weights: board members, then instance origins on their rail
+        on_rail = np.zeros((n_hyp, n_inst), complex)
+        for kind in KIND_RAILS:
+            cols = kind_of == kind
+            if cols.any():
+                r = _rails(kind, config)
+                on_rail[:, cols] = r.x[rail[:, cols]] + t[:, cols] + 1j * r.y[rail[:, cols]]
+        src = np.concatenate([Mb[first], on_rail], 1)
+        dst = np.concatenate([P[first], np.broadcast_to(c_inst, on_rail.shape)], 1)
+        w = np.concatenate([near.astype(float), np.where(placed, reps, 0.0)], 1)
+        n_members = near.sum(1)
+        slots = np.sort(np.where(placed, slot_base + rail, -1), axis=1)
+        n_slots = ((slots >= 0) & (np.diff(slots, axis=1, prepend=-1) != 0)).sum(1)
+        wsum = w.sum(1)
+        fit = (wsum >= 2) & ((n_members >= 2) | (n_slots >= 2))
+        shift = ~fit & (wsum >= 1)
+        wn = w / np.maximum(wsum, 1.0)[:, None]
+        mc, dc = (wn * src).sum(1), (wn * dst).sum(1)
+        # a fit: the rotation (angle of sum w conj(a) b) and translation of the Procrustes solution; a
+        # shift: the mean offset
+        yaw = np.where(fit, np.angle((w * np.conj(src - mc[:, None]) * (dst - dc[:, None])).sum(1)), yaw)
+        origin = np.where(fit | shift, dc - np.exp(1j * yaw) * mc, origin)
+    out = []
+    for h in range(n_hyp):
+        hyp = BoardHypothesis(float(yaw[h]), np.array([origin[h].real, origin[h].imag]))
+        sel = first[h][near[h]]
+        members = dict(zip(ks[sel].tolist(), js[sel].tolist(), strict=True))
+        on, dropped = [], []
+        for n, inst in enumerate(instances):
+            if placed[h, n]:
+                on.append(
+                    Instance(
+                        inst.kind,
+                        inst.phi,
+                        inst.c,
+                        inst.members,
+                        int(rail[h, n]),
+                        float(t[h, n]),
+                        float(psi[h, n]),
+                    )
+                )
             else:
                 dropped.append(inst)
-        src = np.concatenate(src_parts) if src_parts else np.zeros((0, 2))
-        dst = np.concatenate(dst_parts) if dst_parts else np.zeros((0, 2))
-        if len(src) >= 2 and (len(members) >= 2 or len({(i.kind, i.rail) for i in placed}) >= 2):
-            ang, o = rigid_2d(src, dst)
-            hyp.yaw, hyp.origin = float(ang), o
-        elif len(src) >= 1:  # one correspondence: shift only
-            hyp.origin = hyp.origin + np.mean(dst - (src @ R.T + hyp.origin), axis=0)
-    # two instances on one rail: keep the better supported
-    by_rail: dict[tuple[str, int | None], Instance] = {}
-    for inst in sorted(placed, key=lambda i: -i.support):
-        key = (inst.kind, inst.rail)
-        if key in by_rail:
-            dropped.append(inst)
-        else:
-            by_rail[key] = inst
-    hyp.board_members = members
-    hyp.instances = list(by_rail.values())
-    hyp.dropped = dropped
-    penalty = sum(i.support for i in dropped)
-    hyp.score = len(members) + sum(i.support for i in hyp.instances) - 0.5 * penalty
-    return hyp
+        # two instances on one rail: keep the better supported
+        by_rail: dict[tuple[str, int | None], Instance] = {}
+        for inst in sorted(on, key=lambda i: -i.support):
+            key = (inst.kind, inst.rail)
+            if key in by_rail:
+                dropped.append(inst)
+            else:
+                by_rail[key] = inst
+        hyp.board_members = members
+        hyp.instances = list(by_rail.values())
+        hyp.dropped = dropped
+        penalty = sum(i.support for i in dropped)
+        hyp.score = len(members) + sum(i.support for i in hyp.instances) - 0.5 * penalty
+        out.append(hyp)
+    return out
 
 
 def board_hypothesis(
@@ -454,14 +604,20 @@ def board_hypothesis(
     shifted by one rail from the true one when both explain every detection."""
     pairs = _board_pairs(lifted)
     cands = _hough(lifted, instances, config, pairs=pairs)
-    scored = [_score_hypothesis(lifted, instances, yaw, o, config, pairs) for _, yaw, o in cands]
-    if not scored:
+    if not cands:
         return None
+    scored = _score_hypotheses(
+        lifted,
+        instances,
+        np.array([y for _, y, _ in cands]),
+        np.array([o for _, _, o in cands]),
+        config,
+        pairs,
+    )
     best = max(scored, key=lambda h: h.score)
-    R = rot2(best.yaw)
-    for pitch in (0.040, -0.040, 0.041, -0.041):
-        o = best.origin + R @ np.array([0.0, pitch])
-        scored.append(_score_hypothesis(lifted, instances, best.yaw, o, config, pairs))
+    pitches = np.array([0.040, -0.040, 0.041, -0.041])
+    shifted = best.origin + pitches[:, None] * rot2(best.yaw)[:, 1]
+    scored += _score_hypotheses(lifted, instances, np.full(len(pitches), best.yaw), shifted, config, pairs)
     if views is not None:
         hulls = _occluders(instances, views, config)
         for h, miss in zip(scored, _missing_all(scored, lifted, views, hulls, config), strict=True):
@@ -532,7 +688,7 @@ def _missing_all(
                 ok[ok] &= ~_in_convex(poly, uv[ok])
         if not ok.any():
             continue
-        sel = lifted.cam == ci
+        sel = (lifted.cam == ci) & (lifted.kind == KIND_CODE["board"])  # only these share a board type
         du = uv[ok][:, None, :] - lifted.uv[sel][None, :, :]
         same = types[ok][:, None] == lifted.type_id[sel][None, :]
         near = same & (np.linalg.norm(du, axis=2) <= m)
@@ -571,28 +727,14 @@ def cross_view_outliers(
     gate_px: float,
 ) -> set[int]:
     """Lifted indices whose view disagrees with the triangulation of the same keypoint's other views."""
-
+    members = [np.asarray(m, np.int64) for m in groups.values() if len(m) >= 3]  # two cannot say which
+    if not members:
+        return set()
+    ks = np.concatenate(members)
+    point = np.repeat(np.arange(len(members)), [len(m) for m in members])
+    X, ok = triangulate_many(cameras, world_T_cams, lifted.cam[ks], lifted.uv[ks], point, len(members))
+    ks, Xs = ks[ok[point]], X[point[ok[point]]]
     bad: set[int] = set()
-    pinholes = [pinhole(c, T) for c, T in zip(cameras, world_T_cams, strict=True)]
-    rows_k, rows_X = [], []  # every member of a triangulated group, with its group's point
-    for members in groups.values():
-        if len(members) < 3:  # two views cannot say which one is wrong
-            continue
-        cams = [int(lifted.cam[k]) for k in members]
-        try:
-            X = triangulate(
-                [cameras[c] for c in cams],
-                [world_T_cams[c] for c in cams],
-                [lifted.uv[k] for k in members],
-                [pinholes[c] for c in cams],
-            )
-        except RuntimeError:
-            continue
-        rows_k.extend(int(k) for k in members)
-        rows_X.extend([X] * len(members))
-    if not rows_k:
-        return bad
-    ks, Xs = np.array(rows_k), np.array(rows_X)
     for c in np.unique(lifted.cam[ks]):  # one projection per view
         m = lifted.cam[ks] == c
         uv = project_world(cameras[c], cam_T_worlds[c], Xs[m])

@@ -56,6 +56,10 @@ class TrackerConfig:
     # --- solver ---------------------------------------------------------------------------------
     lm_max_iterations: int = 30
     lm_relative_tol: float = 1e-6  # relative error decrease at which Levenberg-Marquardt stops
+    # The first fit of a cold start only seeds the re-association by projection (whose fits stop at
+    # lm_relative_tol), so it may stop early: on 40 first frames 1e-3 moved the target port < 0.1 um and
+    # 9 urad and saved ~40% of the LM time; 1e-2 moved it 21 um (a different association).
+    seed_fit_relative_tol: float = 1e-3
     reassociate_rounds: int = 2
     isam_relinearize_threshold: float = 1e-5
     # Extra iSAM2 iterations per later frame. 1 (was 2) and lm_relative_tol 1e-6 (was 1e-10): errors

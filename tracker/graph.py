@@ -25,7 +25,6 @@ come from ``gtsam.Marginals`` (batch) or ``ISAM2.marginalCovariance`` in GTSAM's
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
 
 import gtsam
 import numpy as np
@@ -61,52 +60,9 @@ def point_key(type_id: int, model_index: int) -> int:
     return gtsam.symbol("p", type_id * 8 + model_index)
 
 
-def _perturb(v, d):
-    return v.retract(d) if isinstance(v, gtsam.Pose3) else v + d
-
-
-def _dim(v) -> int:
-    return 6 if isinstance(v, gtsam.Pose3) else len(v)
-
-
-def _read(values: gtsam.Values, key: int, pose: bool):
-    return values.atPose3(key) if pose else values.atVector(key)
-
-
-def numeric_custom_factor(
-    keys: Sequence[int],
-    is_pose: Sequence[bool],
-    error: Callable[..., NDArray[np.float64]],
-    noise: gtsam.noiseModel.Base,
-    step: float = 1e-6,
-) -> gtsam.CustomFactor:
-    """A CustomFactor whose Jacobians are central differences in each key's tangent space (retract)."""
-
-    def fn(this: gtsam.CustomFactor, values: gtsam.Values, H) -> NDArray[np.float64]:
-        args = [_read(values, k, p) for k, p in zip(keys, is_pose, strict=True)]
-        e0 = np.asarray(error(*args), float)
-        if H is not None:
-            for i, a in enumerate(args):
-                n = _dim(a)
-                J = np.zeros((len(e0), n))
-                for d in range(n):
-                    delta = np.zeros(n)
-                    delta[d] = step
-                    ap = list(args)
-                    ap[i] = _perturb(a, delta)
-                    ep = np.asarray(error(*ap), float)
-                    ap[i] = _perturb(a, -delta)
-                    em = np.asarray(error(*ap), float)
-                    J[:, d] = (ep - em) / (2 * step)
-                H[i] = J
-        return e0
-
-    return gtsam.CustomFactor(noise, list(keys), fn)
-
-
 def rpy_of(R: NDArray[np.float64]) -> tuple[float, float, float]:
-    """ROS roll, pitch, yaw of R = Rz(yaw) Ry(pitch) Rx(roll). (Scalar ``math``: this runs 13 times per
-    linearization of the board prior's numeric Jacobian.)"""
+    """ROS roll, pitch, yaw of R = Rz(yaw) Ry(pitch) Rx(roll). (Scalar ``math``: it runs at every
+    linearization and error evaluation of the board prior.)"""
     pitch = math.asin(min(1.0, max(-1.0, -float(R[2, 0]))))
     return math.atan2(float(R[2, 1]), float(R[2, 2])), pitch, math.atan2(float(R[1, 0]), float(R[0, 0]))
 
@@ -133,9 +89,22 @@ class Factors:
             (c.board_yaw_range[1] - c.board_yaw_range[0]) / 2,
         ]
 
-        def error(Vb: gtsam.Pose3) -> NDArray[np.float64]:
-            M = Vb.inverse().matrix()
+        def fn(this: gtsam.CustomFactor, values: gtsam.Values, H) -> NDArray[np.float64]:
+            M = values.atPose3(B_KEY).inverse().matrix()  # world_T_board
             roll, pitch, yaw = rpy_of(M[:3, :3])
+            if H is not None:
+                # Vb Exp(xi), xi = [w; v], moves world_T_board to Exp(-xi) world_T_board: its translation by
+                # [t]x w - v and its rotation by -w about world axes, i.e. the ZYX angles by -E^-1 w (E maps
+                # angle rates to the world angular velocity)
+                cy, sy = math.cos(yaw), math.sin(yaw)
+                cp, tp = math.cos(pitch), math.tan(pitch)
+                E_inv = np.array([[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [cy * tp, sy * tp, 1.0]])
+                x, y, z = M[:3, 3]
+                J = np.zeros((6, 6))
+                J[:3, :3] = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
+                J[:3, 3:] = -np.eye(3)
+                J[3:, :3] = -E_inv
+                H[0] = J
             return np.array(
                 [
                     M[0, 3] - x0,
@@ -147,7 +116,7 @@ class Factors:
                 ]
             )
 
-        return numeric_custom_factor([B_KEY], [True], error, gtsam.noiseModel.Diagonal.Sigmas(np.array(sig)))
+        return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.array(sig)), [B_KEY], fn)
 
     def rail_prior(self, kind: str, rail: int) -> gtsam.PriorFactorVector:
         c = self.config
@@ -257,7 +226,6 @@ __all__ = [
     "comp_key",
     "inverse_cov",
     "kind_rail_of",
-    "numeric_custom_factor",
     "point_key",
     "rail_key",
     "slot_of",

@@ -288,27 +288,40 @@ class Tracker:
         o = np.argsort(order, kind="stable")
         return cat[0][o], cat[1][o], cat[2][o], cat[3][o], world[o]
 
-    def _associate(self, values: gtsam.Values, dets: Mapping[str, Detection], wTc: Mapping[str, Mat4]):
+    def _associate(
+        self, values: gtsam.Values, dets: Mapping[str, Detection], wTc: Mapping[str, Mat4]
+    ) -> tuple[list[_Assoc], NDArray[np.float64]]:
         """Nearest prediction of the same type within the pixel gate; one detection per predicted point
-        (the nearest; ties to the earlier detection)."""
+        (the nearest; ties to the earlier detection). Also each association's distance to its prediction:
+        its reprojection error (px) under ``values``."""
         c = self.config
         out: list[_Assoc] = []
+        dists: list[NDArray[np.float64]] = []
         table = None
         for name, d in dets.items():
             if not len(d):
                 continue
             if table is None:
                 table = self._prediction_table(values)
-            tid, mj, pk, ptk, world = table
-            if not len(tid):
-                continue
-            puv = project_world(self.cameras[name], inv(wTc[name]), world)
+                tid, mj, pk, ptk, world = table
+                preds = list(zip(pk.tolist(), ptk.tolist(), tid.tolist(), mj.tolist(), strict=True))
+                by_type = np.argsort(tid, kind="stable")  # predictions grouped by type, in table order
+                sorted_tid = tid[by_type]
+            # each detection against the predictions of its type only (at most one per rail or board point)
             dtid = d.type_ids
-            dist = np.linalg.norm(puv[None, :, :] - d.uv[:, None, :], axis=2)  # (detections, predictions)
-            dist[~np.isfinite(dist)] = np.inf
-            dist[dtid[:, None] != tid[None, :]] = np.inf
-            rmin = np.argmin(dist, axis=1)
-            dmin = dist[np.arange(len(d)), rmin]
+            lo, hi = np.searchsorted(sorted_tid, dtid, "left"), np.searchsorted(sorted_tid, dtid, "right")
+            width = int((hi - lo).max())
+            if not width:
+                continue
+            pos = lo[:, None] + np.arange(width)[None]  # (detections, candidates) in the sorted table
+            cand = by_type[np.minimum(pos, len(tid) - 1)]
+            puv = project_world(self.cameras[name], inv(wTc[name]), world)
+            du = puv[cand] - d.uv[:, None, :]
+            dist = np.sqrt(du[..., 0] * du[..., 0] + du[..., 1] * du[..., 1])
+            dist[~np.isfinite(dist) | (pos >= hi[:, None])] = np.inf
+            best = np.argmin(dist, axis=1)  # the first of equals: the earliest prediction in the table
+            rmin = cand[np.arange(len(d)), best]
+            dmin = dist[np.arange(len(d)), best]
             gate = np.maximum(c.pixel_gate_min, c.pixel_gate_sigma * d.sigma_px)
             ks = np.flatnonzero(dmin < gate)
             if not len(ks):
@@ -318,21 +331,12 @@ class Tracker:
             win = order[np.r_[True, rs[order][1:] != rs[order][:-1]]]
             _, first = np.unique(rs, return_index=True)  # a prediction's first claim fixes its order
             win = win[np.argsort(first, kind="stable")]
-            for w in win:
-                k, r = int(ks[w]), int(rs[w])
-                out.append(
-                    _Assoc(
-                        name,
-                        k,
-                        int(pk[r]),
-                        int(ptk[r]),
-                        d.uv[k],
-                        float(d.sigma_px[k]),
-                        int(tid[r]),
-                        int(mj[r]),
-                    )
-                )
-        return out
+            sigma = d.sigma_px.tolist()
+            for k, r in zip(ks[win].tolist(), rs[win].tolist(), strict=True):
+                pose_key, pt_key, type_id, model_index = preds[r]
+                out.append(_Assoc(name, k, pose_key, pt_key, d.uv[k], sigma[k], type_id, model_index))
+            dists.append(ds[win])
+        return out, np.concatenate(dists) if dists else np.zeros(0)
 
     # --- graph pieces ---------------------------------------------------------------------------
     def _structure_for_slot(self, slot: int, graph: gtsam.NonlinearFactorGraph) -> None:
@@ -347,11 +351,21 @@ class Tracker:
                 graph.add(self.factors.point_prior(a.type_id, a.model_index))
                 values.insert(a.pt_key, catalog()[a.type_id].model[a.model_index])
 
-    def _projection_graph(self, assocs, wTc) -> gtsam.NonlinearFactorGraph:
+    def _projection_graph(self, assocs, wTc, made: dict | None = None) -> gtsam.NonlinearFactorGraph:
+        """The projection factors of ``assocs``; ``made`` (``_key`` -> factor) keeps the factors built
+        for earlier rounds of the same frame, which re-associate mostly the same detections."""
         g = gtsam.NonlinearFactorGraph()
-        poses = {n: gtsam.Pose3(T) for n, T in wTc.items()}
+        poses: dict[str, gtsam.Pose3] = {}
         for a in assocs:
-            g.add(self.factors.projection(a.camera, poses[a.camera], a.uv, a.sigma, a.pose_key, a.pt_key))
+            key = _key(a)
+            f = made.get(key) if made is not None else None
+            if f is None:
+                if a.camera not in poses:
+                    poses[a.camera] = gtsam.Pose3(wTc[a.camera])
+                f = self.factors.projection(a.camera, poses[a.camera], a.uv, a.sigma, a.pose_key, a.pt_key)
+                if made is not None:
+                    made[key] = f
+            g.add(f)
         return g
 
     def _residuals(self, assocs, values: gtsam.Values, wTc) -> NDArray[np.float64]:
@@ -360,13 +374,13 @@ class Tracker:
         if not assocs:
             return out
         cat = catalog()
-        inv_pose: dict[int, Mat4] = {}
+        model = np.array([cat[a.type_id].model[a.model_index] for a in assocs])
+        pose_keys = np.array([a.pose_key for a in assocs], np.uint64)
         world = np.empty((len(assocs), 3))
-        for i, a in enumerate(assocs):
-            T = inv_pose.get(a.pose_key)
-            if T is None:
-                T = inv_pose[a.pose_key] = values.atPose3(a.pose_key).inverse().matrix()  # world_T_object
-            world[i] = T[:3, :3] @ cat[a.type_id].model[a.model_index] + T[:3, 3]
+        for key in np.unique(pose_keys):
+            m = pose_keys == key
+            T = values.atPose3(int(key)).inverse().matrix()  # world_T_object
+            world[m] = model[m] @ T[:3, :3].T + T[:3, 3]
         cams = np.array([a.camera for a in assocs])
         uv = np.array([a.uv for a in assocs])
         for name in set(cams.tolist()):
@@ -429,20 +443,26 @@ class Tracker:
         self.points = set()
         self._add_points(assocs, structure, values)
         ts = time.perf_counter()
+        made: dict = {}  # projection factors by association, shared by the rounds below
         try:
-            values = self._lm(structure, self._projection_graph(assocs, wTc), values)
+            values = self._lm(
+                structure, self._projection_graph(assocs, wTc, made), values, c.seed_fit_relative_tol
+            )
             n_rej = 0
             for _ in range(c.reassociate_rounds):
-                assocs = self._associate(values, dets, wTc)
-                self._add_points(assocs, structure, values)
-                res = self._residuals(assocs, values, wTc)
-                keep = res <= c.outlier_sigma * np.array([a.sigma for a in assocs])
+                found, res = self._associate(values, dets, wTc)
+                self._add_points(found, structure, values)
+                keep = res <= c.outlier_sigma * np.array([a.sigma for a in found])
                 n_rej = int((~keep).sum())
-                assocs = [a for a, k in zip(assocs, keep, strict=True) if k]
-                values = self._lm(structure, self._projection_graph(assocs, wTc), values)
+                kept = [a for a, k in zip(found, keep, strict=True) if k]
+                unchanged = [_key(a) for a in kept] == [_key(a) for a in assocs]
+                assocs = kept
+                if unchanged:  # ``values`` already is the fit of these associations
+                    break
+                values = self._lm(structure, self._projection_graph(assocs, wTc, made), values)
             timings["solve"] = time.perf_counter() - ts
             graph = gtsam.NonlinearFactorGraph(structure)
-            graph.push_back(self._projection_graph(assocs, wTc))
+            graph.push_back(self._projection_graph(assocs, wTc, made))
             self.graph = graph
             self.isam = self._new_isam()
             try:
@@ -493,16 +513,21 @@ class Tracker:
         )
         return [a for a in assocs if index[(a.camera, a.det)] not in bad]
 
-    def _lm(self, structure, projections, values: gtsam.Values) -> gtsam.Values:
+    def _lm(
+        self, structure, projections, values: gtsam.Values, relative_tol: float | None = None
+    ) -> gtsam.Values:
         graph = gtsam.NonlinearFactorGraph(structure)
         graph.push_back(projections)
-        return self._optimize(graph, values)
+        return self._optimize(graph, values, relative_tol)
 
-    def _optimize(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.Values:
-        """Levenberg-Marquardt with Cholesky, or QR where Cholesky finds the system nearly singular."""
+    def _optimize(
+        self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, relative_tol: float | None = None
+    ) -> gtsam.Values:
+        """Levenberg-Marquardt with Cholesky, or QR where Cholesky finds the system nearly singular; it
+        stops at ``relative_tol`` (default: the config's ``lm_relative_tol``)."""
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(self.config.lm_max_iterations)
-        params.setRelativeErrorTol(self.config.lm_relative_tol)
+        params.setRelativeErrorTol(self.config.lm_relative_tol if relative_tol is None else relative_tol)
         params.setAbsoluteErrorTol(1e-12)
         try:
             return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
@@ -515,7 +540,7 @@ class Tracker:
         c = self.config
         ta = time.perf_counter()
         values = self.values
-        assocs = self._associate(values, dets, wTc)
+        assocs, res = self._associate(values, dets, wTc)
         new_graph = gtsam.NonlinearFactorGraph()
         new_values = gtsam.Values()
         new_assocs = self._discover(dets, wTc, assocs, values, new_graph, new_values)
@@ -523,7 +548,6 @@ class Tracker:
         ts = time.perf_counter()
         # residual gate on the predicted pixels (components found this frame passed the plane gate instead:
         # their first pose is only good to a millimetre or so)
-        res = self._residuals(assocs, values, wTc)
         keep = res <= c.outlier_sigma * np.array([a.sigma for a in assocs]) if assocs else np.zeros(0, bool)
         n_rej = int((~keep).sum())
         assocs = [a for a, k in zip(assocs, keep, strict=True) if k] + new_assocs
@@ -702,6 +726,11 @@ def _model_tables() -> dict[str, tuple]:
         for a in arrays:
             a.setflags(write=False)
     return tables
+
+
+def _key(a: _Assoc) -> tuple[str, int, int, int]:
+    """What identifies an association: which detection, on which model point of which part."""
+    return (a.camera, a.det, a.pose_key, a.pt_key)
 
 
 def _replace(r: TrackResult, **kw) -> TrackResult:
