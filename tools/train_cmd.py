@@ -67,6 +67,10 @@ def train(
         int, typer.Option(help="Steps before an episode is cut (50 ms each).")
     ] = 260,
     init_temperature: Annotated[float, typer.Option(help="SAC's initial temperature alpha.")] = 0.01,
+    target_entropy: Annotated[
+        float | None,
+        typer.Option(help="Entropy the temperature tunes to (default -|A|/2 = -3; lower explores less)."),
+    ] = None,
     actor_bc_weight: Annotated[
         float,
         typer.Option(
@@ -109,6 +113,7 @@ def train(
         num_critics=critics,
         init_temperature=init_temperature,
         actor_bc_weight=actor_bc_weight,
+        target_entropy=target_entropy,
     )
     try:
         config = TrainConfig(
