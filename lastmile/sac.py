@@ -76,6 +76,9 @@ class SACConfig:
     # deterministic action, prior action) over the batch's prior rows (`batch["source"] == 0`). 0 is the
     # RLPD recipe; TD3+BC's alpha 2.5 corresponds to w = 0.4.
     actor_bc_weight: float = 0.0
+    # The same pull toward a frozen anchor actor (`SACAgent.set_anchor`, e.g. the warm start) on every row
+    # of the batch, online ones included: a trust region around a policy known to seat. 0: none.
+    anchor_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_min_critics <= self.num_critics:
@@ -86,6 +89,8 @@ class SACConfig:
             raise ValueError(f"SACConfig.utd_ratio must be >= 1, got {self.utd_ratio}")
         if not 0.0 <= self.gamma < 1.0 or not 0.0 < self.tau <= 1.0:
             raise ValueError(f"SACConfig needs 0 <= gamma < 1 and 0 < tau <= 1, got {self.gamma}, {self.tau}")
+        if self.actor_bc_weight < 0 or self.anchor_weight < 0:
+            raise ValueError("SACConfig.actor_bc_weight and anchor_weight must be >= 0")
         if self.init_temperature <= 0:
             raise ValueError(f"SACConfig.init_temperature must be > 0, got {self.init_temperature}")
 
@@ -165,6 +170,13 @@ class SACAgent:
         self.generator = torch.Generator().manual_seed(int(seed))
         self.critic_updates = 0
         self.actor_updates = 0
+        self.anchor: TanhGaussianActor | None = None
+
+    def set_anchor(self) -> None:
+        """Freeze a copy of the current actor as the anchor of `SACConfig.anchor_weight`."""
+        self.anchor = copy.deepcopy(self.actor)
+        for p in self.anchor.parameters():
+            p.requires_grad_(False)
 
     @torch.no_grad()
     def sync_targets(self) -> None:
@@ -243,6 +255,12 @@ class SACAgent:
                 det = self.actor.deterministic(z[prior])
                 bc = (det - batch["action"][prior].to(det.dtype)).square().mean()
                 actor_loss = actor_loss + cfg.actor_bc_weight * q.detach().abs().mean() * bc
+        anchor = q.new_zeros(())
+        if cfg.anchor_weight > 0 and self.anchor is not None:
+            with torch.no_grad():
+                ref = self.anchor.deterministic(z)
+            anchor = (self.actor.deterministic(z) - ref).square().mean()
+            actor_loss = actor_loss + cfg.anchor_weight * q.detach().abs().mean() * anchor
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         if cfg.grad_clip_norm is not None:
@@ -260,6 +278,7 @@ class SACAgent:
             "temperature_loss": temperature_loss.detach(),
             "actor_q_mean": q.detach().mean(),
             "actor_bc_mse": bc.detach(),
+            "actor_anchor_mse": anchor.detach(),
         }
 
     def update(self, batch: Mapping[str, Any]) -> dict[str, float]:
@@ -301,6 +320,7 @@ class SACAgent:
             "optimizers": {name: getattr(self, name).state_dict() for name in _OPTIMIZERS},
             "generator": self.generator.get_state(),
             "counters": {"critic_updates": self.critic_updates, "actor_updates": self.actor_updates},
+            "anchor": None if self.anchor is None else self.anchor.state_dict(),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -325,6 +345,10 @@ class SACAgent:
         self.generator.set_state(state["generator"])
         self.critic_updates = int(state["counters"]["critic_updates"])
         self.actor_updates = int(state["counters"]["actor_updates"])
+        self.anchor = None
+        if state.get("anchor") is not None:
+            self.set_anchor()
+            self.anchor.load_state_dict(state["anchor"])
 
 
 _MODULES = ("encoder", "target_encoder", "actor", "critic", "target_critic")

@@ -399,6 +399,8 @@ class Trainer:
                 )
                 atomic_write_json(self.logdir / WARM_START_JSON, log)
                 self.progress("warm_start", {k: v[-1] for k, v in log.items() if v})
+            if c.sac.anchor_weight > 0:
+                agent.set_anchor()  # the initial (warm-started) actor
             self.export("deploy_initial", agent, stage="initial")
         writer = tensorboard_writer(self.logdir)
         feat = Featurizer(c.kind, c.base, c.is_residual)

@@ -129,3 +129,34 @@ def test_actor_bc_weight_pulls_the_actor_toward_the_prior_actions():
         errors[w] = float(np.abs(det - c).mean())
         assert ("actor_bc_mse" in m) and (w == 0.0 or float(m["actor_bc_mse"]) > 0)
     assert errors[50.0] < 0.3 * errors[0.0], errors
+
+
+def test_anchor_weight_holds_the_actor_near_its_anchor_on_every_row():
+    """Actor updates against a (random) critic move the actor; with the anchor term the deterministic
+    action stays near the frozen anchor's, on online rows too (no prior rows here). The anchor survives a
+    state_dict round trip."""
+    import torch
+
+    from insertkit.lastmile.nets import StateEncoder, StateKey
+    from insertkit.lastmile.sac import SACAgent, SACConfig
+
+    rng = np.random.default_rng(1)
+    B = 64
+    obs = {"s": torch.from_numpy(rng.standard_normal((B, 3)).astype(np.float32))}
+    batch = {"obs": obs, "source": torch.ones(B, dtype=torch.int8)}
+    drift = {}
+    for w in (0.0, 50.0):
+        cfg = SACConfig(actor_hidden=(32,), critic_hidden=(32,), num_critics=2, anchor_weight=w)
+        torch.manual_seed(0)
+        agent = SACAgent(StateEncoder([StateKey("s", 3)]), 2, cfg, seed=0)
+        agent.set_anchor()
+        start = agent.act_batch(obs, deterministic=True)
+        for _ in range(200):
+            m = agent.actor_step(batch)
+        drift[w] = float(np.abs(agent.act_batch(obs, deterministic=True) - start).mean())
+        assert "actor_anchor_mse" in m
+    assert drift[50.0] < 0.5 * drift[0.0], drift
+    clone = SACAgent(StateEncoder([StateKey("s", 3)]), 2, cfg, seed=5)
+    clone.load_state_dict(agent.state_dict())
+    z = agent.encoder(obs).detach()
+    assert torch.equal(clone.anchor.deterministic(z), agent.anchor.deterministic(z))

@@ -67,6 +67,10 @@ def train(
         int, typer.Option(help="Steps before an episode is cut (50 ms each).")
     ] = 260,
     init_temperature: Annotated[float, typer.Option(help="SAC's initial temperature alpha.")] = 0.01,
+    anchor_weight: Annotated[
+        float,
+        typer.Option(help="Pull the actor toward its initial (warm-started) self on every row (0: none)."),
+    ] = 0.0,
     target_entropy: Annotated[
         float | None,
         typer.Option(help="Entropy the temperature tunes to (default -|A|/2 = -3; lower explores less)."),
@@ -103,9 +107,16 @@ def train(
         raise UsageError(f"--policy {policy!r} is not a learned policy; use one of {', '.join(KINDS)}")
     if prior is not None and not (prior / "manifest.json").is_file():
         raise UsageError(f"--prior {prior}: no manifest.json there; record one with `insertkit demos record`")
-    if utd < 1 or critics < 2 or batch < 2 or not init_temperature > 0 or actor_bc_weight < 0:
+    if (
+        utd < 1
+        or critics < 2
+        or batch < 2
+        or not init_temperature > 0
+        or actor_bc_weight < 0
+        or anchor_weight < 0
+    ):
         raise UsageError(
-            "--utd must be >= 1, --critics >= 2, --batch >= 2, --init-temperature > 0 and --actor-bc-weight >= 0"
+            "--utd must be >= 1, --critics >= 2, --batch >= 2, --init-temperature > 0, --actor-bc-weight and --anchor-weight >= 0"
         )
     sac = dataclasses.replace(
         TrainConfig().sac,
@@ -114,6 +125,7 @@ def train(
         init_temperature=init_temperature,
         actor_bc_weight=actor_bc_weight,
         target_entropy=target_entropy,
+        anchor_weight=anchor_weight,
     )
     try:
         config = TrainConfig(
