@@ -170,13 +170,26 @@ class SACAgent:
         self.generator = torch.Generator().manual_seed(int(seed))
         self.critic_updates = 0
         self.actor_updates = 0
-        self.anchor: TanhGaussianActor | None = None
+        self.anchor: nn.ModuleDict | None = None
 
     def set_anchor(self) -> None:
-        """Freeze a copy of the current actor as the anchor of `SACConfig.anchor_weight`."""
-        self.anchor = copy.deepcopy(self.actor)
+        """Freeze a copy of the current encoder and actor as the anchor of `SACConfig.anchor_weight`.
+        The encoder is copied too: the critic loss keeps moving the shared one, and the anchor's head on
+        moving features would drift with it."""
+        self.anchor = nn.ModuleDict(
+            {
+                "encoder": copy.deepcopy(self.encoder, memo=_frozen_memo(self.encoder)),
+                "actor": copy.deepcopy(self.actor),
+            }
+        )
         for p in self.anchor.parameters():
             p.requires_grad_(False)
+
+    @torch.no_grad()
+    def anchor_action(self, obs: Mapping[str, Tensor]) -> Tensor:
+        """The anchor's deterministic action for a (preprocessed) batch of observations."""
+        assert self.anchor is not None
+        return self.anchor["actor"].deterministic(self.anchor["encoder"](obs))
 
     @torch.no_grad()
     def sync_targets(self) -> None:
@@ -242,8 +255,9 @@ class SACAgent:
     def actor_step(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """One actor update and one temperature update on a (B, ...) batch of tensors."""
         cfg = self.config
+        obs = self.preprocess(batch["obs"])
         with torch.no_grad():
-            z = self.encoder(self.preprocess(batch["obs"]))
+            z = self.encoder(obs)
         a, logp = self.actor.sample(z, self.generator)
         q = self.critic(torch.cat([z, a], -1), detach=True).mean(0)
         alpha = self.log_alpha.detach().exp()
@@ -257,9 +271,7 @@ class SACAgent:
                 actor_loss = actor_loss + cfg.actor_bc_weight * q.detach().abs().mean() * bc
         anchor = q.new_zeros(())
         if cfg.anchor_weight > 0 and self.anchor is not None:
-            with torch.no_grad():
-                ref = self.anchor.deterministic(z)
-            anchor = (self.actor.deterministic(z) - ref).square().mean()
+            anchor = (self.actor.deterministic(z) - self.anchor_action(obs)).square().mean()
             actor_loss = actor_loss + cfg.anchor_weight * q.detach().abs().mean() * anchor
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()

@@ -158,5 +158,9 @@ def test_anchor_weight_holds_the_actor_near_its_anchor_on_every_row():
     assert drift[50.0] < 0.5 * drift[0.0], drift
     clone = SACAgent(StateEncoder([StateKey("s", 3)]), 2, cfg, seed=5)
     clone.load_state_dict(agent.state_dict())
-    z = agent.encoder(obs).detach()
-    assert torch.equal(clone.anchor.deterministic(z), agent.anchor.deterministic(z))
+    assert torch.equal(clone.anchor_action(obs), agent.anchor_action(obs))
+    held = agent.anchor_action(obs)
+    with torch.no_grad():  # the critic loss moves the shared encoder; the anchor keeps its own copy
+        for p in agent.encoder.parameters():
+            p.add_(0.1)
+    assert torch.equal(agent.anchor_action(obs), held)
