@@ -90,6 +90,38 @@ class _Cloner:
         return {"bc_mse": float(mse.detach()), "bc_nll": float(nll.detach())}
 
 
+def _prior_updates(
+    agent: SACAgent,
+    prior: ReplayBuffer,
+    steps: int,
+    batch_size: int,
+    stratify: str | None,
+    seed: int,
+    nll_weight: float,
+    lr: float,
+    critic: bool,
+) -> list[dict[str, float]]:
+    """`steps` updates on prior batches, metrics every 50: with `critic`, a critic update followed by a
+    cloning step of the actor alone; without, a cloning step of actor and encoder."""
+    sampler = _prior_sampler(prior, batch_size, stratify, seed)
+    cloner = _Cloner(agent, not critic, nll_weight, lr)
+    log: list[dict[str, float]] = []
+    for step in range(1, steps + 1):
+        b = index_batch(to_torch(sampler.sample(1)), 0)
+        row: dict[str, float] = {"step": float(step)}
+        if critic:
+            m = agent.critic_step(b)
+            row.update(
+                critic_loss=float(m["critic_loss_per"].mean()),
+                q_mean=float(m["q_mean"]),
+                target_q_mean=float(m["target_q_mean"]),
+            )
+        row.update(cloner.step(b))
+        if step % 50 == 0 or step == steps:
+            log.append(row)
+    return log
+
+
 def pretrain_actor(
     agent: SACAgent,
     prior: ReplayBuffer,
@@ -101,14 +133,7 @@ def pretrain_actor(
     lr: float = 3e-4,
 ) -> list[dict[str, float]]:
     """`steps` BC updates of the agent's actor and encoder on prior batches; metrics every 50 steps."""
-    sampler = _prior_sampler(prior, batch_size, stratify, seed)
-    cloner = _Cloner(agent, True, nll_weight, lr)
-    log: list[dict[str, float]] = []
-    for step in range(1, steps + 1):
-        m = cloner.step(index_batch(to_torch(sampler.sample(1)), 0))
-        if step % 50 == 0 or step == steps:
-            log.append({"step": float(step), **m})
-    return log
+    return _prior_updates(agent, prior, steps, batch_size, stratify, seed, nll_weight, lr, critic=False)
 
 
 def warm_critic(
@@ -123,24 +148,7 @@ def warm_critic(
 ) -> list[dict[str, float]]:
     """`steps` critic updates on prior batches, each followed by a BC step of the actor alone: the critic
     loss moves the shared encoder, and an actor cloned on the old features would not survive that."""
-    sampler = _prior_sampler(prior, batch_size, stratify, seed)
-    cloner = _Cloner(agent, False, nll_weight, lr)
-    log: list[dict[str, float]] = []
-    for step in range(1, steps + 1):
-        b = index_batch(to_torch(sampler.sample(1)), 0)
-        m = agent.critic_step(b)
-        bc = cloner.step(b)
-        if step % 50 == 0 or step == steps:
-            log.append(
-                {
-                    "step": float(step),
-                    "critic_loss": float(m["critic_loss_per"].mean()),
-                    "q_mean": float(m["q_mean"]),
-                    "target_q_mean": float(m["target_q_mean"]),
-                    **bc,
-                }
-            )
-    return log
+    return _prior_updates(agent, prior, steps, batch_size, stratify, seed, nll_weight, lr, critic=True)
 
 
 def warm_start(
