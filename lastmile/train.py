@@ -273,20 +273,18 @@ class Trainer:
         t0 = time.perf_counter()
         if prior is None:
             buf = self._expert_prior()
-            buf.save(cached)
-            self.progress("prior", {"transitions": len(buf), "seconds": time.perf_counter() - t0})
-            return buf
-        buf = prior_from_demos(
-            prior,
-            c.kind,
-            c.base,
-            c.is_residual,
-            tuple(c.env_config().action_scale),
-            self._features if c.kind.images else None,
-            self.feature_shape,
-            c.inhand_noise if c.prior_estimate else None,
-            c.seed,
-        )
+        else:
+            buf = prior_from_demos(
+                prior,
+                c.kind,
+                c.base,
+                c.is_residual,
+                tuple(c.env_config().action_scale),
+                self._features if c.kind.images else None,
+                self.feature_shape,
+                c.inhand_noise if c.prior_estimate else None,
+                c.seed,
+            )
         buf.save(cached)
         self.progress("prior", {"transitions": len(buf), "seconds": time.perf_counter() - t0})
         return buf

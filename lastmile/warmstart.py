@@ -4,14 +4,15 @@ The research's RLPD never seated because its online episodes never reached the s
 random, so the +75 of a seat lived only in the prior and the critic learned, correctly, that the current
 actor never gets there. A warm start gives the online phase an actor that already seats some of the time:
 
-1. `pretrain_actor`: behaviour cloning of the demonstrations into the SAC actor (and the encoder, which
-   the critic loss shapes afterwards): MSE of the deterministic action plus a weighted negative
-   log-likelihood of the demonstrated action under the tanh-Gaussian, so the exploration noise starts
-   at the spread of the demonstrations, not at the actor's initial log-std.
-2. `warm_critic`: critic updates on prior batches (stratified like the online ones), with the
-   warm-started actor choosing the next actions of the targets, so the first actor updates follow a
-   critic that values this actor rather than random weights; each is followed by a BC step of the
-   actor alone, which follows the encoder the critic loss moves. Then the targets are synced.
+1. cloning (`prior_updates` without `critic`): behaviour cloning of the demonstrations into the SAC
+   actor (and the encoder, which the critic loss shapes afterwards): MSE of the deterministic action
+   plus a weighted negative log-likelihood of the demonstrated action under the tanh-Gaussian, so the
+   exploration noise starts at the spread of the demonstrations, not at the actor's initial log-std.
+2. the critic warm-up (`prior_updates` with `critic`): critic updates on prior batches (stratified like
+   the online ones), with the warm-started actor choosing the next actions of the targets, so the first
+   actor updates follow a critic that values this actor rather than random weights; each is followed
+   by a BC step of the actor alone, which follows the encoder the critic loss moves. Then the targets
+   are synced.
 
 Both run once, deterministically from the run's seed; a resumed run skips them (its checkpoint holds
 the result). Online, `SACConfig.actor_bc_weight` keeps the actor near the demonstrations.
@@ -90,7 +91,7 @@ class _Cloner:
         return {"bc_mse": float(mse.detach()), "bc_nll": float(nll.detach())}
 
 
-def _prior_updates(
+def prior_updates(
     agent: SACAgent,
     prior: ReplayBuffer,
     steps: int,
@@ -101,8 +102,9 @@ def _prior_updates(
     lr: float,
     critic: bool,
 ) -> list[dict[str, float]]:
-    """`steps` updates on prior batches, metrics every 50: with `critic`, a critic update followed by a
-    cloning step of the actor alone; without, a cloning step of actor and encoder."""
+    """`steps` updates on prior batches, metrics every 50. Without `critic`: cloning steps of actor and
+    encoder. With it: each a critic update followed by a cloning step of the actor alone (the critic loss
+    moves the shared encoder, and an actor cloned on the old features would not survive that)."""
     sampler = _prior_sampler(prior, batch_size, stratify, seed)
     cloner = _Cloner(agent, not critic, nll_weight, lr)
     log: list[dict[str, float]] = []
@@ -122,35 +124,6 @@ def _prior_updates(
     return log
 
 
-def pretrain_actor(
-    agent: SACAgent,
-    prior: ReplayBuffer,
-    steps: int,
-    batch_size: int,
-    stratify: str | None,
-    seed: int,
-    nll_weight: float = 0.1,
-    lr: float = 3e-4,
-) -> list[dict[str, float]]:
-    """`steps` BC updates of the agent's actor and encoder on prior batches; metrics every 50 steps."""
-    return _prior_updates(agent, prior, steps, batch_size, stratify, seed, nll_weight, lr, critic=False)
-
-
-def warm_critic(
-    agent: SACAgent,
-    prior: ReplayBuffer,
-    steps: int,
-    batch_size: int,
-    stratify: str | None,
-    seed: int,
-    nll_weight: float = 0.1,
-    lr: float = 3e-4,
-) -> list[dict[str, float]]:
-    """`steps` critic updates on prior batches, each followed by a BC step of the actor alone: the critic
-    loss moves the shared encoder, and an actor cloned on the old features would not survive that."""
-    return _prior_updates(agent, prior, steps, batch_size, stratify, seed, nll_weight, lr, critic=True)
-
-
 def warm_start(
     agent: SACAgent,
     prior: ReplayBuffer | None,
@@ -163,18 +136,18 @@ def warm_start(
     if not config.enabled:
         return {}
     if prior is None or len(prior) == 0:
-        raise WarmStartError("a warm start learns from the prior: pass --prior DIR (insertkit demos record)")
-    out = {
-        "actor": pretrain_actor(
-            agent, prior, config.actor_steps, batch_size, stratify, seed, config.nll_weight, config.lr
+        raise WarmStartError("a warm start learns from the prior: pass --prior DIR or --expert-prior N")
+
+    def run(steps: int, seed_: int, critic: bool) -> list[dict[str, float]]:
+        return prior_updates(
+            agent, prior, steps, batch_size, stratify, seed_, config.nll_weight, config.lr, critic=critic
         )
-    }
+
+    out = {"actor": run(config.actor_steps, seed, critic=False)}
     agent.sync_targets()  # the encoder moved: targets start from it, not from its random init
-    out["critic"] = warm_critic(
-        agent, prior, config.critic_steps, batch_size, stratify, seed + 1, config.nll_weight, config.lr
-    )
+    out["critic"] = run(config.critic_steps, seed + 1, critic=True)
     agent.sync_targets()
     return out
 
 
-__all__ = ["WarmStartConfig", "WarmStartError", "pretrain_actor", "warm_critic", "warm_start"]
+__all__ = ["WarmStartConfig", "WarmStartError", "prior_updates", "warm_start"]
