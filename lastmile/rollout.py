@@ -12,12 +12,12 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from insertkit.lastmile.interface import Handoff
+from insertkit.lastmile.interface import Handoff, LastMilePolicy, parse_action
 from insertkit.lastmile.intervention import PrivilegedExpert
 from insertkit.lastmile.learned import Featurizer
 from insertkit.sim.env import LastMileConfig, LastMileEnv
@@ -98,6 +98,71 @@ class EpisodeResult:
         return {k: v for k, v in dataclasses.asdict(self).items() if k != "transitions"}
 
 
+# --- who takes over -------------------------------------------------------------------------------
+class Takeover(Protocol):
+    """Acts in place of the actor from some step on: the privileged expert (success seeding, the expert
+    prior) or any last-mile plugin (a prior of the classical `search`, its rung of the ladder).
+    `actor_bounded`: its actions go through the actor's composition (clipped to what an actor output
+    can reach, the box), so a clone can reproduce exactly what was executed."""
+
+    actor_bounded: bool
+
+    def start(self, env: LastMileEnv, handoff: Handoff) -> None: ...
+
+    def act(self, env: LastMileEnv, obs: Mapping[str, Any]) -> NDArray[np.float64]: ...
+
+    def sync(self, world_T_cmd: Mat4) -> None:
+        """Someone else executed `world_T_cmd` (a teacher in shadow labels the learner's states)."""
+
+
+class ExpertTakeover:
+    """The privileged expert of `lastmile.intervention` (reads the truth: training only)."""
+
+    actor_bounded = False
+
+    def start(self, env: LastMileEnv, handoff: Handoff) -> None:
+        self.expert = PrivilegedExpert()
+        self.expert.start(env.cell, env.config.policy_dt)
+
+    def act(self, env: LastMileEnv, obs: Mapping[str, Any]) -> NDArray[np.float64]:
+        return self.expert.act(env.cell, env.commanded_world_T_tcp, env.config.action_scale)
+
+    def sync(self, world_T_cmd: Mat4) -> None:
+        pass  # it reads the env's command every step
+
+
+class PluginTakeover:
+    """A last-mile plugin acting on deploy observations from the handoff it is given. Requested gains
+    must be the env's (the actor cannot change them, so a clone of other gains would not reproduce)."""
+
+    actor_bounded = True
+
+    def __init__(self, policy: LastMilePolicy) -> None:
+        self.policy = policy
+
+    def start(self, env: LastMileEnv, handoff: Handoff) -> None:
+        assert env.cell is not None
+        self.policy.reset(env.cell.task, handoff)
+
+    def act(self, env: LastMileEnv, obs: Mapping[str, Any]) -> NDArray[np.float64]:
+        delta, gains = parse_action(self.policy.act(obs))
+        if gains is not None and gains != env.config.gains:
+            raise ValueError(
+                f"policy {getattr(self.policy, 'name', self.policy)!r} asks for gains {gains} but the "
+                f"last-mile env runs {env.config.gains}; a prior or rung needs the env's gains"
+            )
+        return delta
+
+    def sync(self, world_T_cmd: Mat4) -> None:
+        sync = getattr(self.policy, "sync_command", None)
+        if sync is None:
+            raise TypeError(
+                f"policy {getattr(self.policy, 'name', self.policy)!r} cannot label another policy's "
+                "states: it needs sync_command(world_T_cmd) (see lastmile/search.py)"
+            )
+        sync(world_T_cmd)
+
+
 # --- the online episode ----------------------------------------------------------------------------
 class Rollout:
     """Runs last-mile episodes in the env with a Featurizer and an actor function (module docstring)."""
@@ -131,10 +196,15 @@ class Rollout:
         record: bool = True,
         port_truth: bool = True,
         use_features: bool = True,
+        takeover: Callable[[], Takeover] = ExpertTakeover,
+        shadow: Callable[[], Takeover] | None = None,
     ) -> EpisodeResult:
-        """One episode from a fresh handoff. `actor(inputs) -> actor action`; with `intervene_after`, the
-        privileged expert acts from that step on. `port_truth`: gt_pose reads the true port pose.
-        `use_features`: image kinds get trunk features (the learner); False: raw images (a deployed actor)."""
+        """One episode from a fresh handoff. `actor(inputs) -> actor action`; with `intervene_after`, a
+        `takeover()` (the privileged expert by default) acts from that step on. `port_truth`: gt_pose reads
+        the true port pose. `use_features`: image kinds get trunk features (the learner); False: raw
+        images (a deployed actor). `shadow()`: a teacher that sees every step from the handoff, told the
+        executed command, and whose action (as an actor output) is recorded instead of the actor's: DAgger's
+        labels of the learner's own states (not what was executed: for cloning, not for a critic)."""
         rng = np.random.default_rng([seed, index, 7])
         obs, info = self.env.reset(seed=episode_seed(seed, index))
         cell = self.env.cell
@@ -142,19 +212,27 @@ class Rollout:
         featurizer.reset(handoff)
         truth = cell.port().world_T_port if port_truth else handoff.world_T_port
         x = self._inputs(featurizer, obs, truth, use_features)
-        expert: PrivilegedExpert | None = None
+        expert: Takeover | None = None
+        teacher = shadow() if shadow is not None else None
+        if teacher is not None:
+            teacher.start(self.env, handoff)
         transitions: list[tuple] = []
         ret = 0.0
         while True:
             if intervene_after is not None and expert is None and featurizer.k >= intervene_after:
-                expert = PrivilegedExpert()
-                expert.start(cell, self.env.config.policy_dt)
+                expert = takeover()
+                expert.start(self.env, handoff)
             if expert is not None:
-                a_env = expert.act(cell, self.env.commanded_world_T_tcp, self.env.config.action_scale)
+                a_env = expert.act(self.env, obs)
                 a_actor = featurizer.to_actor_action(a_env)
+                if expert.actor_bounded:
+                    a_env = featurizer.compose(a_actor)
             else:
                 a_actor = np.asarray(actor(x), np.float32)
                 a_env = featurizer.compose(a_actor)
+            if teacher is not None:
+                teacher.sync(self.env.commanded_world_T_tcp)
+                a_actor = featurizer.to_actor_action(teacher.act(self.env, obs))
             obs, reward, terminated, truncated, info = self.env.step(a_env)
             featurizer.advance(a_env)
             ret += reward
@@ -204,7 +282,10 @@ def ladder_row(results: list[EpisodeResult]) -> dict[str, Any]:
 
 __all__ = [
     "EpisodeResult",
+    "ExpertTakeover",
+    "PluginTakeover",
     "Rollout",
+    "Takeover",
     "episode_seed",
     "estimated_axis",
     "ladder_row",

@@ -10,10 +10,12 @@ millimetres before the mouth). The tared F/T sensor and the measured TCP pose te
   neighbouring port (23 mm on a NIC card, 41 mm between SC ports), so it cannot find the wrong port.
   If the plug catches on a lead-in without going in (sinks `engage_drop` but not `entry_drop` for
   `engage_time`), the misalignment is a tilt the spiral cannot fix, and the tilt search takes over.
-- **inside the port**, the cage walls decide where the plug goes: the commanded orientation follows the
-  measured one (rate `follow_gain`), and so does the lateral position while the plug pushes against
+- **inside the port**, the cage walls can decide where the plug goes: with `follow_gain` > 0 the commanded
+  orientation follows the measured one, and so does the lateral position while the plug pushes against
   something, so a residual tilt is not pressed against the walls (mujoco_notes: rotational stiffness and
-  press force are what jam a plug). In free sliding the lateral command stays on the estimated axis.
+  press force are what jam a plug). It is off by default: following, the SFP face came to rest a
+  fraction of a degree off and the touch event waited for the seat tilt search (in the last-mile env's
+  13 s, 8 of 23 SFP trials seated with 0.3, 19 of 23 with 0; staged, 98 and 99 of 100, docs/episode.md).
 - **stuck inside short of the seat**: a tilt search (a small conical wobble of the plug axis while
   pressing), then a short back-off and a retry.
 - **at the seat**: press gently and hold for the 1 s touch event. The SFP senses on one half of its
@@ -60,7 +62,7 @@ class SearchConfig:
     engage_time: float = 0.3  # s caught before the spiral stops and a tilt search starts
     seat_zone: float = 0.004  # m before the estimated seat where a stall means "at the bottom"
     inside_margin: float = 0.005  # m past the estimated mouth that counts as inside without a search
-    follow_gain: float = 0.3  # per step, inside the port: command follows the measured lateral/tilt
+    follow_gain: float = 0.0  # per step, inside the port: command follows the measured lateral/tilt
     wobble_angle: float = np.deg2rad(1.5)  # rad, tilt search
     wobble_rate: float = 1.5  # Hz
     wobble_time: float = 2.0  # s before backing off
@@ -137,6 +139,11 @@ class SpiralSearch:
         self.t += dt
         action, self._cmd = delta_action(self._cmd, self._desired(), self.handoff.action_scale)
         return LastMileAction(action, c.gains)
+
+    def sync_command(self, world_T_cmd: Mat4) -> None:
+        """Another policy executed this command instead of ours (the search as a DAgger teacher in
+        shadow): the next action is taken from it, so it labels the state the learner is in."""
+        self._cmd = np.asarray(world_T_cmd, float).copy()
 
     # --- states -----------------------------------------------------------------------------------
     def _enter(self, state: str, meas: _Measured | None = None) -> None:

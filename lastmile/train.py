@@ -40,7 +40,9 @@ from torch import nn
 
 from insertkit.atomic import atomic_write_json
 from insertkit.errors import InsertkitError
+from insertkit.lastmile import registry
 from insertkit.lastmile.bc import BCConfig, GaussianBCPolicy, bc_update
+from insertkit.lastmile.dagger import DaggerConfig, dagger
 from insertkit.lastmile.learned import (
     GT_DIM,
     KINDS,
@@ -55,7 +57,14 @@ from insertkit.lastmile.learned import (
 from insertkit.lastmile.nets import ObservationEncoder, StateEncoder, StateKey, VisualEncoder, seeded
 from insertkit.lastmile.prior import add_transitions, episode_ids_of, obs_specs, prior_from_demos
 from insertkit.lastmile.replay import ReplayBuffer
-from insertkit.lastmile.rollout import EpisodeResult, Rollout, ladder_row
+from insertkit.lastmile.rollout import (
+    EpisodeResult,
+    ExpertTakeover,
+    PluginTakeover,
+    Rollout,
+    Takeover,
+    ladder_row,
+)
 from insertkit.lastmile.runlog import append_csv, log_scalars, tensorboard_writer, truncate
 from insertkit.lastmile.sac import (
     SACAgent,
@@ -74,6 +83,7 @@ LEARNER_CSV = "learner.csv"
 WARM_START_JSON = "warm_start.json"
 EVAL_SEED_OFFSET = 1_000_003  # evaluation trials never coincide with training ones
 EXPERT_SEED_OFFSET = 2_000_003  # nor do the expert prior's
+DAGGER_SEED_OFFSET = 3_000_003  # nor the DAgger rounds' episodes
 
 
 class TrainingError(InsertkitError, ValueError):
@@ -95,6 +105,8 @@ class TrainConfig:
     # actor's log-std ran to its maximum and the plug random-walked 30+ mm off the axis.
     sac: SACConfig = SACConfig(init_temperature=0.01)
     warm_start: WarmStartConfig = WarmStartConfig()  # offline BC of the actor + critic warm-up (prior)
+    # DAgger rounds between the cloning and the critic warm-up, labelled by `prior_policy` in shadow.
+    dagger: DaggerConfig = DaggerConfig()
     # The prior's demonstrations start from a simulated handoff estimate (`inhand_noise`), as online
     # episodes do; False: from the truth (the research's prior).
     prior_estimate: bool = True
@@ -103,6 +115,14 @@ class TrainConfig:
     # target is the correction of the handoff's error and nothing else (teacher demonstrations also hold
     # the teacher's own approach and speed).
     expert_prior: int = 0
+    # Who records that prior: "expert" (the privileged expert above) or the name of any installed
+    # last-mile plugin, e.g. "search" (the classical force-guided finish, deploy inputs only: a prior an
+    # F/T-only policy can in principle reproduce, unlike the expert's corrections from the truth).
+    prior_policy: str = "expert"
+    prior_options: tuple[tuple[str, Any], ...] = ()  # keyword arguments of that plugin (and of its rung)
+    # The evaluation ladder's rungs, in order: "geometric", "initial", "trained" or any plugin name (it
+    # runs from the handoff in the same env, on the same trials).
+    ladder_rungs: tuple[str, ...] = ("geometric", "initial", "trained")
     batch_size: int = 256
     warmup_steps: int = 200  # online transitions before the first update
     intervene: float = 0.5  # probability of a privileged takeover per online episode (0: the research's RLPD)
@@ -134,6 +154,8 @@ class TrainConfig:
                 raise TrainingError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.eval_episodes < 0 or self.warmup_steps < 0 or self.expert_prior < 0:
             raise TrainingError("TrainConfig.eval_episodes, warmup_steps and expert_prior must be >= 0")
+        if not self.ladder_rungs:
+            raise TrainingError("TrainConfig.ladder_rungs is empty; name at least one rung (e.g. geometric)")
         for name in ("intervene", "intervene_final"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise TrainingError(f"TrainConfig.{name} must be a probability in [0, 1]")
@@ -227,12 +249,23 @@ class Trainer:
                 "a warm start (--pretrain-actor/--critic-warmup) needs a SAC policy and a prior to learn from: "
                 "--prior DIR or --expert-prior N"
             )
+        if c.dagger.rounds and (kind.learner == "bc" or not has_prior):
+            raise TrainingError(
+                "DAgger rounds (--dagger-rounds) need a SAC policy and a prior to start from: --expert-prior N"
+            )
         if prior is not None and c.expert_prior > 0:
             raise TrainingError("pass --prior DIR or --expert-prior N, not both")
         if kind.learner == "bc" and not has_prior:
             raise TrainingError(
                 "--policy bc_probe clones demonstrations: pass --prior DIR (insertkit demos record)"
             )
+        for field, names in (("prior_policy", [c.prior_policy]), ("ladder_rungs", c.ladder_rungs)):
+            for name in names:  # an unknown plugin fails here, not after an hour of prior episodes
+                if name not in ("geometric", "initial", "trained"):
+                    try:
+                        _takeover(name, c.prior_options if name == c.prior_policy else ())
+                    except (registry.UnknownLastMilePolicyError, TypeError) as e:
+                        raise TrainingError(f"TrainConfig.{field} ({name!r}): {e}") from None
         self.encoder = build_encoder(kind, trunk, trunk_channels, c.seed, c.state_latent, c.visual_latent)
         self.feature_shape: tuple[int, ...] | None = None
         if kind.images:
@@ -290,13 +323,16 @@ class Trainer:
         return buf
 
     def _expert_prior(self) -> ReplayBuffer:
-        """`expert_prior` seated episodes of the privileged expert from the first step, as actor outputs."""
+        """`expert_prior` seated episodes of `prior_policy` from the first step, as actor outputs."""
         c = self.config
         feat = Featurizer(c.kind, c.base, c.is_residual)
+        takeover = _takeover(c.prior_policy, c.prior_options)
         rows: list[tuple] = []
         seated = tried = 0
         while seated < c.expert_prior and tried < 4 * c.expert_prior:
-            res = self.rollout.episode(tried, lambda x: np.zeros(6), feat, c.seed + EXPERT_SEED_OFFSET, 0)
+            res = self.rollout.episode(
+                tried, lambda x: np.zeros(6), feat, c.seed + EXPERT_SEED_OFFSET, 0, takeover=takeover
+            )
             tried += 1
             if res.insertion == "correct":  # the expert rarely fails; keep seated episodes only
                 rows += res.transitions
@@ -304,11 +340,28 @@ class Trainer:
                 self.progress("expert_prior", {"episodes": seated, "transitions": len(rows)})
         if not rows:
             raise TrainingError(
-                f"the privileged expert seated none of {tried} episodes; check the env settings"
+                f"the prior policy {c.prior_policy!r} seated none of {tried} episodes; check the env settings"
             )
         buf = ReplayBuffer(obs_specs(c.kind, self.feature_shape), 6, len(rows))
         add_transitions(buf, rows)
         return buf
+
+    def _dagger(self, agent: SACAgent) -> Callable[[], list[dict[str, float]]]:
+        c = self.config
+        assert self.prior is not None
+        return lambda: dagger(
+            agent,
+            self.rollout,
+            Featurizer(c.kind, c.base, c.is_residual),
+            _takeover(c.prior_policy, c.prior_options),
+            self.prior,
+            c.dagger,
+            c.warm_start,
+            c.batch_size,
+            self._stratify_key(),
+            c.seed + DAGGER_SEED_OFFSET,
+            self.progress,
+        )
 
     # --- SAC -----------------------------------------------------------------------------------------
     def _agent(self) -> SACAgent:
@@ -391,9 +444,15 @@ class Trainer:
         else:
             truncate(self.logdir / EPISODES_CSV)
             truncate(self.logdir / LEARNER_CSV)
-            if c.warm_start.enabled:
+            if c.warm_start.enabled or c.dagger.rounds:
                 log = warm_start(
-                    agent, self.prior, c.warm_start, c.batch_size, self._stratify_key(), c.seed + 2
+                    agent,
+                    self.prior,
+                    c.warm_start,
+                    c.batch_size,
+                    self._stratify_key(),
+                    c.seed + 2,
+                    self._dagger(agent) if c.dagger.rounds else None,
                 )
                 atomic_write_json(self.logdir / WARM_START_JSON, log)
                 self.progress("warm_start", {k: v[-1] for k, v in log.items() if v})
@@ -482,22 +541,46 @@ class Trainer:
         out: dict[str, Any] = {"episodes": c.eval_episodes, "handoff_m": c.handoff, "seed": c.seed}
         if c.eval_episodes == 0:
             return out
-        rungs = {
-            "geometric": (lambda x: np.zeros(6), Featurizer(KINDS["residual_sac"], c.base, residual=True)),
-        }
-        for name in ("initial", "trained"):
-            deployed = LearnedLastMile(self.logdir / ("deploy_initial" if name == "initial" else "deploy"))
-            rungs[name] = (deployed.actor_action, deployed.featurizer)
-        for name, (actor, feat) in rungs.items():
+        for name in c.ladder_rungs:
+            takeover, after = ExpertTakeover, None
+            if name in ("initial", "trained"):
+                deployed = LearnedLastMile(
+                    self.logdir / ("deploy_initial" if name == "initial" else "deploy")
+                )
+                actor, feat = deployed.actor_action, deployed.featurizer
+            else:  # the base alone, or a plugin from the handoff through the base's featurizer
+                actor, feat = (
+                    (lambda x: np.zeros(6)),
+                    Featurizer(KINDS["residual_sac"], c.base, residual=True),
+                )
+                if name != "geometric":
+                    takeover, after = _takeover(name, c.prior_options if name == c.prior_policy else ()), 0
             results = [
                 self.rollout.episode(
-                    i, actor, feat, c.seed + EVAL_SEED_OFFSET, record=False, use_features=False
+                    i,
+                    actor,
+                    feat,
+                    c.seed + EVAL_SEED_OFFSET,
+                    intervene_after=after,
+                    record=False,
+                    use_features=False,
+                    takeover=takeover,
                 )
                 for i in range(c.eval_episodes)
             ]
             out[name] = ladder_row(results)
             self.progress("eval", {"rung": name, **out[name]})
         return out
+
+
+def _takeover(policy: str, options: tuple[tuple[str, Any], ...] = ()) -> Callable[[], Takeover]:
+    """The privileged expert for "expert"; otherwise the installed last-mile plugin of that name, made
+    with `options`. One is made here, so an unknown name or option fails now, not after an hour."""
+    if policy == "expert":
+        return ExpertTakeover
+    kwargs = dict(options)
+    registry.create(policy, **kwargs)
+    return lambda: PluginTakeover(registry.create(policy, **kwargs))
 
 
 @torch.no_grad()

@@ -20,6 +20,7 @@ the result). Online, `SACConfig.actor_bc_weight` keeps the actor near the demons
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -131,9 +132,11 @@ def warm_start(
     batch_size: int,
     stratify: str | None,
     seed: int,
+    after_cloning: Callable[[], list[dict[str, float]]] | None = None,
 ) -> dict[str, list[dict[str, float]]]:
-    """Actor BC, then critic warm-up, then the targets set to the online networks (tau = 1)."""
-    if not config.enabled:
+    """Actor BC, then `after_cloning()` if given (DAgger rounds, `lastmile.dagger`: more cloning on the
+    clone's own states), then critic warm-up, then the targets set to the online networks (tau = 1)."""
+    if not config.enabled and after_cloning is None:
         return {}
     if prior is None or len(prior) == 0:
         raise WarmStartError("a warm start learns from the prior: pass --prior DIR or --expert-prior N")
@@ -144,6 +147,8 @@ def warm_start(
         )
 
     out = {"actor": run(config.actor_steps, seed, critic=False)}
+    if after_cloning is not None:
+        out["dagger"] = after_cloning()
     agent.sync_targets()  # the encoder moved: targets start from it, not from its random init
     out["critic"] = run(config.critic_steps, seed + 1, critic=True)
     agent.sync_targets()

@@ -289,6 +289,11 @@ def test_image_kinds_store_trunk_features_and_bc_trains(demos, tmp_path):
         (["--policy", "rlpd", "--prior", "/nonexistent/demos"], "manifest.json"),
         (["--policy", "bc_probe", "--steps", "5"], "--prior"),
         (["--policy", "gt_pose", "--handoff", "0.5"], "handoff"),
+        (["--expert-prior", "1", "--prior-policy", "nonesuch"], "prior_policy"),
+        (["--expert-prior", "1", "--prior-policy", "search", "--prior-option", "bogus=1"], "bogus"),
+        (["--expert-prior", "1", "--prior-option", "follow_gain"], "KEY=VALUE"),
+        (["--rungs", "geometric,nonesuch"], "ladder_rungs"),
+        (["--residual-scale", "0"], "--residual-scale"),
     ],
 )
 def test_train_cli_bad_input_is_one_line_and_exit_2(args, needle, tmp_path, capsys):
@@ -375,3 +380,124 @@ def test_expert_prior_holds_seated_expert_episodes_as_actor_outputs(tmp_path):
     assert (tmp_path / "ep" / "prior.npz").is_file()
     with pytest.raises(TrainingError, match="not both"):
         Trainer(cfg, tmp_path / "both", prior=tmp_path)
+
+
+def test_a_plugin_prior_is_what_an_actor_output_reproduces(tmp_path):
+    """The classical `search` records the prior from deploy inputs alone; its actions are executed
+    through the actor's composition, so replaying the recorded actor outputs open-loop in the same
+    trial gives the same episode, seat included (at the default residual scale its spiral and presses
+    are clipped: executed unclipped, the replay would not seat)."""
+    base = BaseConfig()
+    cfg = tiny(
+        expert_prior=1,
+        prior_policy="search",
+        prior_options=(("follow_gain", 0.0),),
+        max_episode_steps=160,
+        eval_episodes=0,
+        base=base,
+    )
+    trainer = Trainer(cfg, tmp_path / "search")
+    prior = trainer.prior
+    actions = prior.column("action")
+    assert prior.column("terminated").sum() == 1 and np.all(np.abs(actions) <= 1.0)
+    assert np.abs(actions[:, :2]).max() > 0  # it corrected laterally, not only the base descent
+    from insertkit.lastmile.train import EXPERT_SEED_OFFSET
+
+    replay = iter(actions)
+    res = trainer.rollout.episode(
+        0, lambda x: next(replay), Featurizer(KINDS["residual_sac"], base), cfg.seed + EXPERT_SEED_OFFSET
+    )
+    assert res.insertion == "correct" and res.steps == len(actions)
+    states = np.stack([t[3]["state"] for t in res.transitions])
+    np.testing.assert_allclose(states, prior.column("next_obs/state"), atol=1e-5)
+
+
+def test_a_plugin_rung_runs_on_the_ladder_trials_and_gains_must_be_the_envs(tmp_path):
+    from insertkit.geometry_ctrl.impedance import ImpedanceGains
+    from insertkit.lastmile.rollout import PluginTakeover
+    from insertkit.lastmile.search import SpiralSearch
+
+    cfg = tiny(max_episode_steps=160, eval_episodes=1, ladder_rungs=("geometric", "search"))
+    trainer = Trainer(cfg, tmp_path / "rungs")
+    lad = trainer.ladder()
+    assert list(lad)[-2:] == ["geometric", "search"] and lad["search"]["n"] == 1
+    soft = SpiralSearch(gains=ImpedanceGains.uniform(300.0, 10.0, 50.0, 1.0))
+    with pytest.raises(ValueError, match="env's gains"):
+        trainer.rollout.episode(
+            0,
+            lambda x: np.zeros(6),
+            Featurizer(KINDS["residual_sac"], cfg.base),
+            1,
+            intervene_after=0,
+            takeover=lambda: PluginTakeover(soft),
+        )
+
+
+def test_a_teacher_in_shadow_labels_the_learners_states(tmp_path):
+    """Driven along the teacher's own episode, the shadow teacher labels every step with exactly the
+    action it took there (it is told the executed command); driven by the bare base, its labels are
+    its corrections, not what was executed."""
+    from insertkit.lastmile.rollout import PluginTakeover
+    from insertkit.lastmile.search import SpiralSearch
+
+    base = BaseConfig(residual_scale=1.0)
+    ro = Rollout(dataclasses.replace(tiny().env_config(), max_steps=160), (0.0003, 0.005))
+    feat = Featurizer(KINDS["residual_sac"], base)
+    search = lambda: PluginTakeover(SpiralSearch())
+    own = ro.episode(3, lambda x: np.zeros(6), feat, 5, intervene_after=0, takeover=search)
+    replay = iter([t[1] for t in own.transitions])
+    shadowed = ro.episode(3, lambda x: next(replay), feat, 5, shadow=search)
+    np.testing.assert_allclose(
+        np.stack([t[1] for t in shadowed.transitions]), np.stack([t[1] for t in own.transitions]), atol=1e-6
+    )
+    bare = ro.episode(3, lambda x: np.zeros(6), feat, 5, shadow=search)
+    labels = np.stack([t[1] for t in bare.transitions])
+    assert np.abs(labels).max() > 0.05  # executed: all zeros
+
+    class Unsynced(PluginTakeover):
+        def sync(self, world_T_cmd):  # believes its own commands were executed
+            pass
+
+    unsynced = ro.episode(3, lambda x: np.zeros(6), feat, 5, shadow=lambda: Unsynced(SpiralSearch()))
+    assert np.abs(np.stack([t[1] for t in unsynced.transitions]) - labels).max() > 0.05
+    ro.close()
+
+
+def test_dagger_rounds_label_the_clone_and_leave_the_prior_alone(tmp_path):
+    from insertkit.lastmile.dagger import DaggerConfig, DaggerError, aggregate
+
+    cfg = tiny(
+        expert_prior=1,
+        prior_policy="search",
+        base=BaseConfig(residual_scale=1.0),
+        max_episode_steps=160,
+        eval_episodes=0,
+        steps=1,
+        warm_start=dataclasses.replace(tiny().warm_start, actor_steps=20),
+        dagger=DaggerConfig(rounds=2, episodes=1, updates=5),
+    )
+    trainer = Trainer(cfg, tmp_path / "dagger")
+    n_prior = len(trainer.prior)
+    trainer.run()
+    log = json.loads((tmp_path / "dagger" / "warm_start.json").read_text())["dagger"]
+    assert [row["round"] for row in log] == [0, 1]
+    assert 0 < log[0]["labels"] < log[1]["labels"] <= 2 * 160  # one clone episode a round, aggregated
+    assert len(trainer.prior) == n_prior  # labels are not executed actions: never in the critic's prior
+    both = aggregate(
+        trainer.prior,
+        [
+            (
+                trainer.prior.gather(np.array(0))["obs"],
+                np.ones(6),
+                0.0,
+                trainer.prior.gather(np.array(0))["obs"],
+                False,
+                False,
+            )
+        ],
+    )
+    assert len(both) == n_prior + 1 and np.all(both.column("action")[-1] == 1.0)
+    with pytest.raises(DaggerError, match="episodes"):
+        DaggerConfig(rounds=1, episodes=0)
+    with pytest.raises(TrainingError, match="dagger-rounds"):
+        Trainer(dataclasses.replace(tiny(), dagger=DaggerConfig(rounds=1)), tmp_path / "noprior")

@@ -17,6 +17,7 @@ from rich.console import Console
 
 from insertkit.board.exceptions import InsertkitConfigError
 from insertkit.errors import InsertkitError, UsageError
+from insertkit.tools.options import parse_key_values
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Staged connector insertion toolkit.")
 sim_app = typer.Typer(no_args_is_help=True, help="The embedded MuJoCo workcell.")
@@ -153,6 +154,12 @@ def episode(
         Path | None,
         typer.Option(help="Staged, learned policies: the deploy folder `insertkit train` exported."),
     ] = None,
+    lastmile_option: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Staged: KEY=VALUE for the last-mile policy's constructor, repeatable (e.g. follow_gain=0)."
+        ),
+    ] = None,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="Write per-trial records and the summary.")
     ] = None,
@@ -195,10 +202,21 @@ def episode(
                 f"--policy-path {policy_path}: no such folder; pass the deploy/ of a training run"
             )
         options["lastmile_options"] = {"path": str(policy_path)}
+    if lastmile_option:
+        if not staged:
+            raise UsageError(
+                f"--lastmile-option applies to last-mile policies; {policy!r} is an episode policy"
+            )
+        options.setdefault("lastmile_options", {}).update(
+            parse_key_values(lastmile_option, "--lastmile-option")
+        )
     if staged:
         from insertkit.lastmile import registry
 
-        registry.create(policy, **options.get("lastmile_options", {}))  # a missing artifact fails here
+        try:  # a missing artifact or an unknown option fails here
+            registry.create(policy, **options.get("lastmile_options", {}))
+        except TypeError as e:
+            raise UsageError(f"--lastmile-option: {e}") from None
     make_policy = factory(policy, **options)
     if staged and estimator == "tracker":
         from insertkit.episodes.estimators import port_estimator

@@ -13,6 +13,7 @@ import typer
 from rich.console import Console
 
 from insertkit.errors import UsageError
+from insertkit.tools.options import parse_key_values
 
 app = typer.Typer(
     help="Train a learned last-mile policy (residual_sac, rlpd, gt_pose, bc_probe).",
@@ -85,12 +86,35 @@ def train(
         int,
         typer.Option(help="Without --prior: N seated episodes of the privileged expert as the prior."),
     ] = 0,
+    prior_policy: Annotated[
+        str,
+        typer.Option(
+            help="Who records the --expert-prior episodes: expert (privileged) or a last-mile plugin (search)."
+        ),
+    ] = "expert",
+    prior_option: Annotated[
+        list[str] | None,
+        typer.Option(help="KEY=VALUE for the --prior-policy plugin (and its rung), repeatable."),
+    ] = None,
+    rungs: Annotated[
+        str,
+        typer.Option(help="Ladder rungs, comma-separated: geometric, initial, trained or a plugin name."),
+    ] = "geometric,initial,trained",
+    residual_scale: Annotated[
+        float, typer.Option(help="Env action units of a residual at |a| = 1 (1 = 2 mm / 0.02 rad per step).")
+    ] = 0.3,
     pretrain_actor: Annotated[
         int, typer.Option(help="Warm start: BC updates of the SAC actor on the prior before going online.")
     ] = 0,
     critic_warmup: Annotated[
         int, typer.Option(help="Warm start: critic-only updates on the prior after the actor's BC.")
     ] = 0,
+    dagger_rounds: Annotated[
+        int,
+        typer.Option(help="Warm start: DAgger rounds (the clone drives, --prior-policy labels in shadow)."),
+    ] = 0,
+    dagger_episodes: Annotated[int, typer.Option(help="Clone episodes per DAgger round.")] = 20,
+    dagger_updates: Annotated[int, typer.Option(help="Cloning updates after each DAgger round.")] = 1000,
     threads: Annotated[int | None, typer.Option(help="torch threads (default: torch's).")] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
@@ -99,6 +123,7 @@ def train(
 
     from tqdm import tqdm
 
+    from insertkit.lastmile.dagger import DaggerConfig, DaggerError
     from insertkit.lastmile.learned import KINDS
     from insertkit.lastmile.train import TrainConfig, Trainer, TrainingError
     from insertkit.lastmile.warmstart import WarmStartConfig
@@ -114,9 +139,11 @@ def train(
         or not init_temperature > 0
         or actor_bc_weight < 0
         or anchor_weight < 0
+        or not residual_scale > 0
     ):
         raise UsageError(
-            "--utd must be >= 1, --critics >= 2, --batch >= 2, --init-temperature > 0, --actor-bc-weight and --anchor-weight >= 0"
+            "--utd must be >= 1, --critics >= 2, --batch >= 2, --init-temperature > 0, --residual-scale > 0, "
+            "--actor-bc-weight and --anchor-weight >= 0"
         )
     sac = dataclasses.replace(
         TrainConfig().sac,
@@ -145,8 +172,13 @@ def train(
             threads=threads,
             warm_start=WarmStartConfig(actor_steps=pretrain_actor, critic_steps=critic_warmup),
             expert_prior=expert_prior,
+            prior_policy=prior_policy,
+            dagger=DaggerConfig(dagger_rounds, dagger_episodes, dagger_updates),
+            prior_options=tuple(parse_key_values(prior_option or [], "--prior-option").items()),
+            ladder_rungs=tuple(r.strip() for r in rungs.split(",") if r.strip()),
+            base=dataclasses.replace(TrainConfig().base, residual_scale=residual_scale),
         )
-    except (TrainingError, ValueError) as e:
+    except (TrainingError, DaggerError, ValueError) as e:
         raise UsageError(str(e)) from None
     trunk, channels = tracker_trunk() if KINDS[policy].images else (None, None)
     run_dir = logdir or Path("runs") / "train" / policy
@@ -176,6 +208,11 @@ def train(
                 + (f"actor BC mse {a['bc_mse']:.4f} " if a else "")
                 + (f"critic loss {q['critic_loss']:.3f}, mean Q {q['q_mean']:.1f}" if q else "")
             )
+        elif event == "dagger":
+            console.print(
+                f"dagger round {data['round']:.0f}: clone {data['full']:.0f}/{data['episodes']:.0f} full, "
+                f"mean Tier 3 {data['mean_tier3']:.1f}; {data['labels']:.0f} labels, BC mse {data['bc_mse']:.4f}"
+            )
         elif event == "eval":
             console.print(
                 f"ladder {data['rung']:>9}: {data['full']}/{data['n']} full, {data['partial']} partial, "
@@ -195,7 +232,7 @@ def train(
         f"wrote {run_dir}: deploy/ (TorchScript actor), ladder.json, curves.png, episodes.csv, learner.csv"
     )
     lad = summary["ladder"]
-    for rung in ("geometric", "initial", "trained"):
+    for rung in config.ladder_rungs:
         if rung in lad:
             r = lad[rung]
             console.print(
