@@ -3,12 +3,14 @@
 Panels: Tier 3 per episode with a rolling mean (intervened episodes marked), seats per round, the
 critic's mean Q and bootstrapped target Q (the seed's diagnostic: a target that climbs toward the
 seated value and then decays says no online episode reaches the seat), and the temperature. A BC run
-shows its training loss and the open-loop validation error instead.
+shows its training loss and the open-loop validation error instead. A run with DAgger rounds also gets
+`dagger.png`: the clone's full seats per round and the cloning loss on the aggregate.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import os
 from pathlib import Path
 
@@ -86,6 +88,33 @@ def plot_curves(logdir: str | os.PathLike[str], round_episodes: int = 5) -> Path
         axes[1].set(xlabel="step", ylabel="mm", title="open-loop validation error (translation RMS)")
     fig.tight_layout()
     out = root / "curves.png"
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def plot_dagger(logdir: str | os.PathLike[str]) -> Path | None:
+    """Write `logdir/dagger.png` from warm_start.json's DAgger rounds; None when the run had none."""
+    root = Path(logdir)
+    path = root / "warm_start.json"
+    rows = json.loads(path.read_text()).get("dagger", []) if path.is_file() else []
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r = np.array([row["round"] for row in rows])
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    axes[0].plot(r, [row["full"] / row["episodes"] for row in rows], marker="o")
+    axes[0].set(
+        xlabel="round", ylabel="full seats", title="the clone driving (before its update)", ylim=(0, 1)
+    )
+    axes[1].plot(r, [row["bc_mse"] for row in rows], marker="o")
+    axes[1].set(xlabel="round", ylabel="MSE (actor units)", title="cloning loss on prior + labels")
+    fig.tight_layout()
+    out = root / "dagger.png"
     fig.savefig(out, dpi=90)
     plt.close(fig)
     return out

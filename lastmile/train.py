@@ -421,9 +421,10 @@ class Trainer:
             summary = self._run_sac()
         summary["ladder"] = self.ladder()
         atomic_write_json(self.logdir / "ladder.json", summary["ladder"])
-        from insertkit.lastmile.curves import plot_curves
+        from insertkit.lastmile.curves import plot_curves, plot_dagger
 
         plot_curves(self.logdir)
+        plot_dagger(self.logdir)
         self.rollout.close()
         return summary
 

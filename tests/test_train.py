@@ -483,6 +483,7 @@ def test_dagger_rounds_label_the_clone_and_leave_the_prior_alone(tmp_path):
     assert [row["round"] for row in log] == [0, 1]
     assert 0 < log[0]["labels"] < log[1]["labels"] <= 2 * 160  # one clone episode a round, aggregated
     assert len(trainer.prior) == n_prior  # labels are not executed actions: never in the critic's prior
+    assert (tmp_path / "dagger" / "dagger.png").stat().st_size > 0
     both = aggregate(
         trainer.prior,
         [
