@@ -12,8 +12,10 @@ Four kinds (the research's ladder), one observation pipeline:
 
 The state vector (`STATE_DIM` floats, `state_vector`) is the relative frame of the seed's probe and
 SERL's `RelativeFrame`: tared F/T, the TCP pose relative to the pose at the handoff (xyz, rotation
-vector), the TCP twist in the TCP frame, and the planned standoff of the base descent (a clock the
-policy can read). Everything in it is available on the robot; the privileged state of the simulator
+vector), the TCP twist in the TCP frame, the planned standoff of the base descent (a clock the
+policy can read), and the commanded target relative to the handoff target (the robot's own command,
+integrated from the executed actions: where a search pattern is, which the measured pose, lagging
+the command through the compliance and the contact, does not say). Everything in it is available on the robot; the privileged state of the simulator
 never enters it (`tests/test_train.py` proves it). `gt_pose` is the ablation that reads the port pose:
 the truth while training, the pipeline's estimate (`Handoff.world_T_port`) when deployed.
 
@@ -62,7 +64,7 @@ GT_SCALE = (0.05, 0.05, 0.05, 1.0, 1.0, 1.0)  # m, rad
 # The port relative to the pipeline's estimate is a sub-millimetre quantity: at GT_SCALE it would be
 # ~0.006 and an MLP would not resolve it, yet it is the whole correction a residual has to make.
 GT_FINE_SCALE = (0.001, 0.001, 0.001, 0.01, 0.01, 0.01)  # m, rad
-STATE_DIM = 19
+STATE_DIM = 25
 GT_DIM = 12
 
 
@@ -137,13 +139,23 @@ class AxialBase:
 
 
 def state_vector(
-    obs: Mapping[str, Any], start_pose: NDArray[np.float32], planned_standoff: float
+    obs: Mapping[str, Any],
+    start_pose: NDArray[np.float32],
+    planned_standoff: float,
+    handoff_T_cmd: Mat4,
 ) -> NDArray[np.float32]:
-    """(STATE_DIM,) float32: scaled tared F/T, start-relative pose, body twist and planned standoff."""
+    """(STATE_DIM,) float32: scaled tared F/T, start-relative pose, body twist, planned standoff and the
+    commanded target in the handoff target's frame."""
     ft = np.asarray(obs["ft"], np.float64) / FT_SCALE
     rel = relative_features(start_pose, obs["tcp_pose"], obs["tcp_vel"])
     out = np.concatenate(
-        [ft, rel[:6] / REL_POSE_SCALE, rel[6:] / TWIST_SCALE, [planned_standoff / STANDOFF_SCALE]]
+        [
+            ft,
+            rel[:6] / REL_POSE_SCALE,
+            rel[6:] / TWIST_SCALE,
+            [planned_standoff / STANDOFF_SCALE],
+            _pose6(np.asarray(handoff_T_cmd, float)) / REL_POSE_SCALE,
+        ]
     )
     return np.clip(out, -50.0, 50.0).astype(np.float32)
 
@@ -189,7 +201,12 @@ class Featurizer:
         if self.start_pose is None:
             self.start_pose = np.asarray(obs["tcp_pose"], np.float32).copy()
         out: dict[str, Any] = {
-            "state": state_vector(obs, self.start_pose, self.base.planned_standoff(self.k)),
+            "state": state_vector(
+                obs,
+                self.start_pose,
+                self.base.planned_standoff(self.k),
+                inv(np.asarray(self.handoff.world_T_tcp, float)) @ self.world_T_cmd,
+            ),
             "plug_type": np.int64(obs["plug_type"]),
         }
         if self.kind.images:
@@ -374,6 +391,11 @@ class LearnedLastMile:
         if self.kind_name is not None and meta["kind"] != self.kind_name:
             raise PolicyArtifactError(
                 f"{root} holds a {meta['kind']!r} actor; --policy {self.kind_name} needs a {self.kind_name!r} one"
+            )
+        if int(meta.get("state_dim", 19)) != STATE_DIM:
+            raise PolicyArtifactError(
+                f"{root}: the actor reads a {meta.get('state_dim', 19)}-float state, this insertkit builds "
+                f"{STATE_DIM} (the commanded target joined it on 2026-12-15); retrain it with `insertkit train`"
             )
         self.path = root
         self.kind = kind_of(meta["kind"])

@@ -142,8 +142,20 @@ class SpiralSearch:
 
     def sync_command(self, world_T_cmd: Mat4) -> None:
         """Another policy executed this command instead of ours (the search as a DAgger teacher in
-        shadow): the next action is taken from it, so it labels the state the learner is in."""
+        shadow): the next action is taken from it, so it labels the state the learner is in. While
+        spiralling, the spiral's phase is also taken from where that command is, so the label is the next
+        step of the spiral from there, not a jump to where our own open-loop phase has got to."""
         self._cmd = np.asarray(world_T_cmd, float).copy()
+        if self.state != "spiral":
+            return
+        port_T_tip = inv(self._port) @ self._cmd @ self._tip
+        d = port_T_tip[:2, 3] - self.centre
+        b = self.config.spiral_pitch / (2 * np.pi)
+        phi = float(np.arctan2(d[1], d[0])) % (2 * np.pi)
+        turns = max(0, round((float(np.hypot(*d)) / b - phi) / (2 * np.pi)))  # the winding it is nearest
+        self._theta = phi + 2 * np.pi * turns
+        r = b * self._theta
+        self.lat = self.centre + r * np.array([np.cos(self._theta), np.sin(self._theta)])
 
     # --- states -----------------------------------------------------------------------------------
     def _enter(self, state: str, meas: _Measured | None = None) -> None:

@@ -118,6 +118,30 @@ def test_residual_composition_and_its_inverse():
     np.testing.assert_array_equal(full.compose(a), a)
 
 
+def test_the_state_reads_the_commanded_target_relative_to_the_handoff():
+    """The last six state entries are the integrated command in the handoff target's frame: zero at the
+    handoff, then the executed deltas, whatever the measured pose says."""
+    from insertkit.lastmile.interface import Handoff
+    from insertkit.lastmile.learned import REL_POSE_SCALE
+
+    world_T_tcp = np.eye(4)
+    world_T_tcp[:3, 3] = (0.3, -0.2, 0.25)
+    h = Handoff(0.01, world_T_tcp, np.eye(4), np.eye(6), np.eye(4), 0.0156, "sc", action_scale=(0.002, 0.02))
+    f = Featurizer(KINDS["residual_sac"], BaseConfig())
+    f.reset(h)
+    obs = {
+        "ft": np.zeros(6),
+        "tcp_pose": [0.3, -0.2, 0.25, 1, 0, 0, 0],
+        "tcp_vel": np.zeros(6),
+        "plug_type": 1,
+    }
+    assert np.all(f.inputs(obs)["state"][-6:] == 0)
+    f.advance(np.array([0.5, -0.25, 0.0, 0.0, 0.0, 0.0]))  # 1 mm along x, -0.5 mm along y of the TCP
+    np.testing.assert_allclose(
+        f.inputs(obs)["state"][-6:] * REL_POSE_SCALE, [0.001, -0.0005, 0, 0, 0, 0], atol=1e-9
+    )
+
+
 def test_the_commanded_target_stays_in_the_box():
     """An actor that always pushes sideways, twists and backs off: the target stops at the box."""
     from insertkit.lastmile.interface import Handoff
@@ -187,6 +211,18 @@ def test_short_run_writes_logs_checkpoints_deploy_and_ladder_and_resumes_exactly
     assert (tmp_path / "whole" / "episodes.csv").read_text() == (
         tmp_path / "split" / "episodes.csv"
     ).read_text()
+
+
+def test_an_actor_of_another_state_size_is_refused_with_the_fix(tmp_path):
+    cfg = tiny(steps=1, eval_episodes=0)
+    trainer = Trainer(cfg, tmp_path / "run")
+    trainer.run()
+    meta_p = tmp_path / "run" / "deploy" / "policy.json"
+    meta = json.loads(meta_p.read_text())
+    meta["state_dim"] = 19  # an actor exported before the command joined the state
+    meta_p.write_text(json.dumps(meta))
+    with pytest.raises(PolicyArtifactError, match="retrain"):
+        LearnedLastMile(tmp_path / "run" / "deploy")
 
 
 def test_deployed_actor_matches_the_agent_and_runs_as_a_plugin(tmp_path, capsys):
