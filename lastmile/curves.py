@@ -109,7 +109,7 @@ def plot_dagger(logdir: str | os.PathLike[str]) -> Path | None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     axes[0].plot(r, [row["full"] / row["episodes"] for row in rows], marker="o")
     axes[0].set(
-        xlabel="round", ylabel="full seats", title="the clone driving (before its update)", ylim=(0, 1)
+        xlabel="round", ylabel="full seats", title="the clone driving (fresh trials each round)", ylim=(0, 1)
     )
     axes[1].plot(r, [row["bc_mse"] for row in rows], marker="o")
     axes[1].set(xlabel="round", ylabel="MSE (actor units)", title="cloning loss on prior + labels")

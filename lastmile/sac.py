@@ -79,6 +79,10 @@ class SACConfig:
     # The same pull toward a frozen anchor actor (`SACAgent.set_anchor`, e.g. the warm start) on every row
     # of the batch, online ones included: a trust region around a policy known to seat. 0: none.
     anchor_weight: float = 0.0
+    # The anchor also holds the log-std: + this x MSE(log-std, the anchor's log-std) inside the same pull.
+    # The mean-only anchor let the exploration widen freely where the critic is flat (entropy -22 -> -2
+    # in a run that held the mean), so the actor's own online episodes missed the mouth. 0: the mean only.
+    anchor_log_std_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_min_critics <= self.num_critics:
@@ -89,8 +93,10 @@ class SACConfig:
             raise ValueError(f"SACConfig.utd_ratio must be >= 1, got {self.utd_ratio}")
         if not 0.0 <= self.gamma < 1.0 or not 0.0 < self.tau <= 1.0:
             raise ValueError(f"SACConfig needs 0 <= gamma < 1 and 0 < tau <= 1, got {self.gamma}, {self.tau}")
-        if self.actor_bc_weight < 0 or self.anchor_weight < 0:
-            raise ValueError("SACConfig.actor_bc_weight and anchor_weight must be >= 0")
+        if self.actor_bc_weight < 0 or self.anchor_weight < 0 or self.anchor_log_std_weight < 0:
+            raise ValueError(
+                "SACConfig.actor_bc_weight, anchor_weight and anchor_log_std_weight must be >= 0"
+            )
         if self.init_temperature <= 0:
             raise ValueError(f"SACConfig.init_temperature must be > 0, got {self.init_temperature}")
 
@@ -192,6 +198,12 @@ class SACAgent:
         return self.anchor["actor"].deterministic(self.anchor["encoder"](obs))
 
     @torch.no_grad()
+    def anchor_log_std(self, obs: Mapping[str, Tensor]) -> Tensor:
+        """The anchor's log-std (pre-squash) for a (preprocessed) batch of observations."""
+        assert self.anchor is not None
+        return self.anchor["actor"](self.anchor["encoder"](obs))[1]
+
+    @torch.no_grad()
     def sync_targets(self) -> None:
         """Target encoder and critics set to the online ones (after a warm start moved them)."""
         ema_update(self._ema_target, self._ema_online, 1.0)
@@ -272,6 +284,11 @@ class SACAgent:
         anchor = q.new_zeros(())
         if cfg.anchor_weight > 0 and self.anchor is not None:
             anchor = (self.actor.deterministic(z) - self.anchor_action(obs)).square().mean()
+            if cfg.anchor_log_std_weight > 0:
+                log_std = self.actor(z)[1]
+                anchor = (
+                    anchor + cfg.anchor_log_std_weight * (log_std - self.anchor_log_std(obs)).square().mean()
+                )
             actor_loss = actor_loss + cfg.anchor_weight * q.detach().abs().mean() * anchor
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()

@@ -164,3 +164,40 @@ def test_anchor_weight_holds_the_actor_near_its_anchor_on_every_row():
         for p in agent.encoder.parameters():
             p.add_(0.1)
     assert torch.equal(agent.anchor_action(obs), held)
+
+
+def test_anchor_log_std_holds_the_exploration_width_too():
+    """The temperature pushes the entropy to its target; with the log-std in the anchor, the actor's
+    log-std stays near the anchor's instead of drifting to it."""
+    import torch
+
+    from insertkit.lastmile.nets import StateEncoder, StateKey
+    from insertkit.lastmile.sac import SACAgent, SACConfig
+
+    rng = np.random.default_rng(2)
+    B = 64
+    obs = {"s": torch.from_numpy(rng.standard_normal((B, 3)).astype(np.float32))}
+    batch = {"obs": obs, "source": torch.ones(B, dtype=torch.int8)}
+    drift = {}
+    for w in (0.0, 50.0):
+        cfg = SACConfig(
+            actor_hidden=(32,),
+            critic_hidden=(32,),
+            num_critics=2,
+            anchor_weight=20.0,
+            anchor_log_std_weight=w,
+            init_temperature=1.0,
+            target_entropy=4.0,  # far above the initial entropy: the temperature widens the actor
+        )
+        torch.manual_seed(0)
+        agent = SACAgent(StateEncoder([StateKey("s", 3)]), 2, cfg, seed=0)
+        agent.set_anchor()
+        held = agent.anchor_log_std(agent.preprocess(obs))
+        for _ in range(200):
+            agent.actor_step(batch)
+        with torch.no_grad():
+            log_std = agent.actor(agent.encoder(agent.preprocess(obs)))[1]
+        drift[w] = float((log_std - held).abs().mean())
+    assert drift[50.0] < 0.5 * drift[0.0], drift
+    with pytest.raises(ValueError, match="anchor_log_std_weight"):
+        SACConfig(anchor_log_std_weight=-1.0)

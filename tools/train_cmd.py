@@ -72,6 +72,10 @@ def train(
         float,
         typer.Option(help="Pull the actor toward its initial (warm-started) self on every row (0: none)."),
     ] = 0.0,
+    anchor_log_std: Annotated[
+        float,
+        typer.Option(help="With --anchor-weight: also hold the log-std, this x its MSE (0: the mean only)."),
+    ] = 0.0,
     target_entropy: Annotated[
         float | None,
         typer.Option(help="Entropy the temperature tunes to (default -|A|/2 = -3; lower explores less)."),
@@ -140,10 +144,11 @@ def train(
         or actor_bc_weight < 0
         or anchor_weight < 0
         or not residual_scale > 0
+        or anchor_log_std < 0
     ):
         raise UsageError(
             "--utd must be >= 1, --critics >= 2, --batch >= 2, --init-temperature > 0, --residual-scale > 0, "
-            "--actor-bc-weight and --anchor-weight >= 0"
+            "--actor-bc-weight, --anchor-weight and --anchor-log-std >= 0"
         )
     sac = dataclasses.replace(
         TrainConfig().sac,
@@ -153,6 +158,7 @@ def train(
         actor_bc_weight=actor_bc_weight,
         target_entropy=target_entropy,
         anchor_weight=anchor_weight,
+        anchor_log_std_weight=anchor_log_std,
     )
     try:
         config = TrainConfig(
