@@ -263,7 +263,7 @@ class Trainer:
             for name in names:  # an unknown plugin fails here, not after an hour of prior episodes
                 if name not in ("geometric", "initial", "trained"):
                     try:
-                        _takeover(name, c.prior_options if name == c.prior_policy else ())
+                        self._plugin(name)
                     except (registry.UnknownLastMilePolicyError, TypeError) as e:
                         raise TrainingError(f"TrainConfig.{field} ({name!r}): {e}") from None
         self.encoder = build_encoder(kind, trunk, trunk_channels, c.seed, c.state_latent, c.visual_latent)
@@ -326,7 +326,7 @@ class Trainer:
         """`expert_prior` seated episodes of `prior_policy` from the first step, as actor outputs."""
         c = self.config
         feat = Featurizer(c.kind, c.base, c.is_residual)
-        takeover = _takeover(c.prior_policy, c.prior_options)
+        takeover = self._plugin(c.prior_policy)
         rows: list[tuple] = []
         seated = tried = 0
         while seated < c.expert_prior and tried < 4 * c.expert_prior:
@@ -346,6 +346,11 @@ class Trainer:
         add_transitions(buf, rows)
         return buf
 
+    def _plugin(self, name: str) -> Callable[[], Takeover]:
+        """The takeover of `name`; the prior's plugin gets the prior's options (on its rung too)."""
+        c = self.config
+        return _takeover(name, c.prior_options if name == c.prior_policy else ())
+
     def _dagger(self, agent: SACAgent) -> Callable[[], list[dict[str, float]]]:
         c = self.config
         assert self.prior is not None
@@ -353,7 +358,7 @@ class Trainer:
             agent,
             self.rollout,
             Featurizer(c.kind, c.base, c.is_residual),
-            _takeover(c.prior_policy, c.prior_options),
+            self._plugin(c.prior_policy),
             self.prior,
             c.dagger,
             c.warm_start,
@@ -555,7 +560,7 @@ class Trainer:
                     Featurizer(KINDS["residual_sac"], c.base, residual=True),
                 )
                 if name != "geometric":
-                    takeover, after = _takeover(name, c.prior_options if name == c.prior_policy else ()), 0
+                    takeover, after = self._plugin(name), 0
             results = [
                 self.rollout.episode(
                     i,
