@@ -393,7 +393,8 @@ class Trainer:
     def _intervention_p(self, env_steps: int) -> float:
         c = self.config
         frac = min(1.0, env_steps / max(1, c.steps))
-        return c.intervene + (c.intervene_final - c.intervene) * frac
+        final = min(c.intervene_final, c.intervene)  # annealed down, never up: --intervene 0 is none at all
+        return c.intervene + (final - c.intervene) * frac
 
     def export(
         self, name: str, agent: SACAgent | None = None, bc: GaussianBCPolicy | None = None, **prov: Any

@@ -340,6 +340,13 @@ def test_train_cli_bad_input_is_one_line_and_exit_2(args, needle, tmp_path, caps
     assert needle in err and len(err.splitlines()) == 1
 
 
+def test_intervention_anneals_down_and_zero_means_none(tmp_path):
+    t = Trainer(tiny(intervene=0.5, intervene_final=0.1, steps=100), tmp_path / "a")
+    assert t._intervention_p(0) == 0.5 and abs(t._intervention_p(100) - 0.1) < 1e-12
+    t = Trainer(tiny(intervene=0.0, intervene_final=0.1, steps=100), tmp_path / "b")
+    assert t._intervention_p(0) == t._intervention_p(50) == t._intervention_p(100) == 0.0
+
+
 def test_a_run_folder_refuses_other_settings(tmp_path):
     from insertkit.atomic import atomic_write_json
 

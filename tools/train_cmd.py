@@ -52,7 +52,9 @@ def train(
     intervene: Annotated[
         float, typer.Option(help="Probability of a privileged takeover per online episode (0: none).")
     ] = 0.5,
-    intervene_final: Annotated[float, typer.Option(help="... annealed linearly to this.")] = 0.1,
+    intervene_final: Annotated[
+        float, typer.Option(help="... annealed linearly down to this (never above --intervene).")
+    ] = 0.1,
     intervene_after: Annotated[int, typer.Option(help="Actor steps before the takeover.")] = 30,
     residual: Annotated[
         bool | None,
