@@ -10,12 +10,15 @@ millimetres before the mouth). The tared F/T sensor and the measured TCP pose te
   neighbouring port (23 mm on a NIC card, 41 mm between SC ports), so it cannot find the wrong port.
   If the plug catches on a lead-in without going in (sinks `engage_drop` but not `entry_drop` for
   `engage_time`), the misalignment is a tilt the spiral cannot fix, and the tilt search takes over.
-- **inside the port**, the cage walls can decide where the plug goes: with `follow_gain` > 0 the commanded
-  orientation follows the measured one, and so does the lateral position while the plug pushes against
+- **inside the port**, the cage walls decide where the plug goes: the commanded orientation follows the
+  measured one (rate `follow_gain`), and so does the lateral position while the plug pushes against
   something, so a residual tilt is not pressed against the walls (mujoco_notes: rotational stiffness and
-  press force are what jam a plug). It is off by default: following, the SFP face came to rest a
-  fraction of a degree off and the touch event waited for the seat tilt search (in the last-mile env's
-  13 s, 8 of 23 SFP trials seated with 0.3, 19 of 23 with 0; staged, 98 and 99 of 100, docs/episode.md).
+  press force are what jam a plug). In free sliding the lateral command stays on the estimated axis.
+  With a good in-hand estimate, `follow_gain=0` is faster: the SFP face is pressed flat on the estimated
+  axis instead of resting a fraction of a degree off until the seat tilt search (staged with the
+  learned tracker 99 instead of 98 of 100; in the last-mile env's 13 s, 46 instead of 35 of 50). With
+  the nominal grasp (about 2 mm / 2 deg off) the following is what gets tilted plugs in: 80 of 100
+  with 0 against 96 with 0.3 (docs/episode.md).
 - **stuck inside short of the seat**: a tilt search (a small conical wobble of the plug axis while
   pressing), then a short back-off and a retry.
 - **at the seat**: press gently and hold for the 1 s touch event. The SFP senses on one half of its
@@ -62,7 +65,7 @@ class SearchConfig:
     engage_time: float = 0.3  # s caught before the spiral stops and a tilt search starts
     seat_zone: float = 0.004  # m before the estimated seat where a stall means "at the bottom"
     inside_margin: float = 0.005  # m past the estimated mouth that counts as inside without a search
-    follow_gain: float = 0.0  # per step, inside the port: command follows the measured lateral/tilt
+    follow_gain: float = 0.3  # per step, inside the port: command follows the measured lateral/tilt
     wobble_angle: float = np.deg2rad(1.5)  # rad, tilt search
     wobble_rate: float = 1.5  # Hz
     wobble_time: float = 2.0  # s before backing off
