@@ -13,6 +13,7 @@ import csv
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -31,6 +32,15 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
             out[k] = np.array([float(v) for v in vals])
         except ValueError:
             out[k] = np.array(vals)
+    return out
+
+
+def _save(fig: Any, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
     return out
 
 
@@ -86,11 +96,7 @@ def plot_curves(logdir: str | os.PathLike[str], round_episodes: int = 5) -> Path
         if "val_rms_mm" in lr:
             axes[1].plot(lr["step"], lr["val_rms_mm"])
         axes[1].set(xlabel="step", ylabel="mm", title="open-loop validation error (translation RMS)")
-    fig.tight_layout()
-    out = root / "curves.png"
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return _save(fig, root / "curves.png")
 
 
 def plot_dagger(logdir: str | os.PathLike[str]) -> Path | None:
@@ -113,8 +119,4 @@ def plot_dagger(logdir: str | os.PathLike[str]) -> Path | None:
     )
     axes[1].plot(r, [row["bc_mse"] for row in rows], marker="o")
     axes[1].set(xlabel="round", ylabel="MSE (actor units)", title="cloning loss on prior + labels")
-    fig.tight_layout()
-    out = root / "dagger.png"
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return _save(fig, root / "dagger.png")

@@ -24,7 +24,7 @@ from insertkit.lastmile.interface import Handoff
 from insertkit.lastmile.learned import GT_DIM, STATE_DIM, BaseConfig, Featurizer, PolicyKind
 from insertkit.lastmile.replay import FieldSpec, ReplayBuffer
 from insertkit.lastmile.rewards import label_transitions
-from insertkit.lastmile.rollout import estimated_axis
+from insertkit.lastmile.rollout import Rollout, Takeover, estimated_axis
 
 
 class PriorError(InsertkitError, ValueError):
@@ -156,6 +156,35 @@ def _demo_episode_rows(
     return rows
 
 
+def recorded_prior(
+    rollout: Rollout,
+    featurizer: Featurizer,
+    takeover: Callable[[], Takeover],
+    episodes: int,
+    seed: int,
+    specs: Mapping[str, FieldSpec],
+    name: str = "the prior policy",
+    progress: Callable[[int, int], None] = lambda episodes, transitions: None,
+) -> ReplayBuffer:
+    """A prior of `episodes` seated episodes of `takeover()` (called `name` in errors) acting from the first step of fresh
+    handoffs (episode seeds from `seed`), as actor outputs; at most 4x as many are tried. The privileged
+    expert rarely fails; `search` fails some, and only seats are kept."""
+    rows: list[tuple] = []
+    seated = tried = 0
+    while seated < episodes and tried < 4 * episodes:
+        res = rollout.episode(tried, lambda x: np.zeros(6), featurizer, seed, 0, takeover=takeover)
+        tried += 1
+        if res.insertion == "correct":
+            rows += res.transitions
+            seated += 1
+            progress(seated, len(rows))
+    if not rows:
+        raise PriorError(f"{name} seated none of {tried} episodes; check the env settings")
+    buffer = ReplayBuffer(dict(specs), 6, len(rows))
+    add_transitions(buffer, rows)
+    return buffer
+
+
 def episode_ids_of(buffer: ReplayBuffer) -> NDArray[np.int64]:
     """Episode index per prior row, from the start-relative pose resetting to zero (rows are in order)."""
     rel = buffer.column("obs/state")[:, 6:12]
@@ -165,4 +194,11 @@ def episode_ids_of(buffer: ReplayBuffer) -> NDArray[np.int64]:
     return np.cumsum(ids)
 
 
-__all__ = ["PriorError", "add_transitions", "episode_ids_of", "obs_specs", "prior_from_demos"]
+__all__ = [
+    "PriorError",
+    "add_transitions",
+    "episode_ids_of",
+    "obs_specs",
+    "prior_from_demos",
+    "recorded_prior",
+]

@@ -55,7 +55,13 @@ from insertkit.lastmile.learned import (
     export_actor,
 )
 from insertkit.lastmile.nets import ObservationEncoder, StateEncoder, StateKey, VisualEncoder, seeded
-from insertkit.lastmile.prior import add_transitions, episode_ids_of, obs_specs, prior_from_demos
+from insertkit.lastmile.prior import (
+    add_transitions,
+    episode_ids_of,
+    obs_specs,
+    prior_from_demos,
+    recorded_prior,
+)
 from insertkit.lastmile.replay import ReplayBuffer
 from insertkit.lastmile.rollout import (
     EpisodeResult,
@@ -323,28 +329,17 @@ class Trainer:
         return buf
 
     def _expert_prior(self) -> ReplayBuffer:
-        """`expert_prior` seated episodes of `prior_policy` from the first step, as actor outputs."""
         c = self.config
-        feat = Featurizer(c.kind, c.base, c.is_residual)
-        takeover = self._plugin(c.prior_policy)
-        rows: list[tuple] = []
-        seated = tried = 0
-        while seated < c.expert_prior and tried < 4 * c.expert_prior:
-            res = self.rollout.episode(
-                tried, lambda x: np.zeros(6), feat, c.seed + EXPERT_SEED_OFFSET, 0, takeover=takeover
-            )
-            tried += 1
-            if res.insertion == "correct":  # the expert rarely fails; keep seated episodes only
-                rows += res.transitions
-                seated += 1
-                self.progress("expert_prior", {"episodes": seated, "transitions": len(rows)})
-        if not rows:
-            raise TrainingError(
-                f"the prior policy {c.prior_policy!r} seated none of {tried} episodes; check the env settings"
-            )
-        buf = ReplayBuffer(obs_specs(c.kind, self.feature_shape), 6, len(rows))
-        add_transitions(buf, rows)
-        return buf
+        return recorded_prior(
+            self.rollout,
+            Featurizer(c.kind, c.base, c.is_residual),
+            self._plugin(c.prior_policy),
+            c.expert_prior,
+            c.seed + EXPERT_SEED_OFFSET,
+            obs_specs(c.kind, self.feature_shape),
+            f"the prior policy {c.prior_policy!r}",
+            lambda n, rows: self.progress("expert_prior", {"episodes": n, "transitions": rows}),
+        )
 
     def _plugin(self, name: str) -> Callable[[], Takeover]:
         """The takeover of `name`; the prior's plugin gets the prior's options (on its rung too)."""
