@@ -17,7 +17,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from insertkit.lastmile.interface import Handoff, LastMilePolicy, parse_action
+from insertkit.lastmile.interface import Handoff, InvalidActionError, LastMilePolicy, parse_action
 from insertkit.lastmile.intervention import PrivilegedExpert
 from insertkit.lastmile.learned import Featurizer
 from insertkit.sim.env import LastMileConfig, LastMileEnv
@@ -147,7 +147,7 @@ class PluginTakeover:
     def act(self, env: LastMileEnv, obs: Mapping[str, Any]) -> NDArray[np.float64]:
         delta, gains = parse_action(self.policy.act(obs))
         if gains is not None and gains != env.config.gains:
-            raise ValueError(
+            raise InvalidActionError(
                 f"policy {getattr(self.policy, 'name', self.policy)!r} asks for gains {gains} but the "
                 f"last-mile env runs {env.config.gains}; a prior or rung needs the env's gains"
             )
