@@ -35,9 +35,18 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def _save(fig: Any, out: Path) -> Path:
+def _pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _save(fig: Any, out: Path) -> Path:
+    plt = _pyplot()
     fig.tight_layout()
     fig.savefig(out, dpi=90)
     plt.close(fig)
@@ -46,10 +55,7 @@ def _save(fig: Any, out: Path) -> Path:
 
 def plot_curves(logdir: str | os.PathLike[str], round_episodes: int = 5) -> Path | None:
     """Write `logdir/curves.png`; returns its path, or None when there is nothing to plot yet."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     root = Path(logdir)
     ep = read_csv(root / "episodes.csv")
@@ -106,10 +112,7 @@ def plot_dagger(logdir: str | os.PathLike[str]) -> Path | None:
     rows = json.loads(path.read_text()).get("dagger", []) if path.is_file() else []
     if not rows:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     r = np.array([row["round"] for row in rows])
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))

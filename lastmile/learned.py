@@ -15,8 +15,8 @@ SERL's `RelativeFrame`: tared F/T, the TCP pose relative to the pose at the hand
 vector), the TCP twist in the TCP frame, the planned standoff of the base descent (a clock the
 policy can read), and the commanded target relative to the handoff target (the robot's own command,
 integrated from the executed actions: where a search pattern is, which the measured pose, lagging
-the command through the compliance and the contact, does not say). Everything in it is available on the robot; the privileged state of the simulator
-never enters it (`tests/test_train.py` proves it). `gt_pose` is the ablation that reads the port pose:
+the command through the compliance and the contact, does not say). Everything in it is available on
+the robot; the privileged state of the simulator never enters it (`tests/test_train.py` proves it). `gt_pose` is the ablation that reads the port pose:
 the truth while training, the pipeline's estimate (`Handoff.world_T_port`) when deployed.
 
 `AxialBase` is the geometric finish as a pure delta: the standoff sequence of `GeometricDescent` along
@@ -392,9 +392,10 @@ class LearnedLastMile:
             raise PolicyArtifactError(
                 f"{root} holds a {meta['kind']!r} actor; --policy {self.kind_name} needs a {self.kind_name!r} one"
             )
-        if int(meta.get("state_dim", 19)) != STATE_DIM:
+        state_dim = int(meta.get("state_dim", 19))  # exports before the field existed read 19
+        if state_dim != STATE_DIM:
             raise PolicyArtifactError(
-                f"{root}: the actor reads a {meta.get('state_dim', 19)}-float state, this insertkit builds "
+                f"{root}: the actor reads a {state_dim}-float state, this insertkit builds "
                 f"{STATE_DIM} (the commanded target joined it on 2026-12-15); retrain it with `insertkit train`"
             )
         self.path = root

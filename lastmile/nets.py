@@ -124,8 +124,11 @@ class TanhGaussianActor(nn.Module):
         return a, squashed_log_prob(mean, log_std, u, self.half_range)
 
     def deterministic(self, z: Tensor) -> Tensor:
-        mean, _ = self(z)
-        return self.center + self.half_range * torch.tanh(mean)
+        return self.squash(self(z)[0])
+
+    def squash(self, u: Tensor) -> Tensor:
+        """The action of pre-squash value u (the deterministic action of the mean)."""
+        return self.center + self.half_range * torch.tanh(u)
 
     def log_prob(self, z: Tensor, a: Tensor) -> Tensor:
         """log pi(a | z) of given actions (for density checks and BC-style losses)."""

@@ -166,9 +166,9 @@ def recorded_prior(
     name: str = "the prior policy",
     progress: Callable[[int, int], None] = lambda episodes, transitions: None,
 ) -> ReplayBuffer:
-    """A prior of `episodes` seated episodes of `takeover()` (called `name` in errors) acting from the first step of fresh
-    handoffs (episode seeds from `seed`), as actor outputs; at most 4x as many are tried. The privileged
-    expert rarely fails; `search` fails some, and only seats are kept."""
+    """A prior of `episodes` seated episodes of `takeover()` (called `name` in errors) acting from the
+    first step of fresh handoffs (episode seeds from `seed`), as actor outputs; at most 4x as many are
+    tried. The privileged expert rarely fails; `search` fails some, and only seats are kept."""
     rows: list[tuple] = []
     seated = tried = 0
     while seated < episodes and tried < 4 * episodes:

@@ -192,16 +192,11 @@ class SACAgent:
             p.requires_grad_(False)
 
     @torch.no_grad()
-    def anchor_action(self, obs: Mapping[str, Tensor]) -> Tensor:
-        """The anchor's deterministic action for a (preprocessed) batch of observations."""
+    def anchor_policy(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """The anchor's (deterministic action, pre-squash log-std) for a preprocessed batch."""
         assert self.anchor is not None
-        return self.anchor["actor"].deterministic(self.anchor["encoder"](obs))
-
-    @torch.no_grad()
-    def anchor_log_std(self, obs: Mapping[str, Tensor]) -> Tensor:
-        """The anchor's log-std (pre-squash) for a (preprocessed) batch of observations."""
-        assert self.anchor is not None
-        return self.anchor["actor"](self.anchor["encoder"](obs))[1]
+        mean, log_std = self.anchor["actor"](self.anchor["encoder"](obs))
+        return self.anchor["actor"].squash(mean), log_std
 
     @torch.no_grad()
     def sync_targets(self) -> None:
@@ -283,12 +278,11 @@ class SACAgent:
                 actor_loss = actor_loss + cfg.actor_bc_weight * q.detach().abs().mean() * bc
         anchor = q.new_zeros(())
         if cfg.anchor_weight > 0 and self.anchor is not None:
-            anchor = (self.actor.deterministic(z) - self.anchor_action(obs)).square().mean()
+            mean, log_std = self.actor(z)
+            held_action, held_log_std = self.anchor_policy(obs)
+            anchor = (self.actor.squash(mean) - held_action).square().mean()
             if cfg.anchor_log_std_weight > 0:
-                log_std = self.actor(z)[1]
-                anchor = (
-                    anchor + cfg.anchor_log_std_weight * (log_std - self.anchor_log_std(obs)).square().mean()
-                )
+                anchor = anchor + cfg.anchor_log_std_weight * (log_std - held_log_std).square().mean()
             actor_loss = actor_loss + cfg.anchor_weight * q.detach().abs().mean() * anchor
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()

@@ -158,12 +158,12 @@ def test_anchor_weight_holds_the_actor_near_its_anchor_on_every_row():
     assert drift[50.0] < 0.5 * drift[0.0], drift
     clone = SACAgent(StateEncoder([StateKey("s", 3)]), 2, cfg, seed=5)
     clone.load_state_dict(agent.state_dict())
-    assert torch.equal(clone.anchor_action(obs), agent.anchor_action(obs))
-    held = agent.anchor_action(obs)
+    assert torch.equal(clone.anchor_policy(obs)[0], agent.anchor_policy(obs)[0])
+    held = agent.anchor_policy(obs)[0]
     with torch.no_grad():  # the critic loss moves the shared encoder; the anchor keeps its own copy
         for p in agent.encoder.parameters():
             p.add_(0.1)
-    assert torch.equal(agent.anchor_action(obs), held)
+    assert torch.equal(agent.anchor_policy(obs)[0], held)
 
 
 def test_anchor_log_std_holds_the_exploration_width_too():
@@ -192,7 +192,7 @@ def test_anchor_log_std_holds_the_exploration_width_too():
         torch.manual_seed(0)
         agent = SACAgent(StateEncoder([StateKey("s", 3)]), 2, cfg, seed=0)
         agent.set_anchor()
-        held = agent.anchor_log_std(agent.preprocess(obs))
+        held = agent.anchor_policy(agent.preprocess(obs))[1]
         for _ in range(200):
             agent.actor_step(batch)
         with torch.no_grad():
