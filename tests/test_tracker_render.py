@@ -124,7 +124,7 @@ def test_calibration_for_other_cameras_or_sizes_is_a_clear_error(tmp_path):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--set", "nowhere"], "no validation set here"),
+        (["--set", "nowhere"], "--set nowhere: no such path and no packaged validation-set of that name"),
         (["--detector", "magic"], "--detector 'magic'"),
         (["--drop-camera", "rear", "--detector", "oracle"], "--drop-camera 'rear'"),
         (["--calibration", "CAL", "--detector", "oracle"], "576x512 images, not 1152x1024"),

@@ -25,15 +25,17 @@ app.add_typer(sim_app, name="sim")
 console = Console(stderr=False)
 
 
-def _trials(config: Path | None, n: int, seed: int, plug: str):
+def _trials(config: str | None, n: int, seed: int, plug: str):
     from insertkit.board.config import load_trials, random_trial_set
+    from insertkit.resources import resolve_config
 
     if config is not None:
-        if not config.is_file():
+        path = resolve_config(config)  # a packaged name (aic_sample) or a path
+        if not path.is_file():
             raise UsageError(
-                f"--config {config}: no such file; pass a trial YAML like datasets/aic_sample_config.yaml"
+                f"--config {config}: not a file; pass a trial YAML or a packaged name (aic_sample)"
             )
-        return load_trials(config).trials
+        return load_trials(path).trials
     if plug not in ("sfp", "sc", "mixed"):
         raise UsageError(f"--plug {plug!r} is not known; use sfp, sc or mixed")
     if n < 1:
@@ -41,7 +43,7 @@ def _trials(config: Path | None, n: int, seed: int, plug: str):
     return random_trial_set(seed, n, None if plug == "mixed" else plug).trials
 
 
-def _episode_trials(config: Path | None, n: int, seed: int, plug: str):
+def _episode_trials(config: str | None, n: int, seed: int, plug: str):
     """The episode verb's trials: `_trials`, plus `--plug balanced` (alternating SFP and SC, so N trials
     hold N/2 of each, from one seeded generator)."""
     if config is not None or plug != "balanced":
@@ -110,7 +112,10 @@ def episode(
             "staged pipeline; see `insertkit policies`."
         ),
     ] = "teacher",
-    config: Annotated[Path | None, typer.Option(help="Run the trials of this AIC trial YAML.")] = None,
+    config: Annotated[
+        str | None,
+        typer.Option(help="Run these trials: a packaged config by name (aic_sample) or an AIC trial YAML."),
+    ] = None,
     trials: Annotated[int, typer.Option(help="Number of random trials (without --config).")] = 3,
     seed: Annotated[
         int, typer.Option(help="Seed of the random trials and of trial i's noise (seed + i).")
@@ -273,7 +278,10 @@ def episode(
 @sim_app.command("render")
 def sim_render(
     out: Annotated[Path, typer.Option(help="Folder for the PNG images.")] = Path("renders"),
-    config: Annotated[Path | None, typer.Option(help="Trial YAML (default: one random trial).")] = None,
+    config: Annotated[
+        str | None,
+        typer.Option(help="Packaged config name (aic_sample) or trial YAML (default: one random trial)."),
+    ] = None,
     trial: Annotated[str | None, typer.Option(help="Trial name in --config (default: the first).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the random trial and the grasp noise.")] = 0,
     scale: Annotated[float, typer.Option(help="Wrist camera resolution scale (1.0 = 1152 x 1024).")] = 0.25,
@@ -321,6 +329,8 @@ SUB_APPS = (
     ("track", "insertkit.tools.track_cmd"),
     ("demos", "insertkit.tools.demos_cmd"),
     ("train", "insertkit.tools.train_cmd"),
+    ("datasets", "insertkit.tools.datasets_cmd"),
+    ("doctor", "insertkit.tools.doctor_cmd"),
 )
 
 

@@ -24,9 +24,13 @@ DEFAULT_RUN = Path("runs/keypoints/run")
 
 @app.command()
 def diagnose(
-    set_path: Annotated[Path, typer.Option("--set", help="Validation set folder (holds set.yaml).")] = Path(
-        "datasets/validation/standoff_2cm"
-    ),
+    set_path: Annotated[
+        str,
+        typer.Option(
+            "--set",
+            help="Packaged validation set by name (`insertkit datasets`) or a folder holding set.yaml.",
+        ),
+    ] = "standoff_2cm",
     n: Annotated[int | None, typer.Option(help="Configurations (default: the set's n).")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of the configurations (default: the set's).")] = None,
     detector: Annotated[
@@ -76,6 +80,7 @@ def diagnose(
     from tqdm import tqdm
 
     from insertkit.atomic import atomic_write_json
+    from insertkit.resources import resolve_set
     from insertkit.tracker.calibration import tracker_cameras
     from insertkit.tracker.config import TrackerConfig
     from insertkit.tracker.diagnose import (
@@ -96,7 +101,7 @@ def diagnose(
         raise UsageError(f"--robust {robust!r}: use huber, cauchy, tukey or none")
     if depth_noise_mm is not None and not (icp and depth_noise_mm >= 0):
         raise UsageError(f"--depth-noise-mm {depth_noise_mm}: use a sigma >= 0 together with --icp")
-    vset = load_set(set_path).with_(
+    vset = load_set(resolve_set(set_path)).with_(
         n=n,
         seed=seed,
         frames=frames,

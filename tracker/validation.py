@@ -51,7 +51,7 @@ def load_set(path: str | os.PathLike[str]) -> ValidationSet:
     f = p / "set.yaml" if p.is_dir() else p
     if not f.is_file():
         raise ValidationSetError(
-            f"{path}: no validation set here (expected {f}); the tracker's set is datasets/validation/standoff_2cm"
+            f"{path}: no validation set here (expected {f}); packaged sets go by name (`insertkit datasets`)"
         )
     try:
         d = yaml.safe_load(f.read_text(encoding="utf-8"))
