@@ -10,6 +10,9 @@ from tests.conftest import REPO
 
 DOCS = sorted((REPO / "docs").glob("*.md"))
 BLOCK = re.compile(r"```console\n(.*?)```", re.S)
+# An example using an optional part carries that part's marker: it skips with the reason where the part
+# cannot load (and fails under INSERTKIT_REQUIRE_OPTIONAL=1, as in CI), rather than being left out.
+OPTIONAL_FLAGS = {"--icp": pytest.mark.requires_open3d}
 
 
 def _examples():
@@ -17,12 +20,13 @@ def _examples():
         for block in BLOCK.findall(page.read_text()):
             for line in block.splitlines():
                 if line.startswith("insertkit "):
-                    yield pytest.param(line, id=f"{page.stem}:{line[10:50]}")
+                    marks = [m for flag, m in OPTIONAL_FLAGS.items() if flag in shlex.split(line)]
+                    yield pytest.param(line, id=f"{page.stem}:{line[10:]}", marks=marks)
 
 
 def test_every_cli_verb_has_a_page():
     pages = {p.stem for p in DOCS}
-    assert {"episode", "sim-render", "policies"} <= pages
+    assert {"episode", "sim-render", "policies", "datasets", "doctor"} <= pages
 
 
 @pytest.mark.parametrize("line", list(_examples()))

@@ -52,6 +52,7 @@ def _estimate(trial, port_T_est) -> TrackResult:
     )
 
 
+@pytest.mark.requires_open3d
 def test_icp_pulls_a_perturbed_estimate_back_to_the_truth(scene):
     trial, cams, views = scene
     module, port = trial.task.target_module_name, trial.task.port_name
@@ -70,6 +71,7 @@ def test_icp_pulls_a_perturbed_estimate_back_to_the_truth(scene):
     assert report.shift_m == pytest.approx(3e-4, abs=3e-5) and report.latency_s > 0
 
 
+@pytest.mark.requires_open3d
 def test_without_usable_depth_the_estimate_comes_back_unchanged(scene):
     trial, cams, views = scene
     module, port = trial.task.target_module_name, trial.task.port_name
@@ -114,6 +116,7 @@ def test_validation_set_depth_noise(tmp_path):
         load_set(tmp_path)
 
 
+@pytest.mark.requires_open3d
 def test_diagnose_icp_keeps_both_estimates(tmp_path, capsys):
     out = tmp_path / "icp.json"
     args = ["--n", "1", "--frames", "1", "--seed", "3", "--detector", "oracle", "--icp", "--json", str(out)]
