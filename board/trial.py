@@ -1,5 +1,6 @@
 """The frozen dataclasses a trial config parses into (SI units): :class:`Pose6`, :class:`RailEntity`,
 :class:`BoardConfig`, :class:`CableConfig`, :class:`Task`, :class:`Trial`, :class:`TrialSet`.
+(:class:`Task` is defined in :mod:`insertkit.api`, the policy API, and re-exported here.)
 """
 
 from __future__ import annotations
@@ -10,6 +11,9 @@ from typing import Any
 
 import numpy as np
 
+# Task is defined by the policy API (a last-mile policy's `reset` receives it, and a plugin must not need
+# the board package); it is re-exported here, where the trial config parses into it.
+from insertkit.api import Task
 from insertkit.transforms import make_T, rpy_to_rot
 
 from .exceptions import UnknownNameError
@@ -136,24 +140,6 @@ class CableConfig:
     def gripper_plug_type(self) -> str | None:
         """Plug type at the gripper end (``"sfp"`` for ``sfp_sc_cable``, ``"sc"`` for the reversed one)."""
         return _PLUG_FOR_CABLE_TYPE.get(self.cable_type)
-
-
-@dataclass(frozen=True)
-class Task:
-    """One ``aic_task_interfaces/Task`` goal (``name`` is the message ``id``); ``time_limit`` in seconds."""
-
-    name: str
-    cable_type: str
-    cable_name: str
-    plug_type: str
-    plug_name: str
-    port_type: str
-    port_name: str
-    target_module_name: str
-    time_limit: float
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "time_limit", float(self.time_limit))
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from insertkit.api import CAMERAS
 from insertkit.transforms import Mat4, inv, make_T, rot_y, rot_z
 
-CAMERA_NAMES = ("left", "center", "right")
+CAMERA_NAMES = CAMERAS  # the wrist cameras, in the order of the policy API's `images` observation
 # Basler wrist cameras of the cell: 1152 x 1024, VFOV 44.98 deg (fx = fy ~ 1236.6 px).
 FULL_WIDTH, FULL_HEIGHT = 1152, 1024
 FOVY_DEG = 44.982

@@ -11,10 +11,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from insertkit.geometry_ctrl.impedance import MAX_WRENCH, ImpedanceGains
+# The action scale, the gains type and the wrench cap are the policy API's (`insertkit.api`); importing
+# them from there keeps this module free of pinocchio. DEFAULT_ACTION_SCALE is re-exported for old callers.
+from insertkit.api import DEFAULT_ACTION_SCALE as DEFAULT_ACTION_SCALE
+from insertkit.api import MAX_WRENCH, ImpedanceGains
 from insertkit.transforms import Mat4, inv, make_T, so3_exp, so3_log
 
-DEFAULT_ACTION_SCALE = (0.002, 0.02)  # m, rad per step at |a| = 1 (as sim.env.LastMileConfig)
 # Upper bounds on requested impedance: stiffer than this and the 500 Hz law loses its margin on the
 # apparent TCP mass (mujoco_notes: instability when sqrt(K / m) dt approaches 1).
 MAX_STIFFNESS = (3000.0,) * 3 + (200.0,) * 3  # N/m, N m/rad

@@ -4,55 +4,26 @@ As in the USB-insertion seed and the challenge's controller: the error is the re
 interpolated target and the TCP (translation difference and the SO(3) log of R_target R^T), the wrench
 is K e + D (e_k - e_{k-1}) / dt with discrete-time differencing, clamped per axis (the challenge caps
 10 N and 10 N m), and tau = J^T W + g(q). Stiffness and damping are per-command parameters and approach
-the commanded values by exponential smoothing (c = 0.1 per cycle, as aic_controller does).
+the commanded values by exponential smoothing (c = 0.1 per cycle, as aic_controller does). The gains
+type (`ImpedanceGains`) and the cap (`MAX_WRENCH`) are defined in `insertkit.api`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
 
+# The gains and the wrench cap are part of the policy API (a plugin may request gains); re-exported so
+# that `from insertkit.geometry_ctrl.impedance import ImpedanceGains` keeps working.
+from insertkit.api import MAX_WRENCH as MAX_WRENCH
+from insertkit.api import ImpedanceGains
 from insertkit.geometry_ctrl.kinematics import ArmKinematics
 from insertkit.transforms import Mat4, so3_exp, so3_log
 
 CONTROL_RATE_HZ = 500.0
-MAX_WRENCH = (10.0, 10.0, 10.0, 10.0, 10.0, 10.0)  # challenge: maximum_wrench per axis
 GAIN_SMOOTHING = 0.1
-
-
-@dataclass(frozen=True)
-class ImpedanceGains:
-    """Per-command Cartesian stiffness (N/m, N m/rad) and damping (N s/m, N m s/rad), [x y z rx ry rz]."""
-
-    stiffness: tuple[float, ...] = (75.0,) * 6
-    damping: tuple[float, ...] = (35.0,) * 6
-    max_wrench: tuple[float, ...] = MAX_WRENCH
-
-    def __post_init__(self) -> None:
-        for name in ("stiffness", "damping", "max_wrench"):
-            v = np.asarray(getattr(self, name), dtype=float)
-            if v.shape != (6,) or not np.all(np.isfinite(v)) or np.any(v < 0):
-                raise ValueError(
-                    f"ImpedanceGains.{name} must be 6 finite non-negative values, got {v.tolist()}"
-                )
-
-    @cached_property
-    def arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """(K, D, max_wrench) as arrays, built once per gains object (the control loop reads them)."""
-        return (
-            np.asarray(self.stiffness, float),
-            np.asarray(self.damping, float),
-            np.asarray(self.max_wrench, float),
-        )
-
-    @staticmethod
-    def uniform(
-        k_lin: float, k_rot: float, d_lin: float, d_rot: float, max_wrench: tuple[float, ...] = MAX_WRENCH
-    ) -> ImpedanceGains:
-        return ImpedanceGains((k_lin,) * 3 + (k_rot,) * 3, (d_lin,) * 3 + (d_rot,) * 3, max_wrench)
 
 
 def pose_error(base_T_target: Mat4, base_T_tcp: Mat4) -> NDArray[np.float64]:

@@ -4,8 +4,8 @@ them as sharded `.npz` files with a JSON manifest that load without unpickling a
 
 What is recorded, per policy step (the teacher commands a TCP target every 50 ms):
 
-- the deploy observation *before* the step, exactly as `sim.env.LastMileEnv` (uint8 images, tared F/T,
-  TCP pose and twist, plug type);
+- the deploy observation *before* the step, as the policy API defines it (`insertkit.api`, which
+  `sim.env.LastMileEnv` observes too: uint8 images, tared F/T, TCP pose and twist, plug type);
 - the action: the TCP-frame delta between consecutive commanded targets, `inv(cmd_prev) @ cmd_next`,
   as the raw `[dx dy dz rx ry rz]` (m, rad) and normalized by the action scale (|a| <= 1 is what the
   last-mile action space can make; larger values are kept, not clipped, and counted in the manifest);
@@ -35,10 +35,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from insertkit.api import CAMERAS, DEFAULT_ACTION_SCALE, IMAGE_SIZE, OBSERVATION_FIELDS, OBSERVATION_KEYS
 from insertkit.atomic import atomic_write, atomic_write_json
 from insertkit.board.config import Trial
 from insertkit.errors import InsertkitError
-from insertkit.geometry_ctrl.actions import DEFAULT_ACTION_SCALE, action_from_targets
+from insertkit.geometry_ctrl.actions import action_from_targets
 from insertkit.lastmile.interface import Observation
 from insertkit.sim.workcell import SimulationUnstableError, TaskTimeoutError, Workcell
 from insertkit.sim.world import WORLD_T_ROBOT_BASE, WorldOptions
@@ -47,15 +48,19 @@ from insertkit.transforms import Mat4
 FORMAT = "insertkit-demos"
 VERSION = 1
 MANIFEST = "manifest.json"
-OBS_FIELDS = ("images", "ft", "tcp_pose", "tcp_vel", "plug_type")
+
+
+def _observation_field(key: str) -> dict[str, str]:
+    """The manifest entry of an observation key, from the policy API's spec: M rows of its shape ("n" is
+    the image size)."""
+    f = OBSERVATION_FIELDS[key]
+    dims = ", ".join(["M", *map(str, f.shape)])
+    return {"dtype": f.dtype, "shape": f"({dims})" if f.shape else f"({dims},)", "meaning": f.meaning}
+
 
 FIELDS: dict[str, dict[str, str]] = {
     # per observation (M rows in a shard)
-    "obs_images": {"dtype": "uint8", "shape": "(M, 3, n, n, 3)", "meaning": "left/center/right RGB"},
-    "obs_ft": {"dtype": "float32", "shape": "(M, 6)", "meaning": "tared F/T, sensor frame (N, N m)"},
-    "obs_tcp_pose": {"dtype": "float32", "shape": "(M, 7)", "meaning": "TCP world xyz (m) + quat wxyz"},
-    "obs_tcp_vel": {"dtype": "float32", "shape": "(M, 6)", "meaning": "TCP world linear (m/s) + angular"},
-    "obs_plug_type": {"dtype": "int64", "shape": "(M,)", "meaning": "0 sfp, 1 sc"},
+    **{f"obs_{k}": _observation_field(k) for k in OBSERVATION_KEYS},
     "obs_episode": {"dtype": "int64", "shape": "(M,)", "meaning": "episode index in the manifest"},
     "obs_step": {"dtype": "int64", "shape": "(M,)", "meaning": "policy step in the episode"},
     "obs_time": {"dtype": "float64", "shape": "(M,)", "meaning": "episode time (s)"},
@@ -88,7 +93,7 @@ class DemoFormatError(InsertkitError, ValueError):
 class DemoConfig:
     handoff: float = 0.04  # m before the mouth where the kept segment starts
     lateral_radius: float = 0.005  # m around the axis the tip must be in for the segment to start
-    image_size: int = 64
+    image_size: int = IMAGE_SIZE
     action_scale: tuple[float, float] = DEFAULT_ACTION_SCALE
     episodes_per_shard: int = 8
     keep_failures: bool = False  # keep episodes without a correct insertion event
@@ -127,7 +132,7 @@ class _RecordingCell:
         row: dict[str, Any] = {"started": self.started, "time": cell.time, "cmd": self.cmd.copy()}
         if self.started:
             obs = Observation(cell, c.image_size)
-            row["obs"] = {k: np.asarray(obs[k]).copy() for k in OBS_FIELDS}
+            row["obs"] = {k: np.asarray(obs[k]).copy() for k in OBSERVATION_KEYS}
             row.update(tip=tip, standoff=standoff, lateral=lateral)
         return row
 
@@ -209,7 +214,10 @@ def record_episode(
         target=f"{target[0]}/{target[1]}",
         success=success,
         status=status,
-        obs={k: np.stack([r["obs"][k] for r in obs_rows]) if obs_rows else np.zeros(0) for k in OBS_FIELDS},
+        obs={
+            k: np.stack([r["obs"][k] for r in obs_rows]) if obs_rows else np.zeros(0)
+            for k in OBSERVATION_KEYS
+        },
         cmd=np.array([r["cmd"] for r in obs_rows]).reshape(-1, 4, 4),
         time=np.array([r["time"] for r in obs_rows], float),
         priv_tip_in_port=np.array([r["tip"] for r in obs_rows]).reshape(-1, 4, 4),
@@ -245,7 +253,7 @@ def _shard_arrays(episodes: Sequence[tuple[int, DemoEpisode]]) -> dict[str, NDAr
     m0 = 0
     for index, ep in episodes:
         m, n = len(ep.time), ep.transitions
-        for k in OBS_FIELDS:
+        for k in OBSERVATION_KEYS:
             add(f"obs_{k}", ep.obs[k])
         add("obs_episode", np.full(m, index, np.int64))
         add("obs_step", ep.first_step + np.arange(m, dtype=np.int64))
@@ -340,7 +348,7 @@ def record_demos(
             "settings": settings,
             "action_scale": list(c.action_scale),
             "image_size": c.image_size,
-            "cameras": ["left", "center", "right"],
+            "cameras": list(CAMERAS),
             "fields": FIELDS,
             "shards": [],
             "episodes": [],
@@ -438,8 +446,8 @@ class DemoSet:
         for a in self.shards():
             i, j = a["obs_index"], a["next_obs_index"]
             yield {
-                "obs": {k: a[f"obs_{k}"][i] for k in OBS_FIELDS},
-                "next_obs": {k: a[f"obs_{k}"][j] for k in OBS_FIELDS},
+                "obs": {k: a[f"obs_{k}"][i] for k in OBSERVATION_KEYS},
+                "next_obs": {k: a[f"obs_{k}"][j] for k in OBSERVATION_KEYS},
                 "action": a["action"],
                 "action_raw": a["action_raw"],
                 "terminated": a["terminated"],

@@ -13,10 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from insertkit.board.config import Task
+from insertkit.api import Handoff, Task
 from insertkit.geometry_ctrl.actions import delta_action
 from insertkit.geometry_ctrl.standoff import DescentProfile, descent_standoffs, standoff_tcp_target
-from insertkit.lastmile.interface import Handoff
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from insertkit.api import OBSERVATION_KEYS, PLUG_TYPE_OF_INDEX, Handoff
 from insertkit.errors import InsertkitError
 from insertkit.lastmile.demos import DemoSet
-from insertkit.lastmile.interface import Handoff
 from insertkit.lastmile.learned import GT_DIM, STATE_DIM, BaseConfig, Featurizer, PolicyKind
 from insertkit.lastmile.replay import FieldSpec, ReplayBuffer
 from insertkit.lastmile.rewards import label_transitions
@@ -100,9 +100,6 @@ def prior_from_demos(
     return buffer
 
 
-DEMO_OBS = ("images", "ft", "tcp_pose", "tcp_vel", "plug_type")
-
-
 def _demo_episode_rows(
     shard: Mapping[str, NDArray],
     sel: NDArray[np.int64],
@@ -134,14 +131,14 @@ def _demo_episode_rows(
         port_cov=cov,
         tcp_T_tip=tcp_T_tip,
         entrance_depth=entrance_depth,
-        plug_type=("sfp", "sc")[int(shard["obs_plug_type"][first])],
+        plug_type=PLUG_TYPE_OF_INDEX[int(shard["obs_plug_type"][first])],
         action_scale=action_scale,
     )
     feat = Featurizer(kind, base, residual)
     feat.reset(handoff)
 
     def inputs(i: int) -> dict[str, Any]:
-        o = {f: shard[f"obs_{f}"][i] for f in DEMO_OBS}
+        o = {f: shard[f"obs_{f}"][i] for f in OBSERVATION_KEYS}
         feats = features_fn(o["images"]) if kind.images and features_fn is not None else None
         return feat.inputs(o, world_T_port=world_T_port, features=feats)
 

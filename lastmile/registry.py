@@ -6,9 +6,10 @@ A package adds a policy by declaring, in its own pyproject.toml,
     my_policy = "my_package.module:MyPolicy"
 
 where `MyPolicy` is a class (or any zero-or-keyword-argument factory) whose instances satisfy
-`insertkit.lastmile.interface.LastMilePolicy`. Nothing in insertkit changes. insertkit's own built-ins are
-declared the same way in its pyproject.toml and are also known here directly, so they work from a source
-checkout whose package metadata predates them.
+`insertkit.api.LastMilePolicy` (the policy API, the one module of insertkit a plugin needs to import).
+Nothing in insertkit changes. insertkit's own built-ins are declared the same way in its pyproject.toml
+and are also known here directly, so they work from a source checkout whose package metadata predates
+them.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
+from insertkit.api import LastMilePolicy
 from insertkit.errors import InsertkitError
 
 ENTRY_POINT_GROUP = "insertkit.lastmile"
@@ -90,8 +92,6 @@ def load(name: str) -> Callable[..., Any]:
 
 def create(name: str, **kwargs: Any) -> Any:
     """An instance of the policy registered under `name`, checked against the interface."""
-    from insertkit.lastmile.interface import LastMilePolicy
-
     policy = load(name)(**kwargs)
     if not isinstance(policy, LastMilePolicy):
         missing = [a for a in ("name", "reset", "act") if not hasattr(policy, a)]

@@ -14,8 +14,9 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from insertkit.api import PLUG_INDEX
 from insertkit.board.cad import ENTRANCE_DEPTH
-from insertkit.sim.env import PLUG_INDEX, FunnelParams, LastMileConfig, funnel_potential
+from insertkit.sim.env import FunnelParams, LastMileConfig, funnel_potential
 
 INSERTIONS = ("none", "correct", "wrong")
 PLUG_TYPES = {i: name for name, i in PLUG_INDEX.items()}  # observation index -> plug type

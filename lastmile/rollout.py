@@ -17,7 +17,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from insertkit.lastmile.interface import Handoff, InvalidActionError, LastMilePolicy, parse_action
+from insertkit.api import Handoff, InvalidActionError, LastMilePolicy, parse_action
 from insertkit.lastmile.intervention import PrivilegedExpert
 from insertkit.lastmile.learned import Featurizer
 from insertkit.sim.env import LastMileConfig, LastMileEnv

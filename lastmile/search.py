@@ -42,11 +42,9 @@ from typing import Any
 
 import numpy as np
 
-from insertkit.board.config import Task
+from insertkit.api import Handoff, ImpedanceGains, LastMileAction, Task
 from insertkit.geometry_ctrl.actions import delta_action
-from insertkit.geometry_ctrl.impedance import ImpedanceGains
 from insertkit.geometry_ctrl.standoff import DescentProfile, axis_offset
-from insertkit.lastmile.interface import Handoff, LastMileAction
 from insertkit.transforms import Mat4, inv, make_T, quat_wxyz_to_rot, so3_exp, so3_log, translation
 
 

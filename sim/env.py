@@ -7,7 +7,8 @@ deltas of the TCP target, expressed in the TCP frame and accumulated on the comm
 cell executes compliantly over `policy_dt`.
 
 The observation holds what a deployed policy has: three wrist images, the tared F/T wrench, the measured
-TCP pose and twist, and the plug type. Everything privileged (tip pose in the port frame, lateral error,
+TCP pose and twist, and the plug type, exactly as the policy API (`insertkit.api.OBSERVATION_FIELDS`,
+`state_observation`) defines them. Everything privileged (tip pose in the port frame, lateral error,
 depth, insertion result, off-limit contacts) goes to `info` and into the reward only.
 
 Reward: potential-based shaping `Phi(s') - Phi(s) - c` with the funnel potential of `funnel_potential`,
@@ -29,21 +30,25 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+# The observation spec, its bounds and the action defaults are the policy API's (one definition).
+from insertkit.api import (
+    CAMERAS,
+    DEFAULT_ACTION_SCALE,
+    DEFAULT_GAINS,
+    IMAGE_SIZE,
+    OBSERVATION_FIELDS,
+    ImpedanceGains,
+    ObservationField,
+    state_observation,
+)
 from insertkit.board.config import PLUG_TYPES, Trial, random_trial
-from insertkit.geometry_ctrl.impedance import ImpedanceGains
 from insertkit.sim.workcell import SimulationUnstableError, Workcell
 from insertkit.sim.world import WORLD_T_ROBOT_BASE, WorldOptions
-from insertkit.transforms import Mat4, inv, make_T, rot_to_quat_wxyz, so3_exp, translation
+from insertkit.transforms import Mat4, inv, make_T, so3_exp, translation
 
 ENV_ID = "insertkit/LastMile-v0"
-CAMERAS = ("left", "center", "right")
-PLUG_INDEX = {"sfp": 0, "sc": 1}
 HANDOFF_ATTEMPTS = 20  # trials redrawn when the handoff pose is out of reach
 RESET_OPTIONS = ("trial", "inject_ft_nan")
-# Observation bounds (values are clipped to them so an observation is always inside its space).
-FT_LIMIT = (500.0,) * 3 + (50.0,) * 3  # N, N m
-POSITION_LIMIT = 3.0  # m from the world origin
-VELOCITY_LIMIT = (5.0,) * 3 + (20.0,) * 3  # m/s, rad/s
 
 
 class HandoffUnreachableError(ValueError):
@@ -98,15 +103,15 @@ def funnel_potential(tip_in_port: Mat4, entrance_depth: float, params: FunnelPar
 # --- configuration --------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class LastMileConfig:
-    image_size: int = 64  # px, square, per wrist camera
+    image_size: int = IMAGE_SIZE  # px, square, per wrist camera
     handoff: float = 0.04  # m: plug tip standoff from the port mouth along the port axis at reset
     plug_type: str | None = None  # "sfp", "sc" or None (either, with equal odds)
     policy_dt: float = 0.05  # s per env step
     max_steps: int = 200
-    action_scale: tuple[float, float] = (0.002, 0.02)  # m, rad per step at |action| = 1
+    action_scale: tuple[float, float] = DEFAULT_ACTION_SCALE  # m, rad per step at |action| = 1
     grasp_noise: bool = True
     handoff_noise: float = 0.0005  # m: sigma of the lateral handoff error, per port-frame axis
-    gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 12.0, 110.0, 1.0)
+    gains: ImpedanceGains = DEFAULT_GAINS
     settle_s: float = 0.2  # s held at the handoff before the F/T tare
     step_cost: float = 0.05  # c in Phi(s') - Phi(s) - c
     success_bonus: float = 75.0  # insertion event in the target port
@@ -139,14 +144,24 @@ class LastMileConfig:
 
 def handoff_tcp_target(cell: Workcell, handoff: float, lateral: NDArray[np.float64] | None = None) -> Mat4:
     """World TCP pose that puts the true plug tip on the port axis `handoff` before the mouth, offset by
-    `lateral` (x, y in the port frame). Same pose as `PrivilegedTeacher.tcp_goal(cell, -handoff, lateral)`;
-    written out here because sim must not import lastmile."""
+    `lateral` (x, y in the port frame). Same pose as `PrivilegedTeacher.tcp_goal(cell, -handoff, lateral)`
+    (`insertkit.geometry_ctrl.teacher`)."""
     dx, dy = (0.0, 0.0) if lateral is None else (float(lateral[0]), float(lateral[1]))
     world_T_tip = cell.port().world_T_port @ translation(dx, dy, -handoff - cell.entrance_depth())
     return world_T_tip @ inv(cell.tcp_T_tip_true)
 
 
 # --- environment ----------------------------------------------------------------------------------
+def _space(field: ObservationField, image_size: int) -> spaces.Space:
+    """The gymnasium space of one observation entry of the policy API."""
+    if field.categories:
+        return spaces.Discrete(field.categories)
+    dtype, shape = np.dtype(field.dtype), field.shape_for(image_size)
+    # Bounds as full arrays: the API gives a scalar or one value per element, Box wants either as a shape.
+    low, high = (np.broadcast_to(np.asarray(b, dtype), shape).copy() for b in (field.low, field.high))
+    return spaces.Box(low, high, shape, dtype)
+
+
 class LastMileEnv(gym.Env):
     """Last-mile insertion from a mouth-relative handoff. See the module docstring."""
 
@@ -170,17 +185,7 @@ class LastMileEnv(gym.Env):
         self.render_mode = render_mode
         self.metadata = {**type(self).metadata, "render_fps": round(1.0 / cfg.policy_dt)}
         n = int(cfg.image_size)
-        ft, vel = np.asarray(FT_LIMIT, np.float32), np.asarray(VELOCITY_LIMIT, np.float32)
-        pose_hi = np.array([POSITION_LIMIT] * 3 + [1.0] * 4, np.float32)
-        self.observation_space = spaces.Dict(
-            {
-                "images": spaces.Box(0, 255, (len(CAMERAS), n, n, 3), np.uint8),
-                "ft": spaces.Box(-ft, ft, (6,), np.float32),
-                "tcp_pose": spaces.Box(-pose_hi, pose_hi, (7,), np.float32),
-                "tcp_vel": spaces.Box(-vel, vel, (6,), np.float32),
-                "plug_type": spaces.Discrete(len(PLUG_INDEX)),
-            }
-        )
+        self.observation_space = spaces.Dict({k: _space(f, n) for k, f in OBSERVATION_FIELDS.items()})
         self.action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
         self._world_options = WorldOptions(camera_scale=n / 1024, overview_size=(n, n))
         self._cell: Workcell | None = None
@@ -331,22 +336,8 @@ class LastMileEnv(gym.Env):
         ft = cell.ft_tared()
         if self._inject_ft_nan:
             ft = np.full(6, np.nan)
-        fault = not np.all(np.isfinite(ft))
-        if fault:
-            ft = np.zeros(6)
-        T = cell.world_T_tcp()
-        pose = np.concatenate(
-            [np.clip(T[:3, 3], -POSITION_LIMIT, POSITION_LIMIT), rot_to_quat_wxyz(T[:3, :3])]
-        )
-        obs = {
-            "images": images,
-            "ft": np.clip(ft, -np.asarray(FT_LIMIT), FT_LIMIT).astype(np.float32),
-            "tcp_pose": pose.astype(np.float32),
-            "tcp_vel": np.clip(cell.tcp_twist_world(), -np.asarray(VELOCITY_LIMIT), VELOCITY_LIMIT).astype(
-                np.float32
-            ),
-            "plug_type": np.int64(PLUG_INDEX[cell.plug_type]),
-        }
+        state, fault = state_observation(ft, cell.world_T_tcp(), cell.tcp_twist_world(), cell.plug_type)
+        obs = {"images": images, **state}
         tip_in_port = cell.tip_in_port()
         E = cell.entrance_depth()
         info: dict[str, Any] = {

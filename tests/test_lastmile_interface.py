@@ -1,29 +1,36 @@
 """The last-mile plugin interface: registry and entry points (a policy from a separate, pip-installed-like
-distribution runs in the staged pipeline with no change to insertkit), the observation contract of
-sim.env, and the executor's clipping of actions and gains."""
+distribution, written against `insertkit.api` alone, runs in the staged pipeline with no change to
+insertkit and imports without the simulator), the observation contract of sim.env, and the executor's
+clipping of actions and gains."""
 
+import json
+import os
+import subprocess
+import sys
 import textwrap
 
 import numpy as np
 import pytest
 
-from insertkit.geometry_ctrl.impedance import ImpedanceGains
-from insertkit.lastmile import registry
-from insertkit.lastmile.geometric import GeometricDescent
-from insertkit.lastmile.interface import (
+from insertkit.api import (
     OBSERVATION_KEYS,
     Handoff,
+    ImpedanceGains,
     InvalidActionError,
     LastMileAction,
-    LastMileExecutor,
     LastMilePolicy,
-    Observation,
 )
+from insertkit.lastmile import registry
+from insertkit.lastmile.geometric import GeometricDescent
+from insertkit.lastmile.interface import LastMileExecutor, Observation
 from insertkit.lastmile.search import SpiralSearch
 from insertkit.tools.cli import main
 
+# A third-party plugin module: it imports numpy and insertkit.api, nothing else of insertkit.
 PLUGIN = '''
 import numpy as np
+
+from insertkit.api import OBSERVATION_KEYS, Handoff, LastMileAction, Task
 
 
 class CreepPolicy:
@@ -35,13 +42,14 @@ class CreepPolicy:
         self.step = step
         self.resets = 0
 
-    def reset(self, task, handoff):
+    def reset(self, task: Task, handoff: Handoff) -> None:
+        assert isinstance(task, Task) and isinstance(handoff, Handoff)
         self.resets += 1
         self.axis = handoff.insertion_axis_tcp
 
     def act(self, obs):
-        assert set(obs) == {"images", "ft", "tcp_pose", "tcp_vel", "plug_type"}
-        return np.concatenate([self.step * self.axis, np.zeros(3)])
+        assert tuple(obs) == OBSERVATION_KEYS
+        return LastMileAction(np.concatenate([self.step * self.axis, np.zeros(3)]))
 
 
 class NotAPolicy:
@@ -87,6 +95,40 @@ def test_entry_point_plugin_from_another_distribution(plugin_dist):
         registry.create("broken")
     with pytest.raises(registry.BrokenLastMilePolicyError, match=r"creep-policies.*cannot be loaded"):
         registry.load("missing")
+
+
+# Runs in a fresh interpreter with only the plugin's folder added to the path: deploying the plugin needs
+# insertkit.api and numpy, not the simulator, the kinematics, the estimators or torch.
+DEPLOY = """
+import json, sys
+import numpy as np
+from insertkit.api import IMAGE_SIZE, CAMERAS, Handoff, Task, parse_action, state_observation
+import creep_policies
+
+policy = creep_policies.CreepPolicy(step=0.5)
+task = Task("t", "sfp_sc_cable", "cable_0", "sfp", "sfp_tip", "sfp", "sfp_port_0", "nic_card_mount_0", 180)
+policy.reset(task, Handoff(0.01, np.eye(4), np.eye(4), np.eye(6), np.eye(4), 0.0458, "sfp"))
+state, _ = state_observation(np.zeros(6), np.eye(4), np.zeros(6), "sfp")
+obs = {"images": np.zeros((len(CAMERAS), IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8), **state}
+delta, gains = parse_action(policy.act(obs))
+print(json.dumps({"delta": delta.tolist(), "modules": sorted(sys.modules)}))
+"""
+
+
+def test_plugin_deploys_with_the_api_alone(plugin_dist):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugin_dist), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", DEPLOY], capture_output=True, text=True, env=env, check=False)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    assert got["delta"] == [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
+    heavy = {"mujoco", "pinocchio", "gtsam", "torch", "cv2", "open3d", "gymnasium"}
+    loaded = {m.split(".")[0] for m in got["modules"]}
+    assert not loaded & heavy, sorted(loaded & heavy)
+    assert not {m for m in got["modules"] if m.startswith("insertkit.")} - {
+        "insertkit.api",
+        "insertkit.errors",
+        "insertkit.transforms",
+    }
 
 
 def test_plugin_runs_in_the_staged_pipeline(plugin_dist, sample_trials, capsys):
