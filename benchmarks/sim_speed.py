@@ -34,8 +34,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
+from insertkit.api import CAMERAS
 from insertkit.board.config import load_trials
-from insertkit.lastmile.teacher import PrivilegedTeacher
+from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
 from insertkit.sim.workcell import (
     CONTROL_DT,
     FT_PERIOD_CYCLES,
@@ -47,7 +48,6 @@ from insertkit.sim.world import WorldOptions
 
 SAMPLE_CONFIG = Path(__file__).resolve().parents[1] / "datasets" / "aic_sample_config.yaml"
 TRIAL, SEED = "trial_1", 0
-CAMERAS = ("left", "center", "right")
 GOAL_RTF, GOAL_STEP_RATIO = 10.0, 3.0
 OBS_DT = 0.05  # policies observe at 20 Hz
 

@@ -18,7 +18,7 @@ from importlib.metadata import entry_points
 from typing import Any
 
 from insertkit.errors import InsertkitError
-from insertkit.lastmile.teacher import PrivilegedTeacher
+from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
 
 ENTRY_POINT_GROUP = "insertkit.episode_policies"
 BUILTIN: dict[str, Callable] = {"teacher": PrivilegedTeacher}

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from insertkit.board.config import random_trial
+from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
 from insertkit.lastmile.demos import (
     FIELDS,
     MANIFEST,
@@ -17,7 +18,6 @@ from insertkit.lastmile.demos import (
     read_manifest,
     record_demos,
 )
-from insertkit.lastmile.teacher import PrivilegedTeacher
 from insertkit.tools.cli import main
 from insertkit.transforms import make_T, so3_exp
 

@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from insertkit.board.config import random_trial
-from insertkit.lastmile.teacher import PrivilegedTeacher
+from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
 from insertkit.sim.env import (
     ENV_ID,
     LastMileConfig,

@@ -8,7 +8,7 @@ import pytest
 
 from insertkit.episodes.record import tier3_from_record
 from insertkit.episodes.runner import RunOptions, run_batch, run_episode
-from insertkit.lastmile.teacher import PrivilegedTeacher, TeacherConfig
+from insertkit.geometry_ctrl.teacher import PrivilegedTeacher, TeacherConfig
 from insertkit.tools.cli import main
 
 

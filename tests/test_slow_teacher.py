@@ -7,7 +7,7 @@ import pytest
 from insertkit.board.config import random_trial_set
 from insertkit.episodes.runner import run_batch
 from insertkit.episodes.summary import summarize
-from insertkit.lastmile.teacher import PrivilegedTeacher
+from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
 
 
 @pytest.mark.slow

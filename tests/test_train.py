@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
 from insertkit.lastmile.demos import DemoConfig, record_demos
 from insertkit.lastmile.learned import (
     KINDS,
@@ -26,7 +27,6 @@ from insertkit.lastmile.prior import prior_from_demos
 from insertkit.lastmile.rewards import label_transitions
 from insertkit.lastmile.rollout import Rollout, tier3_of
 from insertkit.lastmile.sac import SACConfig
-from insertkit.lastmile.teacher import PrivilegedTeacher
 from insertkit.lastmile.train import TrainConfig, Trainer, TrainingError
 from insertkit.sim.workcell import Workcell
 from insertkit.tools.cli import main

@@ -69,7 +69,7 @@ def test_hold_still_and_tared_ft_near_zero(sample_trials):
 
 
 def test_same_seed_same_trajectory(sample_trials):
-    from insertkit.lastmile.teacher import PrivilegedTeacher
+    from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
 
     runs = []
     for _ in range(2):

@@ -45,8 +45,8 @@ def record(
     from tqdm import tqdm
 
     from insertkit.episodes.policies import factory, kind
+    from insertkit.geometry_ctrl.teacher import PrivilegedTeacher, TeacherConfig
     from insertkit.lastmile.demos import DemoConfig, record_demos
-    from insertkit.lastmile.teacher import PrivilegedTeacher, TeacherConfig
     from insertkit.tools.cli import _episode_trials
 
     if n < 1:
@@ -90,6 +90,6 @@ class _TeacherFactory:
         self.config = config
 
     def __call__(self):
-        from insertkit.lastmile.teacher import PrivilegedTeacher
+        from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
 
         return PrivilegedTeacher(self.config)

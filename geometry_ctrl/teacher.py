@@ -5,17 +5,49 @@ turns the wrist so the plug axis matches the port axis, moves on a minimum-jerk 
 port axis above the mouth, then descends compliantly along the axis with a small lateral integrator on
 the true tip error, presses gently past the port bottom and waits for the insertion event.
 It exists to prove the world can be solved and to record demonstrations.
+
+It is a whole-episode policy (`insert(cell) -> bool`), not a last-mile plugin, so it lives here, with the
+geometry it is made of, rather than in `lastmile/`. It reads nothing but the cell it is handed, through
+the methods `TeacherCell` lists (the simulated `insertkit.sim.workcell.Workcell` has them all); typing the
+argument with that protocol instead of `Workcell` keeps geometry_ctrl below sim in the layering, and says
+exactly which ground truth the teacher reads.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
-from insertkit.geometry_ctrl.impedance import ImpedanceGains
-from insertkit.sim.workcell import Workcell
-from insertkit.transforms import Mat4, inv, so3_exp, so3_log, translation
+from insertkit.api import ImpedanceGains
+from insertkit.geometry_ctrl.standoff import interpolate_pose, min_jerk
+from insertkit.transforms import Mat4, inv, so3_log, translation
+
+
+class TeacherCell(Protocol):
+    """What the teacher reads and commands: a simulated cell's ground truth (true port, true grasp, true
+    tip pose, the board's height, the insertion event) and its motion command."""
+
+    tcp_T_tip_true: Mat4  # the true plug pose in the hand
+    event: Any  # the insertion event, None until it fires
+
+    def port(self, module: str | None = None, port: str | None = None) -> Any: ...  # `.world_T_port`
+
+    def entrance_depth(self) -> float: ...
+
+    def board_top_z(self) -> float: ...
+
+    def tip_in_port(self, module: str | None = None, port: str | None = None) -> NDArray[np.float64]: ...
+
+    def world_T_tcp(self) -> Mat4: ...
+
+    def mark_stage(self, name: str) -> None: ...
+
+    def move(
+        self, world_T_target: Mat4, gains: ImpedanceGains | None = None, duration: float = 0.05
+    ) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -36,17 +68,6 @@ class TeacherConfig:
     insert_gains: ImpedanceGains = ImpedanceGains.uniform(800.0, 12.0, 110.0, 1.0)
 
 
-def min_jerk(s: float) -> float:
-    return 10 * s**3 - 15 * s**4 + 6 * s**5
-
-
-def interpolate_pose(a: Mat4, b: Mat4, s: float) -> Mat4:
-    T = np.eye(4)
-    T[:3, 3] = (1 - s) * a[:3, 3] + s * b[:3, 3]
-    T[:3, :3] = so3_exp(s * so3_log(b[:3, :3] @ a[:3, :3].T)) @ a[:3, :3]
-    return T
-
-
 class PrivilegedTeacher:
     """Full-episode policy: `insert(cell)` drives the cell and returns True like `insert_cable`."""
 
@@ -62,7 +83,7 @@ class PrivilegedTeacher:
     def _target(self) -> tuple[str | None, str | None]:
         return self.target or (None, None)
 
-    def tcp_goal(self, cell: Workcell, depth_past_mouth: float, lateral: np.ndarray | None = None) -> Mat4:
+    def tcp_goal(self, cell: TeacherCell, depth_past_mouth: float, lateral: np.ndarray | None = None) -> Mat4:
         """TCP pose that puts the true tip on the port axis, `depth_past_mouth` beyond the mouth."""
         port = cell.port(*self._target).world_T_port
         offset = np.zeros(3) if lateral is None else np.array([lateral[0], lateral[1], 0.0])
@@ -71,7 +92,7 @@ class PrivilegedTeacher:
         )
         return world_T_tip @ inv(cell.tcp_T_tip_true)
 
-    def insert(self, cell: Workcell) -> bool:
+    def insert(self, cell: TeacherCell) -> bool:
         c = self.config
         cell.mark_stage("approach")
         start = cell.world_T_tcp()
@@ -86,7 +107,7 @@ class PrivilegedTeacher:
         self._descend(cell)
         return True
 
-    def _min_jerk_move(self, cell: Workcell, a: Mat4, b: Mat4) -> None:
+    def _min_jerk_move(self, cell: TeacherCell, a: Mat4, b: Mat4) -> None:
         c = self.config
         dist = np.linalg.norm(b[:3, 3] - a[:3, 3])
         angle = np.linalg.norm(so3_log(b[:3, :3] @ a[:3, :3].T))
@@ -95,7 +116,7 @@ class PrivilegedTeacher:
         for k in range(1, steps + 1):
             cell.move(interpolate_pose(a, b, min_jerk(k / steps)), c.free_gains, c.policy_dt)
 
-    def _descend(self, cell: Workcell) -> None:
+    def _descend(self, cell: TeacherCell) -> None:
         c = self.config
         E = cell.entrance_depth()
         depth, correction = -c.approach_height, np.zeros(2)
