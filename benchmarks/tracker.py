@@ -15,6 +15,12 @@ It prints the target port's position and yaw errors of both, and ours / peer (be
     python benchmarks/tracker.py [--n 30] [--seed 2026] [--detector oracle|learned] [--frames 4] [--json PATH]
     python benchmarks/tracker.py --pixel-errors 20               # the learned detector's pixel errors
     python benchmarks/tracker.py --fine-bias 240 --seed 5000 --write-bias tracker/weights/fine_bias.json
+    python benchmarks/tracker.py --int8-calibration 24 --seed 5000 --write-int8 tracker/weights/keypoint_int8.pt
+    python benchmarks/tracker.py --precisions --n 20 --seed 2026   # latency and accuracy per precision
+
+``--precisions`` runs ``insertkit track diagnose``'s loop once per detector precision (float32, bfloat16,
+int8 and what ``auto`` picks here) on the same configurations, one torch thread, and prints each one's
+median latency per update, first update, accuracy, and its time / float32's.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from insertkit.tracker.diagnose import pose_errors
 from insertkit.tracker.errors import UnknownTargetError
 from insertkit.tracker.keypoints import port_frames
 from insertkit.tracker.oracle import OracleConfig, OracleDetector
+from insertkit.tracker.scene import placed_components
 from insertkit.tracker.synth.scenes import jittered, make_cell, render_views, standoff_tcp, teleport
 from insertkit.tracker.tracker import Tracker
 from insertkit.tracker.validation import load_set
@@ -209,6 +216,83 @@ def bias_table(fine_by: dict, shrink: float = 5.0) -> dict:
     return cams
 
 
+def int8_calibration_batches(vset, cameras, learned, n: int):
+    """Input batches for the int8 activation ranges, as the tracker feeds the network: per scene the three
+    coarse views and the fine windows placed from the truth. Scenes as :func:`pixel_errors`'s."""
+    import cv2
+    import torch
+
+    from insertkit.tracker.nets import to_input
+
+    trials = random_trial_set(vset.seed + 1, n, None if vset.plug == "mixed" else vset.plug).trials
+    s, size = learned.config.coarse_scale, learned.config.fine_crop
+    for i, trial in enumerate(trials):
+        rng = np.random.default_rng([vset.seed + 1, i])
+        cell = make_cell(trial, seed=vset.seed + 1000 + i, camera_scale=vset.camera_scale)
+        module, port = trial.task.target_module_name, trial.task.port_name
+        world_T_tcp = teleport(cell, standoff_tcp(cell, vset.standoff_m))
+        views = render_views(cell)
+        imgs = {
+            k: np.clip(v + rng.normal(0, vset.image_noise_sigma, v.shape), 0, 255).round().astype(np.uint8)
+            for k, v in views.rgb.items()
+        }
+        comp = trial.board.pose.to_matrix() @ placed_components(trial.board)[module][2]
+        small = [
+            cv2.resize(im, (round(im.shape[1] * s), round(im.shape[0] * s)), interpolation=cv2.INTER_AREA)
+            for im in imgs.values()
+        ]
+        yield to_input(torch.from_numpy(np.stack(small)))
+        windows = learned.fine_windows(world_T_tcp, comp, module, port)
+        crops = [imgs[c][y0 : y0 + size, x0 : x0 + size] for c, ws in windows.items() for x0, y0 in ws]
+        if crops:
+            yield to_input(torch.from_numpy(np.stack(crops)))
+        cell.close()
+
+
+def precision_rows(vset, cameras, weights) -> list[dict]:
+    """The diagnose loop once per precision on the same configurations (module docstring)."""
+    import torch
+
+    from insertkit.tracker.diagnose import summarize
+    from insertkit.tracker.engine import int8_supported
+    from insertkit.tracker.learned import LearnedConfig, LearnedDetector
+    from insertkit.tracker.synth.diagnose import run_set
+
+    torch.set_num_threads(1)
+    rows = []
+    for precision in ("float32", "bfloat16", "int8", "auto"):
+        if precision == "int8" and not int8_supported():
+            continue
+        det = LearnedDetector(cameras, weights, LearnedConfig(precision=precision))
+        records, _ = run_set(vset, cameras, "learned", learned=det)
+        summ = summarize(records)
+        rows.append(
+            {
+                "precision": precision,
+                "ran": det.engine.precision,
+                "reason": det.engine.reason,
+                "latency_ms": summ["latency_ms"]["median"],
+                "first_ms": summ["latency_first_ms"]["median"],
+                "pos_err_mm": summ["pos_err_mm"]["median"],
+                "yaw_err_deg": summ["yaw_err_deg"]["median"],
+                "wrong_port": summ["wrong_port"],
+            }
+        )
+        print(rows[-1], flush=True)
+    base = next(r for r in rows if r["precision"] == "float32")
+    print(
+        f"\n{'precision':>10} {'ran':>9} {'median ms':>10} {'first ms':>9} {'/ float32':>9} "
+        f"{'pos mm':>8} {'yaw deg':>8} {'wrong':>5}"
+    )
+    for r in rows:
+        print(
+            f"{r['precision']:>10} {r['ran']:>9} {r['latency_ms']:10.1f} {r['first_ms']:9.1f} "
+            f"{r['latency_ms'] / base['latency_ms']:9.2f} {r['pos_err_mm']:8.4f} {r['yaw_err_deg']:8.4f} "
+            f"{r['wrong_port']:5d}"
+        )
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=30)
@@ -234,9 +318,44 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--write-bias", default=None, metavar="PATH", help="with --fine-bias: write the table here"
     )
+    ap.add_argument(
+        "--int8-calibration",
+        type=int,
+        default=0,
+        metavar="N",
+        help="instead: measure the int8 activation ranges on N fresh standoff scenes",
+    )
+    ap.add_argument("--write-int8", default=None, metavar="PATH", help="with --int8-calibration: write here")
+    ap.add_argument(
+        "--precisions", action="store_true", help="instead: latency and accuracy per detector precision"
+    )
     a = ap.parse_args(argv)
     vset = load_set(SET).with_(n=a.n, seed=a.seed, frames=a.frames)
     cameras = tracker_cameras(scale=vset.camera_scale)
+    if a.precisions:
+        rows = precision_rows(vset, cameras, a.weights)
+        if a.json:
+            atomic_write_json(a.json, {"set": vset.name, "seed": vset.seed, "n": vset.n, "rows": rows})
+        return 0
+    if a.int8_calibration:
+        import torch
+
+        from insertkit.tracker.engine import calibrate_int8
+        from insertkit.tracker.learned import LearnedConfig, LearnedDetector
+
+        det = LearnedDetector(cameras, a.weights, LearnedConfig(precision="float32"))
+        blob = calibrate_int8(det.net, int8_calibration_batches(vset, cameras, det, a.int8_calibration))
+        blob["command"] = "python benchmarks/tracker.py " + shlex.join(
+            argv if argv is not None else sys.argv[1:]
+        )
+        blob["scenes"] = f"random_trial_set({vset.seed + 1}, {a.int8_calibration}, None)"
+        print(f"int8 ranges from {blob['images']} images ({len(blob['ranges'])} activations)")
+        if a.write_int8:
+            from insertkit.atomic import atomic_write
+
+            atomic_write(a.write_int8, lambda f: torch.save(blob, f))
+            print(f"wrote {a.write_int8}")
+        return 0
     learned = None
     if a.detector == "learned":
         from insertkit.tracker.learned import LearnedDetector

@@ -25,6 +25,32 @@ app.add_typer(sim_app, name="sim")
 console = Console(stderr=False)
 
 
+@app.callback()
+def _root(
+    threads: Annotated[
+        int,
+        typer.Option(
+            help="Torch intra-op threads for every network this command runs (the tracker's detector, "
+            "learned policies, training). 1 is fastest on a busy or shared machine and with --workers; "
+            "more on a dedicated one."
+        ),
+    ] = 1,
+) -> None:
+    """Staged connector insertion toolkit."""
+    set_torch_threads(threads)
+
+
+def set_torch_threads(n: int) -> None:
+    """The one place the process's torch thread count is set. Before torch is imported it goes through
+    OMP_NUM_THREADS (torch reads it at import, and so do spawned batch workers), so a verb that never
+    runs a network does not pay torch's import."""
+    if n < 1:
+        raise UsageError(f"--threads {n}: use 1 or more")
+    os.environ["OMP_NUM_THREADS"] = str(n)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(n)
+
+
 def _trials(config: str | None, n: int, seed: int, plug: str):
     from insertkit.board.config import load_trials, random_trial_set
     from insertkit.resources import resolve_config

@@ -73,6 +73,13 @@ def diagnose(
         float | None,
         typer.Option(help="With --icp: Gaussian noise per depth pixel, in mm (default: the set's, 0)."),
     ] = None,
+    precision: Annotated[
+        str,
+        typer.Option(
+            help="Learned detector: auto (bfloat16 where the CPU runs it natively, else int8 on x86, else "
+            "float32), float32, bfloat16 or int8."
+        ),
+    ] = "auto",
 ) -> None:
     """Place the plug at the set's standoff from each target port, track, and report the errors."""
     from dataclasses import asdict, replace
@@ -129,9 +136,14 @@ def diagnose(
         raise UsageError(f"--drop-camera {drop_camera!r}: use one of {sorted(cameras)}")
     learned = None
     if detector == "learned":
-        from insertkit.tracker.learned import LearnedDetector
+        from insertkit.tracker.engine import PRECISIONS
+        from insertkit.tracker.learned import LearnedConfig, LearnedDetector
 
-        learned = LearnedDetector(cameras, weights)
+        if precision not in PRECISIONS:
+            raise UsageError(f"--precision {precision!r}: use one of {', '.join(PRECISIONS)}")
+        learned = LearnedDetector(cameras, weights, LearnedConfig(precision=precision))
+        eng = learned.engine
+        console.print(f"detector: {eng.precision} on {eng.describe()['cpu']} ({eng.reason})")
     config = TrackerConfig(robust=robust)
     bar = tqdm(total=vset.n, desc=f"diagnose ({detector})", unit="config", disable=None)
 
@@ -177,6 +189,8 @@ def diagnose(
                 "n": vset.n,
                 "frames": vset.frames,
                 "detector": detector,
+                "detector_engine": learned.engine.describe() if learned is not None else None,
+                "torch_threads": _torch_threads() if learned is not None else None,
                 "drop_camera": drop_camera,
                 "oracle": vars(vset.oracle) if detector == "oracle" else None,
                 "robust": robust,
@@ -283,3 +297,9 @@ def export_keypoints(
         )
     trunk, head = export_weights(checkpoint, out or WEIGHTS_DIR)
     console.print(f"wrote {trunk} and {head}")
+
+
+def _torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()

@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 
 from insertkit.calib.camera import CameraModel
 from insertkit.tracker.detection import Detection
+from insertkit.tracker.engine import INT8_FILE, Engine, engine_for
 from insertkit.tracker.errors import CheckpointError
 from insertkit.tracker.geometry import project_world
 from insertkit.tracker.keypoints import catalog, parse_module
@@ -62,6 +63,9 @@ class LearnedConfig:
     both_ports: bool = (
         True  # windows on both ports of the focus card (or both SC channels), not the target's only
     )
+    # Fine updates (after ``set_focus``) that look at both groups; later ones look at the target's only
+    # (half the windows). None: every fine update looks at both.
+    both_ports_updates: int | None = None
     threshold: float = 0.3
     # Full-resolution pixels, per axis, measured on fresh renders (`benchmarks/tracker.py --pixel-errors`).
     # Committed weights on 20 fresh standoff scenes (`benchmarks/tracker.py --pixel-errors 20`): coarse RMS
@@ -82,12 +86,10 @@ class LearnedConfig:
     # 0.058 / 0.049 / 0.046 / 0.052 deg. ``sigma_fine_px`` (0.9) stays the sigma without a table.
     sigma_fine_table_scale: float | None = 2.0
     sigma_fine_min_px: float = 0.4
-    # One thread: a second OpenMP thread stalls at every barrier when another process holds the other
-    # core. bfloat16 weights and activations with channels-last tensors are ~3x faster than float32 on
-    # CPUs with AMX (and ~1.4x faster than float32 weights under bfloat16 autocast, which re-casts every
-    # weight and runs GroupNorm in float32 at each forward).
-    threads: int = 1
-    bf16: bool = True
+    # The inference precision (``tracker/engine.py``): "auto" picks bfloat16 where the CPU has native
+    # bf16 units, int8 on other x86-64 CPUs with AVX2 (about 2x float32 there), else float32; or force one
+    # of "float32", "bfloat16", "int8". The thread count is the caller's (the CLI sets it once).
+    precision: str = "auto"
 
 
 def weights_sha256(path: str | Path | None = None) -> str:
@@ -223,14 +225,12 @@ class LearnedDetector:
         self.net = net if net is not None else load_net(weights)
         self.net.eval()
         self.bias: FineBias | None = self._load_bias(fine_bias)
-        # In place (a net passed in is converted too): channels-last, and bfloat16 weights when ``bf16``.
-        self.net = self.net.to(memory_format=torch.channels_last)
-        if self.config.bf16:
-            self.net = self.net.to(torch.bfloat16)
-        self._dtype = next(self.net.parameters()).dtype
+        src = getattr(self.net, "weights_path", None)
+        ranges = None if src is None else (src if src.is_dir() else src.parent) / INT8_FILE
+        self.engine: Engine = engine_for(self.net, self.config.precision, ranges)
         self.focus: tuple[str, str] | None = None
+        self.fine_updates = 0
         self.names = [t.name for t in catalog()]
-        torch.set_num_threads(self.config.threads)
 
     def _load_bias(self, path: str | Path | None) -> FineBias | None:
         if not self.config.fine_bias:
@@ -257,6 +257,7 @@ class LearnedDetector:
 
     def set_focus(self, module: str, port: str) -> None:
         self.focus = (module, port)
+        self.fine_updates = 0
 
     # --- passes ---------------------------------------------------------------------------------
     def _detection(self, camera: str, dets, uv: NDArray[np.float64], sigma: float) -> Detection:
@@ -280,10 +281,8 @@ class LearnedDetector:
     @torch.inference_mode()
     def _run(self, batch: list[NDArray[np.uint8]], refine: str = "peak"):
         """One forward of the whole batch (all views' windows together) and the decoded peaks."""
-        x = to_input(torch.from_numpy(np.stack(batch)))
-        x = x.to(self._dtype).contiguous(memory_format=torch.channels_last)
-        heat, off = self.net(x)
-        return decode(heat.float(), off.float(), self.config.threshold, refine=refine)
+        heat, off = self.net.split(self.engine(to_input(torch.from_numpy(np.stack(batch)))))
+        return decode(heat, off, self.config.threshold, refine=refine)
 
     def coarse(self, images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Detection]:
         s = self.config.coarse_scale
@@ -309,7 +308,9 @@ class LearnedDetector:
         cat = catalog()
         size = self.config.fine_crop
         out: dict[str, list[tuple]] = {}
-        groups = focus_groups(module, port) if self.config.both_ports else [focus_type_ids(module, port)]
+        n_both = self.config.both_ports_updates
+        both = self.config.both_ports and (n_both is None or self.fine_updates < n_both)
+        groups = focus_groups(module, port) if both else [focus_type_ids(module, port)]
         for tids in groups:
             pts = np.array([world_T_comp[:3, :3] @ cat[t].model[0] + world_T_comp[:3, 3] for t in tids])
             for n, cam in self.cameras.items():
@@ -373,6 +374,7 @@ class LearnedDetector:
                 world_T_tcp, prior.components[module].world_T_component, module, port, with_groups=True
             )
             if windows:
+                self.fine_updates += 1
                 return self.fine(images, windows)
         return self.coarse(images)
 

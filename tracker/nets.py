@@ -97,16 +97,25 @@ class KeypointNet(nn.Module):
         nn.init.constant_(self.head[-1].bias[:n_types], -4.6)  # heatmaps start near p = 0.01
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.split(self.forward_raw(x))
+
+    def forward_raw(self, x: torch.Tensor) -> torch.Tensor:
+        """The head's map, (B, 3 * n_types, H / 4, W / 4): heatmap logits, then x and y offsets per type
+        (FX-traceable, for the int8 graph of ``tracker/engine.py``)."""
         feats = self.trunk(x)
         y = self.lateral[3](feats[3])
         for i in (2, 1, 0):
             lat = self.lateral[i](feats[i])
-            y = lat + F.interpolate(y, size=lat.shape[-2:], mode="bilinear", align_corners=False)
-        out = self.head(self.smooth(y))
+            y = lat + F.interpolate(
+                y, size=(lat.shape[2], lat.shape[3]), mode="bilinear", align_corners=False
+            )
+        return self.head(self.smooth(y))
+
+    def split(self, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``forward_raw``'s map as (heat (B, n, h, w), offset (B, n, 2, h, w))."""
         n = self.n_types
-        heat = out[:, :n]
-        offset = out[:, n:].reshape(out.shape[0], n, 2, *out.shape[-2:])
-        return heat, offset
+        b, _, h, w = out.shape
+        return out[:, :n], out[:, n:].reshape(b, n, 2, h, w)
 
 
 def to_input(images: torch.Tensor) -> torch.Tensor:

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from insertkit.atomic import atomic_write, atomic_write_json
+from insertkit.tracker.engine import native_bf16
 from insertkit.tracker.keypoints import catalog
 from insertkit.tracker.nets import STRIDE, KeypointNet, decode, to_input
 from insertkit.tracker.synth.dataset import Sample, read_shard
@@ -42,7 +43,9 @@ class TrainConfig:
     # whenever another process holds the other core (steps went from 0.5 s to 5-10 s).
     threads: int = 1
     train_crop: int = 80  # random windows of the stored 128 px crops (cheaper steps, same scales)
-    bf16: bool = True  # bfloat16 autocast with channels-last tensors: ~2x faster on CPUs with AMX/AVX512-BF16
+    # bfloat16 autocast with channels-last tensors: ~2x faster on CPUs with AMX/AVX512-BF16, several times
+    # slower where it is emulated (AVX2). None: on where the CPU has native bf16 (tracker/engine.py).
+    bf16: bool | None = None
 
 
 def build_targets(samples: list[Sample], n_types: int, size: int, sigma: float):
@@ -175,6 +178,7 @@ def train(
     max_minutes: float | None = None,
 ) -> Path:
     torch.set_num_threads(cfg.threads)
+    bf16 = native_bf16() if cfg.bf16 is None else cfg.bf16
     run_dir.mkdir(parents=True, exist_ok=True)
     paths = sorted(data_dir.glob("shard_*.npz"))
     data = ShardData(paths, cfg.val_shards)
@@ -227,7 +231,7 @@ def train(
         for g in opt.param_groups:
             g["lr"] = lr_at(step, cfg)
         x = to_input(torch.from_numpy(images)).contiguous(memory_format=torch.channels_last)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             heat, off = net(x)
         heat, off = heat.float(), off.float()
         l_heat = focal_loss(heat, heat_t)
