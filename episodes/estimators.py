@@ -4,21 +4,27 @@ gripper, each behind a small protocol so the source can be swapped by name.
 Port estimators (`PortEstimator.estimate(cell) -> (world_T_port, cov)`, cov 6x6 over
 [x y z rx ry rz] in the port frame, m^2 and rad^2):
 
+- `tracker` (the default): insertkit's tracker (`insertkit.tracker`), imported when first used, with its
+  learned keypoint detector (`detector="oracle"`: true keypoints plus pixel noise, a privileged diagnostic
+  of the tracker's geometry). While the tracker or its trained weights are missing this raises
+  `EstimatorUnavailableError` saying so and naming the estimators that work.
 - `truth`: the simulator's port pose (privileged; for ablations only).
-- `noisy`: truth plus Gaussian noise drawn from the trial's seed, per port-frame axis
+- `noisy`: truth plus Gaussian noise drawn from the trial's seed (privileged: it reads the true port), per
+  port-frame axis
   `pos_sigma` (default 0.1 mm) and `rot_sigma` (default 0.1 deg). That is a tracker-like error: the
   cable-insertion seed's tracker measured 0.10 mm median position and 0.096 deg median yaw error at a
   2 cm standoff; with 0.1 mm per axis the median 3-D error is 0.15 mm, a little worse than that.
-- `tracker`: insertkit's tracker (`insertkit.tracker`), imported when first used, with its learned
-  keypoint detector (`detector="oracle"`: true keypoints plus pixel noise, a privileged diagnostic of the
-  tracker's geometry). While the tracker or its trained weights are missing this raises
-  `EstimatorUnavailableError` saying so and naming the estimators that work.
 
 Plug-pose estimators (`PlugPoseEstimator.estimate(cell) -> tcp_T_tip`):
 
-- `nominal`: the configured grasp without noise (what a deployed system knows without looking).
-- `truth`: the grasp the cell really holds (privileged; the eval grasp varies by ~2 mm / 0.04 rad).
-- `vision`: fitted from the wrist images (`geometry_ctrl/inhand.py`).
+- `vision` (the default): fitted from the wrist images (`geometry_ctrl/inhand.py`), starting from the
+  configured grasp, with the gripper's CAD as occluders.
+- `nominal`: the configured grasp without noise: the trial's grasp, which a real cell knows from the task
+  without looking, so it is deployable (but off by the grasp error, ~2 mm / 0.04 rad in eval).
+- `truth`: the grasp the cell really holds (privileged).
+
+Each estimator says what ground truth it reads in `privileged` (labels of `episodes.privileged`);
+`privileged_inputs(estimator, plug_pose, options)` gives them by name, without building anything.
 
 All draws come from a generator seeded by the cell's trial seed and the estimator's own stream key, so
 the same seed gives the same estimate and estimating never changes the cell's own noise sequence.
@@ -26,12 +32,14 @@ the same seed gives the same estimate and estimating never changes the cell's ow
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from insertkit.episodes.privileged import PLUG_TRUTH, PORT_TRUTH, ordered
 from insertkit.errors import InsertkitError
 from insertkit.transforms import Mat4, make_T, so3_exp
 
@@ -75,6 +83,7 @@ def perturb(T: Mat4, rng: np.random.Generator, pos_sigma: float, rot_sigma: floa
 @dataclass(frozen=True)
 class TruthPortEstimator:
     name: str = "truth"
+    privileged: ClassVar[tuple[str, ...]] = (PORT_TRUTH,)
 
     def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]:
         return cell.port().world_T_port.copy(), np.zeros((6, 6))
@@ -86,6 +95,7 @@ class NoisyPortEstimator:
     rot_sigma: float = float(np.deg2rad(0.1))  # rad per axis
     name: str = "noisy"
     stream: int = 0x504F5254  # "PORT"
+    privileged: ClassVar[tuple[str, ...]] = (PORT_TRUTH,)  # the true port, plus noise
 
     def __post_init__(self) -> None:
         for f in ("pos_sigma", "rot_sigma"):
@@ -111,6 +121,7 @@ class TrackerPortEstimator:
     what to do."""
 
     name = "tracker"
+    privileged: tuple[str, ...] = ()  # the learned detector reads only the wrist images
 
     def __init__(
         self, detector: str = "learned", weights: str | None = None, frames: int = 2, scale: float = 1.0
@@ -123,10 +134,12 @@ class TrackerPortEstimator:
         except ImportError as e:
             raise EstimatorUnavailableError(
                 "port estimator 'tracker' needs insertkit.tracker.Tracker, which is not built yet "
-                f"({type(e).__name__}: {e}); use --estimator noisy (tracker-like noise) or truth"
+                f"({type(e).__name__}: {e}); or use --estimator noisy (privileged: the true port plus "
+                "tracker-like noise) or truth"
             ) from None
         self._tracker_cls, self._config_cls = Tracker, TrackerConfig
         self.detector, self.frames, self.scale = detector, int(frames), float(scale)
+        self.privileged = _tracker_privileged(detector)
         self._net = None
         if detector == "learned":
             try:
@@ -138,7 +151,7 @@ class TrackerPortEstimator:
             except (OSError, ValueError) as e:  # CheckpointError is a ValueError
                 raise EstimatorUnavailableError(
                     f"port estimator 'tracker' has no trained keypoint detector: {e}; "
-                    "or use --estimator noisy (tracker-like noise) or truth"
+                    "or use --estimator noisy (privileged: the true port plus tracker-like noise) or truth"
                 ) from None
 
     def cameras(self, cell: Any) -> dict[str, Any]:
@@ -223,6 +236,7 @@ class TrackerSession:
 @dataclass(frozen=True)
 class NominalPlugPose:
     name: str = "nominal"
+    privileged: ClassVar[tuple[str, ...]] = ()  # the trial's configured grasp: known from the task
 
     def estimate(self, cell: Any) -> Mat4:
         return np.asarray(cell.tcp_T_tip_nominal, float).copy()
@@ -231,6 +245,7 @@ class NominalPlugPose:
 @dataclass(frozen=True)
 class TruthPlugPose:
     name: str = "truth"
+    privileged: ClassVar[tuple[str, ...]] = (PLUG_TRUTH,)
 
     def estimate(self, cell: Any) -> Mat4:
         return np.asarray(cell.tcp_T_tip_true, float).copy()
@@ -273,6 +288,7 @@ class VisionPlugPose:
     scale: float = 1.0
     rounds: int = 4
     name: str = "vision"
+    privileged: ClassVar[tuple[str, ...]] = ()  # images, the configured grasp and the hand's CAD
 
     def estimate(self, cell: Any) -> Mat4:
         fit = self.fit(cell)
@@ -291,12 +307,27 @@ class VisionPlugPose:
         )
 
 
-def _vision(**kwargs: Any) -> PlugPoseEstimator:
-    return VisionPlugPose(**kwargs)
-
-
 PORT_ESTIMATORS = {"truth": TruthPortEstimator, "noisy": NoisyPortEstimator, "tracker": TrackerPortEstimator}
-PLUG_POSE_ESTIMATORS = {"nominal": NominalPlugPose, "truth": TruthPlugPose, "vision": _vision}
+PLUG_POSE_ESTIMATORS = {"nominal": NominalPlugPose, "truth": TruthPlugPose, "vision": VisionPlugPose}
+
+
+def _tracker_privileged(detector: str) -> tuple[str, ...]:
+    # Oracle keypoints are the true board's keypoints projected into the views: the true port.
+    return (PORT_TRUTH,) if detector == "oracle" else ()
+
+
+def privileged_inputs(
+    estimator: str, plug_pose: str, estimator_options: Mapping[str, Any] | None = None
+) -> list[str]:
+    """The ground truth the named estimators read (`episodes.privileged` labels; [] when deployable),
+    from their classes' `privileged`, without building them (the tracker's depends on its detector)."""
+    labels = [
+        *getattr(PORT_ESTIMATORS.get(estimator), "privileged", ()),
+        *getattr(PLUG_POSE_ESTIMATORS.get(plug_pose), "privileged", ()),
+    ]
+    if estimator == "tracker":
+        labels += _tracker_privileged(str(dict(estimator_options or {}).get("detector", "learned")))
+    return ordered(labels)
 
 
 def port_estimator(name: str, **kwargs: Any) -> PortEstimator:

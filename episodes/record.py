@@ -30,6 +30,8 @@ class EpisodeRecord:
     board: dict[str, Any]  # the trial's scene in the engine's YAML shape
     status: str  # "ok" or "aborted"
     abort_reason: str | None = None
+    # The ground truth the policy read (`episodes.privileged`: "port truth", "plug truth"); [] deployable.
+    privileged: list[str] = field(default_factory=list)
     insertion_event: str | None = None  # "<module>/<port>" that fired, if any
     insertion_correct: bool = False
     success_returned: bool = False  # the policy returned True (task end); Tier 3 needs it

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from insertkit.atomic import atomic_write, atomic_write_text
+from insertkit.episodes.privileged import describe
 from insertkit.episodes.record import EpisodeRecord
 from insertkit.episodes.summary import markdown_table, summarize
 
@@ -140,7 +141,10 @@ def write_report(
     text = [f"# {title}", ""]
     if command:
         text += ["```console", command, "```", ""]
-    text += [markdown_table(summarize(records)), ""]
+    summary = summarize(records)
+    text += [markdown_table(summary), ""]
+    if summary["all"]["privileged"]:
+        text += [f"**{describe(summary['all']['privileged'])}**", ""]
     if diagnostics:
         text += [handoff_markdown(records, diagnostics), ""]
     written.append(atomic_write_text(out / "summary.md", "\n".join(text)))

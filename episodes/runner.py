@@ -16,6 +16,7 @@ from typing import Protocol
 import yaml
 
 from insertkit.board.config import ENGINE_SAMPLE_LIMITS, Trial, TrialSet, dump_trials
+from insertkit.episodes import privileged
 from insertkit.episodes.record import EpisodeRecord
 from insertkit.sim.scoring import score_trial
 from insertkit.sim.trace import scoring_trace
@@ -59,6 +60,7 @@ def run_episode(
         task=dict(task.__dict__),
         board=trial_document(trial)["scene"],
         status="ok",
+        privileged=privileged.of_policy(policy),
     )
     cell = Workcell(trial, seed=seed, options=options.world, grasp_noise=options.grasp_noise)
     cell.time_limit = float(task.time_limit)

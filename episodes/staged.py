@@ -7,6 +7,12 @@ marked on the cell (`estimate`, `approach`, `descend`, `lastmile`), so every rec
 times. The last-mile policy sees only what `lastmile.interface` gives it (deploy observations and the
 handoff); privileged values are computed for the diagnostics (`StagedPolicy.diagnostics`) after the fact.
 
+Defaults are deployable: the tracker's port estimate (learned keypoints) and the wrist-image plug pose.
+Privileged estimators (`noisy`, `truth`) are opt-in; `StagedPolicy.privileged` (and every record's
+`privileged`) lists the ground truth a pipeline reads (`episodes.privileged`). A last-mile policy that
+declares `privileged = ("port truth",)` (the `gt_pose` ablation) is handed the true port pose
+(`set_port_truth`) after its reset: privileged by design, and labelled so.
+
 The pipeline returns True when the insertion event fires or the last-mile time cap passes, whatever
 happened: the challenge scores nothing of Tier 3 unless the policy returns success.
 
@@ -30,7 +36,8 @@ from typing import Any
 import numpy as np
 
 from insertkit.board.config import Trial
-from insertkit.episodes.estimators import plug_pose_estimator, port_estimator
+from insertkit.episodes.estimators import plug_pose_estimator, port_estimator, privileged_inputs
+from insertkit.episodes.privileged import PORT_TRUTH, ordered
 from insertkit.episodes.record import EpisodeRecord
 from insertkit.episodes.runner import RunOptions, run_episode
 from insertkit.episodes.viewing import expected_port_position, look_poses
@@ -59,8 +66,9 @@ class StagedConfig:
     and picklable (parallel workers rebuild the policy from it)."""
 
     lastmile: str = "search"
-    estimator: str = "noisy"
-    plug_pose: str = "nominal"
+    # Deployable by default: what a real cell could run (privileged estimators are opt-in).
+    estimator: str = "tracker"
+    plug_pose: str = "vision"
     handoff: float = 0.04  # m, tip standoff before the mouth at which the last-mile policy takes over
     time_cap: float = 30.0  # s the last-mile policy has
     settle_tol: tuple[float, float] = (0.0005, float(np.deg2rad(0.3)))  # m, rad of TCP tracking error
@@ -104,6 +112,17 @@ class StagedConfig:
             raise ValueError(f"StagedConfig.look_rises must be rises >= 0 m, got {self.look_rises!r}")
         for name in ("lastmile_options", "estimator_options", "plug_pose_options"):
             object.__setattr__(self, name, _items(getattr(self, name)))
+
+    def privileged(self, lastmile: Any = None) -> list[str]:
+        """The ground truth this pipeline reads ([] when deployable): its estimators', and the last-mile
+        policy's own (`lastmile`, an instance; by default its registered class, not built)."""
+        policy = registry.load(self.lastmile) if lastmile is None else lastmile
+        return ordered(
+            [
+                *privileged_inputs(self.estimator, self.plug_pose, dict(self.estimator_options)),
+                *getattr(policy, "privileged", ()),
+            ]
+        )
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -164,12 +183,13 @@ class StagedPolicy:
         self.port_estimator = port_estimator(c.estimator, **dict(c.estimator_options))
         self.plug_estimator = plug_pose_estimator(c.plug_pose, **dict(c.plug_pose_options))
         self.name = c.lastmile
+        self.privileged: tuple[str, ...] = tuple(c.privileged(self.lastmile))
         self.diagnostics: dict[str, Any] = {}
 
     def insert(self, cell: Any) -> bool:
         c, diag = self.config, self.diagnostics
         diag.clear()
-        diag["pipeline"] = c.describe()
+        diag["pipeline"] = {**c.describe(), "privileged": list(self.privileged)}
         wall: dict[str, float] = {}
         w0 = time.perf_counter()
         cell.mark_stage("estimate")
@@ -248,6 +268,8 @@ class StagedPolicy:
             time_cap=c.time_cap,
         )
         self.lastmile.reset(cell.task, handoff)
+        if PORT_TRUTH in getattr(self.lastmile, "privileged", ()):
+            self.lastmile.set_port_truth(true_port)  # privileged by design (labelled in `privileged`)
         executor = LastMileExecutor(cell, handoff, c.image_size)
         t0 = cell.time
         while cell.event is None and cell.time - t0 < c.time_cap:
@@ -381,7 +403,8 @@ class StagedFactory:
 
 
 def staged_factory(lastmile: str = "search", **kwargs: Any) -> StagedFactory:
-    """`staged_factory("search", estimator="noisy", plug_pose="truth", handoff=0.01)`."""
+    """`staged_factory("search", handoff=0.01)` (deployable estimators), or with privileged ones for
+    ablations: `staged_factory("search", estimator="noisy", plug_pose="truth", handoff=0.01)`."""
     return StagedFactory(StagedConfig(lastmile=lastmile, **kwargs))
 
 

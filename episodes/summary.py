@@ -9,6 +9,7 @@ import numpy as np
 from rich import box
 from rich.table import Table
 
+from insertkit.episodes.privileged import describe, ordered
 from insertkit.episodes.record import EpisodeRecord
 
 # The staged pipeline's stages in order; others sort after.
@@ -61,6 +62,8 @@ def _summary(rs: Sequence[EpisodeRecord]) -> dict[str, Any]:
         "mean_contact_penalty": mean("contact_penalty"),
         "mean_duration_s": float(np.mean([r.duration_s for r in rs])) if rs else 0.0,
         "mean_wall_s": float(np.mean([r.wall_time_s for r in rs])) if rs else 0.0,
+        # The ground truth any of these trials read ([]: deployable inputs only).
+        "privileged": ordered(lab for r in rs for lab in r.privileged),
         # Mean over the trials that reached the stage (sim seconds).
         "stage_s": {
             name: float(np.mean(v)) for name, v in sorted(stages.items(), key=lambda kv: order.get(kv[0], 99))
@@ -84,8 +87,16 @@ COLUMNS = {  # summary key -> short header, so the table fits an 80-column termi
 
 def summary_table(summary: dict[str, dict[str, Any]], title: str = "insertion episodes") -> Table:
     """Counts per plug type (n, full, partial, wrong port, off-limit contact = contact penalty, force
-    penalty, void) and means."""
-    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False)
+    penalty, void) and means; captioned `privileged: ...` when the trials read ground truth."""
+    caption = describe(summary.get("all", {}).get("privileged", ())) or None
+    table = Table(
+        title=title,
+        caption=caption,
+        caption_justify="left",
+        box=box.SIMPLE_HEAD,
+        padding=(0, 1),
+        pad_edge=False,
+    )
     table.add_column("plug", min_width=4, no_wrap=True)
     for header in COLUMNS.values():
         table.add_column(header, justify="right", min_width=len(header), no_wrap=True)

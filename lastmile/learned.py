@@ -17,7 +17,10 @@ policy can read), and the commanded target relative to the handoff target (the r
 integrated from the executed actions: where a search pattern is, which the measured pose, lagging
 the command through the compliance and the contact, does not say). Everything in it is available on
 the robot; the privileged state of the simulator never enters it (`tests/test_train.py` proves it). `gt_pose` is the ablation that reads the port pose:
-the truth while training, the pipeline's estimate (`Handoff.world_T_port`) when deployed.
+the truth, always (privileged by design: `GTPosePolicy.privileged`). Whoever runs it hands the true port
+over (`set_port_truth`: the staged pipeline does, and labels the run `privileged: port truth`); without
+it the policy refuses to act, since the pipeline's own estimate compared with itself is a zero
+correction input.
 
 `AxialBase` is the geometric finish as a pure delta: the standoff sequence of `GeometricDescent` along
 the estimated plug axis, with no pull back to the estimated axis, so a residual's lateral corrections
@@ -70,6 +73,13 @@ GT_DIM = 12
 
 class PolicyArtifactError(InsertkitError, FileNotFoundError):
     """A learned policy's deploy folder is missing, incomplete or of another kind."""
+
+
+class PortTruthMissingError(InsertkitError, RuntimeError):
+    """`gt_pose` asked to act without the true port pose it reads (it is a privileged ablation)."""
+
+
+PORT_TRUTH = "port truth"  # the label of `episodes.privileged` (lastmile cannot import episodes)
 
 
 @dataclass(frozen=True)
@@ -195,9 +205,9 @@ class Featurizer:
     def inputs(
         self, obs: Mapping[str, Any], world_T_port: Mat4 | None = None, features: Any = None
     ) -> dict[str, Any]:
-        """The actor's inputs for one observation. `world_T_port` is read by gt_pose only (the truth in
-        training, the handoff estimate when deployed); `features` (precomputed trunk features) replaces
-        the images when given."""
+        """The actor's inputs for one observation. `world_T_port` is read by gt_pose only, and required
+        there (the truth; PortTruthMissingError without it); `features` (precomputed trunk features)
+        replaces the images when given."""
         if self.start_pose is None:
             self.start_pose = np.asarray(obs["tcp_pose"], np.float32).copy()
         out: dict[str, Any] = {
@@ -215,8 +225,12 @@ class Featurizer:
             else:
                 out["images"] = np.asarray(obs["images"], np.uint8)
         if self.kind.gt_pose:
-            port = self.handoff.world_T_port if world_T_port is None else world_T_port
-            out["gt"] = gt_vector(obs, port, self.handoff.world_T_port)
+            if world_T_port is None:  # the estimate in its place would make the correction input zero
+                raise PortTruthMissingError(
+                    "gt_pose reads the true port pose (a privileged ablation): pass world_T_port (the "
+                    "staged pipeline hands it over with set_port_truth and labels the run privileged)"
+                )
+            out["gt"] = gt_vector(obs, world_T_port, self.handoff.world_T_port)
         return out
 
     def base_action(self) -> NDArray[np.float64]:
@@ -405,6 +419,9 @@ class LearnedLastMile:
             self.actor = torch.jit.load(str(root / ACTOR_FILE), map_location="cpu").eval()
         self.featurizer = Featurizer(self.kind, base_config_from(meta), residual=meta["residual"])
         self.image_size = int(meta["image_size"])
+        # gt_pose reads the true port (privileged by design): the staged pipeline hands it over.
+        self.privileged: tuple[str, ...] = (PORT_TRUTH,) if self.kind.gt_pose else ()
+        self._port_truth: Mat4 | None = None
 
     def _resolve(self, path: str | os.PathLike[str] | None) -> Path:
         if path is not None:
@@ -421,9 +438,19 @@ class LearnedLastMile:
                 f"{list(handoff.action_scale)}"
             )
         self.featurizer.reset(handoff)
+        self._port_truth = None  # one episode's truth never reaches the next
+
+    def set_port_truth(self, world_T_port: Mat4) -> None:
+        """The true port pose of this episode, after `reset` (gt_pose reads it; the others ignore it)."""
+        self._port_truth = np.asarray(world_T_port, float).copy()
 
     def act(self, obs: Mapping[str, Any]) -> NDArray[np.float64]:
-        x = self.featurizer.inputs(obs)
+        if self.kind.gt_pose and self._port_truth is None:
+            raise PortTruthMissingError(
+                f"{self.path}: gt_pose reads the true port pose (a privileged ablation); run it where the "
+                "truth is handed over (insertkit episode --policy gt_pose, labelled privileged: port truth)"
+            )
+        x = self.featurizer.inputs(obs, world_T_port=self._port_truth)
         a = self.actor_action(x)
         action = self.featurizer.compose(a)
         self.featurizer.advance(action)
@@ -460,6 +487,7 @@ class RLPDPolicy(LearnedLastMile):
 
 class GTPosePolicy(LearnedLastMile):
     name = kind_name = "gt_pose"
+    privileged: tuple[str, ...] = (PORT_TRUTH,)  # the class says it too (labels from the registry)
 
 
 class BCProbePolicy(LearnedLastMile):
@@ -478,6 +506,7 @@ __all__ = [
     "LearnedLastMile",
     "PolicyArtifactError",
     "PolicyKind",
+    "PortTruthMissingError",
     "RLPDPolicy",
     "ResidualSACPolicy",
     "export_actor",

@@ -118,6 +118,8 @@ def test_cli_episode_writes_records(tmp_path, sample_trials):
     )
     doc = json.loads(out.read_text())
     assert doc["summary"]["all"]["full"] == 3
+    # The teacher drives the trial from ground truth: labelled privileged, like a privileged estimator.
+    assert doc["privileged"] == ["port truth", "plug truth"] == doc["records"][0]["privileged"]
     rec = doc["records"][0]
     for key in ("tip_in_port_final", "score", "board", "task", "seed", "stage_times_s", "world_T_port"):
         assert key in rec

@@ -160,7 +160,7 @@ def test_learned_tracker_through_the_pipeline_seats_sample_trials(sample_trials)
         pytest.skip("the tracker's trained detector is not installed")
     from insertkit.episodes.record import tier3_from_record
 
-    factory = staged_factory("search", estimator="tracker", plug_pose="vision")
+    factory = staged_factory("search")  # the defaults: the learned tracker and the wrist-image plug pose
     for res in run_staged_batch([sample_trials.trials[0], sample_trials.trials[2]], factory, seed=3):
         rec, pe = res.record, res.diagnostics["port_estimate"]
         assert rec.full_insertion and not rec.offlimit_contacts
@@ -169,10 +169,44 @@ def test_learned_tracker_through_the_pipeline_seats_sample_trials(sample_trials)
             pe["lateral_mm"] <= pe["pos_err_mm"] + 1e-9 and abs(pe["twist_deg"]) <= pe["rot_err_deg"] + 1e-9
         )
         assert res.diagnostics["pipeline"]["estimator"] == "tracker"  # learned: the default detector
+        assert res.diagnostics["pipeline"]["plug_pose"] == "vision"
+        assert res.record.privileged == [] and res.diagnostics["pipeline"]["privileged"] == []
         assert tier3_from_record(json.loads(json.dumps(res.to_json()))).score == 75.0
 
 
-def test_cli_staged_episode_json_and_report(tmp_path):
+class _StopError(Exception):
+    pass
+
+
+def test_the_default_pipeline_is_deployable(monkeypatch):
+    """Without options the staged pipeline reads no ground truth: the tracker's port estimate and the
+    wrist-image plug pose, in the library and on the command line; privileged estimators are labelled."""
+    from insertkit.episodes import staged
+    from insertkit.episodes.estimators import privileged_inputs
+
+    cfg = StagedConfig()
+    assert (cfg.estimator, cfg.plug_pose) == ("tracker", "vision") and cfg.privileged() == []
+    assert staged_factory("geometric").config.privileged() == []
+    assert privileged_inputs("tracker", "nominal") == []  # the configured grasp is known from the task
+    assert privileged_inputs("noisy", "vision") == ["port truth"]
+    assert privileged_inputs("tracker", "truth", {"detector": "oracle"}) == ["port truth", "plug truth"]
+    assert StagedConfig(lastmile="gt_pose").privileged() == ["port truth"]  # the ablation itself
+    made = []
+
+    def capture(trials, factory, *a, **k):
+        made.append(factory)
+        raise _StopError
+
+    monkeypatch.setattr(staged, "run_staged_batch", capture)
+    if not _tracker_weights():
+        pytest.skip("the tracker's trained detector is not installed (the CLI checks it first)")
+    with pytest.raises(_StopError):
+        main(["episode", "--policy", "search", "--trials", "1"])
+    assert (made[0].config.estimator, made[0].config.plug_pose) == ("tracker", "vision")
+    assert made[0].config.privileged() == []
+
+
+def test_cli_staged_episode_json_and_report(tmp_path, capsys):
     out, rep = tmp_path / "run.json", tmp_path / "report"
     main(
         [
@@ -198,6 +232,11 @@ def test_cli_staged_episode_json_and_report(tmp_path):
         ]
     )
     doc = json.loads(out.read_text())
+    # Privileged estimators ran: the JSON, every record, the printed table and the report say so.
+    assert doc["privileged"] == ["port truth", "plug truth"] == doc["summary"]["all"]["privileged"]
+    assert all(r["privileged"] == ["port truth", "plug truth"] for r in doc["records"])
+    assert "privileged: port truth, plug truth" in capsys.readouterr().out
+    assert "privileged: port truth, plug truth" in (rep / "summary.md").read_text()
     assert doc["pipeline"]["lastmile"] == "geometric" and doc["pipeline"]["handoff"] == 0.01
     assert doc["summary"]["all"]["trials"] == 2 and set(doc["summary"]) == {"all", "sfp", "sc"}
     assert {"estimate", "approach", "lastmile"} <= set(doc["summary"]["all"]["stage_s"])

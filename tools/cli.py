@@ -154,11 +154,18 @@ def episode(
         float, typer.Option(help="Staged: plug-tip standoff before the port mouth at the handoff, m.")
     ] = 0.04,
     estimator: Annotated[
-        str, typer.Option(help="Staged: port estimator: noisy, truth or tracker.")
-    ] = "noisy",
+        str,
+        typer.Option(
+            help="Staged: port estimator: tracker (deployable), or the privileged noisy (true port + "
+            "noise) or truth."
+        ),
+    ] = "tracker",
     plug_pose: Annotated[
-        str, typer.Option(help="Staged: plug-in-hand estimate: nominal, truth or vision.")
-    ] = "nominal",
+        str,
+        typer.Option(
+            help="Staged: plug-in-hand estimate: vision or nominal (deployable), or the privileged truth."
+        ),
+    ] = "vision",
     port_noise_mm: Annotated[
         float, typer.Option(help="Staged, --estimator noisy: port position noise per axis, mm.")
     ] = 0.1,
@@ -290,7 +297,7 @@ def episode(
         write_report(records, report, title, [r.diagnostics for r in results], command)
         console.print(f"wrote {report}/")
     if json_path is not None:
-        doc = {"policy": policy, "seed": seed, "summary": summary}
+        doc = {"policy": policy, "seed": seed, "privileged": summary["all"]["privileged"], "summary": summary}
         if staged:
             from insertkit.episodes.report import handoff_stats
 
