@@ -7,18 +7,27 @@ With `inhand_noise`, each demonstration starts from the handoff the staged pipel
 (`rollout.estimated_axis`: the true grasp with an in-hand estimation error), as online episodes do, so
 the base descends the estimated axis while the teacher followed the true one: a residual target then
 holds the correction of that error, and `gt_pose`'s port-relative-to-estimate input says what it is.
-Without it, the handoff is the truth (the error and the correction are zero)."""
+Without it, the handoff is the truth (the error and the correction are zero).
+
+A training run caches its prior in `prior.npz` beside `prior.json`, the inputs it was built from and
+their SHA-256 (`prior_cache_key`): the demonstration folder's contents (`demo_identity`), or the recording
+policy, its options and the episode count; the trunk's weights (`module_sha256`), the featurizer's
+settings and the seed. `load_cached_prior` returns the cache only when every input matches."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.api import OBSERVATION_KEYS, PLUG_TYPE_OF_INDEX, Handoff
+from insertkit.atomic import atomic_write_json
 from insertkit.errors import InsertkitError
 from insertkit.lastmile.demos import DemoSet
 from insertkit.lastmile.learned import GT_DIM, STATE_DIM, BaseConfig, Featurizer, PolicyKind
@@ -182,6 +191,78 @@ def recorded_prior(
     return buffer
 
 
+# --- the cache -----------------------------------------------------------------------------------------
+PRIOR_FILE = "prior.npz"
+PRIOR_KEY_FILE = "prior.json"
+PRIOR_CACHE_VERSION = 1  # bump when the way a prior is built changes: older caches are then rebuilt
+
+
+def _hash_file(h: Any, path: Path) -> None:
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+
+
+def demo_identity(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The identity of a demonstration folder: the SHA-256 of its manifest and every shard it lists (the
+    contents, not the path or the times: a copy is the same folder, a re-recording is not)."""
+    demos = DemoSet(path)
+    h = hashlib.sha256()
+    _hash_file(h, demos.root / "manifest.json")
+    for entry in demos.manifest["shards"]:
+        h.update(str(entry["file"]).encode())
+        _hash_file(h, demos.root / entry["file"])
+    return {"sha256": h.hexdigest(), "shards": len(demos.manifest["shards"]), "transitions": len(demos)}
+
+
+def module_sha256(module: Any) -> str:
+    """SHA-256 of a torch module's structure (its repr) and weights (names, dtypes, shapes, bytes)."""
+    import torch
+
+    h = hashlib.sha256(repr(module).encode())
+    for name, t in sorted(module.state_dict().items()):
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
+        # Bytes through a uint8 view: numpy has no bfloat16.
+        h.update(t.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def _canonical(inputs: Mapping[str, Any]) -> dict[str, Any]:
+    return json.loads(json.dumps(dict(inputs), sort_keys=True, default=str))
+
+
+def prior_cache_key(inputs: Mapping[str, Any]) -> str:
+    """SHA-256 of the prior's inputs (JSON with sorted keys; non-JSON values by their str)."""
+    return hashlib.sha256(json.dumps(_canonical(inputs), sort_keys=True).encode()).hexdigest()
+
+
+def load_cached_prior(
+    directory: str | os.PathLike[str], inputs: Mapping[str, Any]
+) -> tuple[ReplayBuffer | None, list[str]]:
+    """(the cached prior, []) when `directory` holds one built from exactly `inputs`; else (None, the
+    names of the inputs that differ: empty when there is no cache or it has no key)."""
+    root = Path(directory)
+    npz, key_file = root / PRIOR_FILE, root / PRIOR_KEY_FILE
+    if not npz.is_file() or not key_file.is_file():
+        return None, []
+    stored = json.loads(key_file.read_text())
+    if stored.get("key") == prior_cache_key(inputs):
+        return ReplayBuffer.load(npz), []
+    mine, theirs = _canonical(inputs), dict(stored.get("inputs", {}))
+    changed = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+    return None, changed or ["key"]
+
+
+def save_cached_prior(
+    directory: str | os.PathLike[str], buffer: ReplayBuffer, inputs: Mapping[str, Any]
+) -> None:
+    """Write the prior and then its key (an interrupted write leaves no key, so it is rebuilt)."""
+    root = Path(directory)
+    (root / PRIOR_KEY_FILE).unlink(missing_ok=True)
+    buffer.save(root / PRIOR_FILE)
+    atomic_write_json(root / PRIOR_KEY_FILE, {"key": prior_cache_key(inputs), "inputs": _canonical(inputs)})
+
+
 def episode_ids_of(buffer: ReplayBuffer) -> NDArray[np.int64]:
     """Episode index per prior row, from the start-relative pose resetting to zero (rows are in order)."""
     rel = buffer.column("obs/state")[:, 6:12]
@@ -192,10 +273,16 @@ def episode_ids_of(buffer: ReplayBuffer) -> NDArray[np.int64]:
 
 
 __all__ = [
+    "PRIOR_CACHE_VERSION",
     "PriorError",
     "add_transitions",
+    "demo_identity",
     "episode_ids_of",
+    "load_cached_prior",
+    "module_sha256",
     "obs_specs",
+    "prior_cache_key",
     "prior_from_demos",
     "recorded_prior",
+    "save_cached_prior",
 ]

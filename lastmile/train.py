@@ -16,8 +16,16 @@ One `Trainer.run()`:
    prior alone, `bc_steps` updates, open-loop validation error on held-out demonstration episodes;
 4. logs learner health per episode (CSV and TensorBoard), checkpoints at episode boundaries (a resumed
    run repeats the uninterrupted one), exports the deploy actor (TorchScript) next to each checkpoint;
-5. evaluates the ladder on fresh trials through the exported artifacts: the geometric base alone, the
-   initial actor, the trained actor; writes `ladder.json` and `curves.png`.
+5. evaluates the ladder on fresh trials through the exported artifacts: the axial base descent alone
+   (`axial_base`), the initial actor, the trained actor, or any plugin by name (`geometric`, `search`);
+   writes `ladder.json` and `curves.png`. The ladder's handoffs are simulated from the true port and grasp
+   plus noise, so every rung is labelled `privileged` (the deployable figure is the staged pipeline's,
+   `insertkit episode --policy NAME --policy-path RUN/deploy`).
+
+The prior is cached in `prior.npz`, keyed by everything it is built from (`prior.json`: the demonstration
+folder's contents or the recording policy and its options, the trunk's weights, the featurizer, the
+seed); other inputs rebuild it. A resumed run keeps the replay ring and the intervention anneal its
+first `steps` sized (a different `--steps` extends or shortens the run; it does not resize them).
 
 Everything random comes from `config.seed`; nothing global is touched.
 """
@@ -56,11 +64,17 @@ from insertkit.lastmile.learned import (
 )
 from insertkit.lastmile.nets import ObservationEncoder, StateEncoder, StateKey, VisualEncoder, seeded
 from insertkit.lastmile.prior import (
+    PRIOR_CACHE_VERSION,
     add_transitions,
+    demo_identity,
     episode_ids_of,
+    load_cached_prior,
+    module_sha256,
     obs_specs,
+    prior_cache_key,
     prior_from_demos,
     recorded_prior,
+    save_cached_prior,
 )
 from insertkit.lastmile.replay import ReplayBuffer
 from insertkit.lastmile.rollout import (
@@ -90,6 +104,16 @@ WARM_START_JSON = "warm_start.json"
 EVAL_SEED_OFFSET = 1_000_003  # evaluation trials never coincide with training ones
 EXPERT_SEED_OFFSET = 2_000_003  # nor do the expert prior's
 DAGGER_SEED_OFFSET = 3_000_003  # nor the DAgger rounds' episodes
+# Rungs that are not plugins: the axial base descent alone (a residual's base, not the `geometric`
+# plugin, which a rung of that name runs), the exported initial and trained actors.
+BUILTIN_RUNGS = ("axial_base", "initial", "trained")
+# The ladder runs in the last-mile env, whose handoff is simulated from the true port and grasp plus noise
+# (`rollout.training_handoff`): privileged inputs (labels of `episodes.privileged`) for every rung.
+LADDER_PRIVILEGED = ("port truth", "plug truth")
+LADDER_HANDOFF = (
+    "simulated from the true port and grasp plus noise (insertkit/LastMile-v0); the deployable figure is "
+    "`insertkit episode --policy NAME --policy-path RUN/deploy`"
+)
 
 
 class TrainingError(InsertkitError, ValueError):
@@ -126,9 +150,9 @@ class TrainConfig:
     # F/T-only policy can in principle reproduce, unlike the expert's corrections from the truth).
     prior_policy: str = "expert"
     prior_options: tuple[tuple[str, Any], ...] = ()  # keyword arguments of that plugin (and of its rung)
-    # The evaluation ladder's rungs, in order: "geometric", "initial", "trained" or any plugin name (it
-    # runs from the handoff in the same env, on the same trials).
-    ladder_rungs: tuple[str, ...] = ("geometric", "initial", "trained")
+    # The evaluation ladder's rungs, in order: "axial_base", "initial", "trained" or any plugin name (it
+    # runs from the handoff in the same env, on the same trials; "geometric" is the plugin).
+    ladder_rungs: tuple[str, ...] = BUILTIN_RUNGS
     batch_size: int = 256
     warmup_steps: int = 200  # online transitions before the first update
     intervene: float = 0.5  # probability of a privileged takeover per online episode (0: the research's RLPD)
@@ -161,7 +185,7 @@ class TrainConfig:
         if self.eval_episodes < 0 or self.warmup_steps < 0 or self.expert_prior < 0:
             raise TrainingError("TrainConfig.eval_episodes, warmup_steps and expert_prior must be >= 0")
         if not self.ladder_rungs:
-            raise TrainingError("TrainConfig.ladder_rungs is empty; name at least one rung (e.g. geometric)")
+            raise TrainingError("TrainConfig.ladder_rungs is empty; name at least one rung (e.g. axial_base)")
         for name in ("intervene", "intervene_final"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise TrainingError(f"TrainConfig.{name} must be a probability in [0, 1]")
@@ -245,6 +269,9 @@ class Trainer:
         self.logdir = Path(logdir)
         self.logdir.mkdir(parents=True, exist_ok=True)
         self.progress = progress or (lambda event, data: None)
+        self.trunk = trunk
+        # The intervention anneal's horizon: this run's steps, or on resume the run's first (`_run_sac`).
+        self.anneal_steps = c.steps
         if c.threads:
             torch.set_num_threads(int(c.threads))
         kind = c.kind
@@ -267,7 +294,7 @@ class Trainer:
             )
         for field, names in (("prior_policy", [c.prior_policy]), ("ladder_rungs", c.ladder_rungs)):
             for name in names:  # an unknown plugin fails here, not after an hour of prior episodes
-                if name not in ("geometric", "initial", "trained"):
+                if name not in BUILTIN_RUNGS:
                     try:
                         self._plugin(name)
                     except (registry.UnknownLastMilePolicyError, TypeError) as e:
@@ -288,7 +315,8 @@ class Trainer:
         if not path.is_file():
             return
         mine, theirs = self.config.to_json(), json.loads(path.read_text())
-        free = {"steps", "eval_episodes", "threads", "checkpoint_every"}
+        # Free: what does not shape the learning (steps: a resume keeps the ring and anneal it started with).
+        free = {"steps", "eval_episodes", "threads", "checkpoint_every", "ladder_rungs"}
         diff = sorted(k for k in set(mine) | set(theirs) if k not in free and mine.get(k) != theirs.get(k))
         if diff:
             raise TrainingError(
@@ -302,13 +330,48 @@ class Trainer:
         vision = self.encoder.parts["vision"]
         return vision.features(torch.from_numpy(np.asarray(images)[None]))[0].numpy().astype(np.float16)
 
+    def _prior_inputs(self, prior: str | os.PathLike[str] | None) -> dict[str, Any]:
+        """Everything the prior is built from: its cache key (`prior.json`)."""
+        c = self.config
+        common: dict[str, Any] = {
+            "version": PRIOR_CACHE_VERSION,
+            "policy": c.policy,
+            "residual": c.is_residual,
+            "base": dataclasses.asdict(c.base),
+            "action_scale": list(c.env_config().action_scale),
+            "image_size": c.image_size,
+            "feature_shape": list(self.feature_shape) if self.feature_shape else None,
+            "trunk_sha256": module_sha256(self.trunk) if c.kind.images and self.trunk is not None else None,
+            "seed": c.seed,
+        }
+        if prior is not None:
+            noise = list(c.inhand_noise) if c.prior_estimate else None
+            return {**common, "source": "demos", "demos": demo_identity(prior), "inhand_noise": noise}
+        return {
+            **common,
+            "source": "recorded",
+            "prior_policy": c.prior_policy,
+            "prior_options": dict(c.prior_options),
+            "episodes": c.expert_prior,
+            "env": dataclasses.asdict(c.env_config()),
+            "inhand_noise": list(c.inhand_noise),
+        }
+
     def _load_prior(self, prior: str | os.PathLike[str] | None) -> ReplayBuffer | None:
         c = self.config
         if prior is None and c.expert_prior == 0:
             return None
-        cached = self.logdir / "prior.npz"
-        if cached.is_file():
-            return ReplayBuffer.load(cached)
+        inputs = self._prior_inputs(prior)
+        cached, changed = load_cached_prior(self.logdir, inputs)
+        if cached is not None:
+            return cached
+        if changed and latest_checkpoint(self.logdir / "checkpoints") is not None:
+            raise TrainingError(
+                f"{self.logdir} holds a run trained on another prior ({', '.join(changed)} differ); resume it "
+                "with the same --prior/--expert-prior inputs and trunk, or use a fresh --logdir"
+            )
+        if changed:  # a stale cache from other inputs: rebuilt, never reused
+            self.progress("prior_stale", {"changed": changed, "key": prior_cache_key(inputs)})
         t0 = time.perf_counter()
         if prior is None:
             buf = self._expert_prior()
@@ -324,7 +387,7 @@ class Trainer:
                 c.inhand_noise if c.prior_estimate else None,
                 c.seed,
             )
-        buf.save(cached)
+        save_cached_prior(self.logdir, buf, inputs)
         self.progress("prior", {"transitions": len(buf), "seconds": time.perf_counter() - t0})
         return buf
 
@@ -387,7 +450,7 @@ class Trainer:
 
     def _intervention_p(self, env_steps: int) -> float:
         c = self.config
-        frac = min(1.0, env_steps / max(1, c.steps))
+        frac = min(1.0, env_steps / max(1, self.anneal_steps))
         final = min(c.intervene_final, c.intervene)  # annealed down, never up: --intervene 0 is none at all
         return c.intervene + (final - c.intervene) * frac
 
@@ -442,7 +505,17 @@ class Trainer:
             sampler = self._sampler(online)
             sampler.load_state_dict(ck.sampler_state)
             episode, env_steps = int(ck.extra["episode"]), int(ck.extra["env_steps"])
-            self.progress("resume", {"episode": episode, "env_steps": env_steps})
+            # The ring and the anneal keep what the run's first --steps sized (checkpoints from before
+            # `anneal_steps` was recorded: the ring was sized steps + max_episode_steps).
+            self.anneal_steps = int(ck.extra.get("anneal_steps", online.capacity - c.max_episode_steps))
+            resume = {"episode": episode, "env_steps": env_steps, "anneal_steps": self.anneal_steps}
+            if self.anneal_steps != c.steps:
+                resume["note"] = (
+                    f"--steps {c.steps} differs from the {self.anneal_steps} this run started with: the "
+                    f"intervention anneal keeps its {self.anneal_steps}-step horizon and the replay ring its "
+                    f"{online.capacity} transitions (the oldest are overwritten past it)"
+                )
+            self.progress("resume", resume)
         else:
             truncate(self.logdir / EPISODES_CSV)
             truncate(self.logdir / LEARNER_CSV)
@@ -492,13 +565,13 @@ class Trainer:
                 "episode", {**row, **{k: metrics[k] for k in ("q_mean", "target_q_mean") if k in metrics}}
             )
             if episode % c.checkpoint_every == 0 or env_steps >= c.steps:
-                extra = {"episode": episode, "env_steps": env_steps}
+                extra = {"episode": episode, "env_steps": env_steps, "anneal_steps": self.anneal_steps}
                 save_checkpoint(ckpt_dir, agent, {"online": online}, sampler, extra)
                 self.export("deploy", agent, stage="trained", episode=episode, env_steps=env_steps)
         if writer is not None:
             writer.close()
         self.agent = agent
-        return {"episodes": episode, "env_steps": env_steps}
+        return {"episodes": episode, "env_steps": env_steps, "anneal_steps": self.anneal_steps}
 
     # --- BC --------------------------------------------------------------------------------------------
     def _run_bc(self) -> dict[str, Any]:
@@ -538,9 +611,16 @@ class Trainer:
 
     # --- the ladder -------------------------------------------------------------------------------------
     def ladder(self) -> dict[str, Any]:
-        """Geometric base alone vs the initial actor vs the trained actor, on the same fresh trials."""
+        """The axial base alone vs the initial actor vs the trained actor (and plugin rungs), on the same
+        fresh trials, each labelled with the ground truth its simulated handoff reads."""
         c = self.config
-        out: dict[str, Any] = {"episodes": c.eval_episodes, "handoff_m": c.handoff, "seed": c.seed}
+        out: dict[str, Any] = {
+            "episodes": c.eval_episodes,
+            "handoff_m": c.handoff,
+            "seed": c.seed,
+            "privileged": list(LADDER_PRIVILEGED),
+            "handoff": LADDER_HANDOFF,
+        }
         if c.eval_episodes == 0:
             return out
         for name in c.ladder_rungs:
@@ -555,7 +635,7 @@ class Trainer:
                     (lambda x: np.zeros(6)),
                     Featurizer(KINDS["residual_sac"], c.base, residual=True),
                 )
-                if name != "geometric":
+                if name != "axial_base":
                     takeover, after = self._plugin(name), 0
             results = [
                 self.rollout.episode(
@@ -570,7 +650,7 @@ class Trainer:
                 )
                 for i in range(c.eval_episodes)
             ]
-            out[name] = ladder_row(results)
+            out[name] = {**ladder_row(results), "privileged": list(LADDER_PRIVILEGED)}
             self.progress("eval", {"rung": name, **out[name]})
         return out
 
@@ -599,6 +679,8 @@ def _bc_validation(
 
 
 __all__ = [
+    "BUILTIN_RUNGS",
+    "LADDER_PRIVILEGED",
     "EpisodeResult",
     "Rollout",
     "TrainConfig",

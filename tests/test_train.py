@@ -174,7 +174,25 @@ def test_expert_seats_from_the_handoff_and_from_off_axis():
     assert all(s[1] == "correct" and s[2] == "full" for s in seats), seats
 
 
-def test_short_run_writes_logs_checkpoints_deploy_and_ladder_and_resumes_exactly(tmp_path):
+class _InterruptError(Exception):
+    pass
+
+
+def _interrupt_after(monkeypatch, episodes):
+    """Make the trainer stop (as a Ctrl-C would) right after its checkpoint of episode `episodes`."""
+    import insertkit.lastmile.train as train_mod
+
+    real = train_mod.save_checkpoint
+
+    def save(directory, agent, buffers, sampler, extra):
+        real(directory, agent, buffers, sampler, extra)
+        if extra["episode"] >= episodes:
+            raise _InterruptError
+
+    monkeypatch.setattr(train_mod, "save_checkpoint", save)
+
+
+def test_short_run_writes_logs_checkpoints_deploy_and_ladder_and_resumes_exactly(tmp_path, monkeypatch):
     cfg = tiny(intervene=0.5)
     whole = Trainer(cfg, tmp_path / "whole")
     summary = whole.run()
@@ -188,7 +206,10 @@ def test_short_run_writes_logs_checkpoints_deploy_and_ladder_and_resumes_exactly
     ):
         assert (tmp_path / "whole" / name).is_file(), name
     lad = json.loads((tmp_path / "whole" / "ladder.json").read_text())
-    assert {"geometric", "initial", "trained"} <= set(lad) and lad["trained"]["n"] == 2
+    assert {"axial_base", "initial", "trained"} <= set(lad) and lad["trained"]["n"] == 2
+    # The ladder's handoffs are simulated from the truth: labelled, overall and per rung.
+    assert lad["privileged"] == ["port truth", "plug truth"] and "simulated" in lad["handoff"]
+    assert all(lad[r]["privileged"] == ["port truth", "plug truth"] for r in ("axial_base", "trained"))
     assert summary["env_steps"] >= 60
     header = (tmp_path / "whole" / "learner.csv").read_text().splitlines()[0].split(",")
     for metric in (
@@ -202,8 +223,10 @@ def test_short_run_writes_logs_checkpoints_deploy_and_ladder_and_resumes_exactly
     ):
         assert metric in header
 
-    half = Trainer(dataclasses.replace(cfg, steps=30, eval_episodes=0), tmp_path / "split")
-    half.run()
+    with monkeypatch.context() as m:  # interrupted after its second episode's checkpoint
+        _interrupt_after(m, 2)
+        with pytest.raises(_InterruptError):
+            Trainer(cfg, tmp_path / "split").run()
     resumed = Trainer(cfg, tmp_path / "split")
     resumed.run()
     for a, b in zip(_agent_params(whole), _agent_params(resumed), strict=True):
@@ -460,10 +483,10 @@ def test_a_plugin_rung_runs_on_the_ladder_trials_and_gains_must_be_the_envs(tmp_
     from insertkit.lastmile.rollout import PluginTakeover
     from insertkit.lastmile.search import SpiralSearch
 
-    cfg = tiny(max_episode_steps=160, eval_episodes=1, ladder_rungs=("geometric", "search"))
+    cfg = tiny(max_episode_steps=160, eval_episodes=1, ladder_rungs=("axial_base", "search"))
     trainer = Trainer(cfg, tmp_path / "rungs")
     lad = trainer.ladder()
-    assert list(lad)[-2:] == ["geometric", "search"] and lad["search"]["n"] == 1
+    assert list(lad)[-2:] == ["axial_base", "search"] and lad["search"]["n"] == 1
     soft = SpiralSearch(gains=ImpedanceGains.uniform(300.0, 10.0, 50.0, 1.0))
     with pytest.raises(ValueError, match="env's gains"):
         trainer.rollout.episode(
@@ -545,3 +568,114 @@ def test_dagger_rounds_label_the_clone_and_leave_the_prior_alone(tmp_path):
         DaggerConfig(rounds=1, episodes=0)
     with pytest.raises(TrainingError, match="dagger-rounds"):
         Trainer(dataclasses.replace(tiny(), dagger=DaggerConfig(rounds=1)), tmp_path / "noprior")
+
+
+def test_a_resume_with_other_steps_keeps_the_ring_and_the_anneal_and_says_so(tmp_path):
+    """--steps sized the online ring and drives the intervention anneal: a run resumed with other steps
+    keeps both as the run started them (and says so) instead of re-annealing from a new horizon."""
+    from insertkit.lastmile.replay import ReplayBuffer
+    from insertkit.lastmile.sac import latest_checkpoint
+
+    cfg = tiny(intervene=0.5, intervene_final=0.1, steps=30, eval_episodes=0)
+    Trainer(cfg, tmp_path / "run").run()
+    events = []
+    longer = Trainer(
+        dataclasses.replace(cfg, steps=60), tmp_path / "run", progress=lambda e, d: events.append((e, d))
+    )
+    summary = longer.run()
+    (resume,) = [d for e, d in events if e == "resume"]
+    assert resume["anneal_steps"] == 30 and "--steps 60" in resume["note"] and "30-step" in resume["note"]
+    assert longer.anneal_steps == 30 and longer._intervention_p(30) == pytest.approx(0.1)
+    assert summary["env_steps"] >= 60 and summary["anneal_steps"] == 30
+    ckpt = latest_checkpoint(tmp_path / "run" / "checkpoints")
+    assert json.loads((ckpt / "state.json").read_text())["extra"]["anneal_steps"] == 30
+    assert ReplayBuffer.load(ckpt / "online.npz").capacity == 30 + cfg.max_episode_steps
+
+
+def test_the_cached_prior_is_keyed_by_its_inputs(demos, tmp_path, monkeypatch):
+    """prior.npz is reused only for the same inputs: another demonstration folder's contents, another
+    seed or other trunk weights rebuild it (a copy of the same folder does not)."""
+    import shutil
+
+    import insertkit.lastmile.train as train_mod
+
+    built = []
+    real = train_mod.prior_from_demos
+    monkeypatch.setattr(train_mod, "prior_from_demos", lambda *a, **k: built.append(a[0]) or real(*a, **k))
+    cfg, run = tiny("residual_sac", eval_episodes=0), tmp_path / "run"
+    first = Trainer(cfg, run, prior=demos).prior
+    Trainer(cfg, run, prior=demos)
+    copy = tmp_path / "copy"
+    shutil.copytree(demos, copy)
+    Trainer(cfg, run, prior=copy)
+    assert len(built) == 1 and json.loads((run / "prior.json").read_text())["inputs"]["source"] == "demos"
+    shard = copy / json.loads((copy / "manifest.json").read_text())["shards"][0]["file"]
+    with np.load(shard, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["action"] = arrays["action"] * 0.5  # other demonstrations, same folder layout
+    np.savez(shard, **arrays)
+    other = Trainer(cfg, run, prior=copy).prior
+    assert len(built) == 2 and not np.array_equal(other.column("action"), first.column("action"))
+    Trainer(dataclasses.replace(cfg, seed=1), run, prior=copy)
+    assert len(built) == 3
+    bc, run2 = tiny("bc_probe", eval_episodes=0), tmp_path / "bc"
+    trunks = [TinyConvTrunk(8, seed=s) for s in (0, 0, 1)]
+    feats = [
+        Trainer(bc, run2, prior=demos, trunk=t, trunk_channels=8).prior.column("obs/features") for t in trunks
+    ]
+    assert len(built) == 5  # the same weights twice: one build; other weights: another
+    assert np.array_equal(feats[0], feats[1]) and not np.array_equal(feats[0], feats[2])
+
+
+def test_the_ladder_names_the_axial_base_and_runs_the_geometric_plugin(tmp_path, monkeypatch):
+    """The rung that runs the residual's base descent alone is `axial_base`; `geometric` is the plugin."""
+    import insertkit.lastmile.train as train_mod
+
+    made = []
+    real = train_mod._takeover
+    monkeypatch.setattr(
+        train_mod, "_takeover", lambda name, options=(): made.append(name) or real(name, options)
+    )
+    assert TrainConfig().ladder_rungs == ("axial_base", "initial", "trained")
+    lad = Trainer(
+        tiny(eval_episodes=1, ladder_rungs=("axial_base", "geometric")), tmp_path / "rungs"
+    ).ladder()
+    assert {"axial_base", "geometric"} <= set(lad) and lad["geometric"]["n"] == 1
+    # The plugin is checked at construction and run on its rung; the base is no plugin.
+    assert made.count("geometric") == 2 and "axial_base" not in made
+
+
+def test_gt_pose_in_the_staged_pipeline_reads_the_true_port_labelled_privileged(
+    tmp_path, monkeypatch, sample_trials
+):
+    """In the staged pipeline gt_pose is handed the true port (its correction input is the estimate's
+    error, not the estimate compared with itself: zero), and the run says `privileged: port truth`."""
+    from insertkit.episodes.staged import run_staged_batch, staged_factory
+    from insertkit.lastmile.learned import GT_FINE_SCALE, GTPosePolicy, PortTruthMissingError
+
+    Trainer(tiny("gt_pose", steps=1, eval_episodes=0), tmp_path / "run").run()
+    deploy = tmp_path / "run" / "deploy"
+    with pytest.raises(PortTruthMissingError, match="privileged"):
+        GTPosePolicy(path=deploy).act({})
+    seen = []
+    real = GTPosePolicy.actor_action
+    monkeypatch.setattr(
+        GTPosePolicy, "actor_action", lambda self, x: seen.append(x["gt"].copy()) or real(self, x)
+    )
+    factory = staged_factory(
+        "gt_pose",
+        estimator="noisy",
+        plug_pose="nominal",
+        handoff=0.01,
+        time_cap=0.2,
+        lastmile_options={"path": str(deploy)},
+    )
+    (res,) = run_staged_batch([sample_trials.trials[2]], factory, seed=4)
+    assert res.record.privileged == ["port truth"] and res.diagnostics["pipeline"]["privileged"] == [
+        "port truth"
+    ]
+    fine = np.stack(seen)[:, 6:] * np.asarray(GT_FINE_SCALE)  # the true port in the estimate's frame
+    assert len(seen) >= 2 and np.abs(fine).max() > 0
+    np.testing.assert_allclose(
+        np.linalg.norm(fine[:, :3], axis=1) * 1e3, res.diagnostics["port_estimate"]["pos_err_mm"], rtol=1e-3
+    )

@@ -104,8 +104,11 @@ def train(
     ] = None,
     rungs: Annotated[
         str,
-        typer.Option(help="Ladder rungs, comma-separated: geometric, initial, trained or a plugin name."),
-    ] = "geometric,initial,trained",
+        typer.Option(
+            help="Ladder rungs, comma-separated: axial_base (the residual's base descent alone), initial, "
+            "trained or a plugin name (geometric, search, ...)."
+        ),
+    ] = "axial_base,initial,trained",
     residual_scale: Annotated[
         float, typer.Option(help="Env action units of a residual at |a| = 1 (1 = 2 mm / 0.02 rad per step).")
     ] = 0.3,
@@ -124,7 +127,8 @@ def train(
     threads: Annotated[int | None, typer.Option(help="torch threads (default: torch's).")] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
-    evaluate geometric vs the initial vs the trained actor on fresh trials."""
+    evaluate the axial base vs the initial vs the trained actor on fresh trials (privileged: the ladder's
+    handoffs are simulated from the true port and grasp)."""
     import dataclasses
 
     from tqdm import tqdm
@@ -207,6 +211,12 @@ def train(
         elif event == "resume":
             bar.n = int(data["env_steps"])
             console.print(f"resuming {run_dir} at episode {data['episode']} ({data['env_steps']} env steps)")
+            if "note" in data:
+                console.print(f"resume: {data['note']}")
+        elif event == "prior_stale":
+            console.print(
+                f"prior: the cached prior.npz was built from other inputs ({', '.join(data['changed'])}); rebuilding"
+            )
         elif event == "prior":
             console.print(f"prior: {data['transitions']} demonstration transitions ({data['seconds']:.0f} s)")
         elif event == "warm_start":
@@ -240,6 +250,8 @@ def train(
         f"wrote {run_dir}: deploy/ (TorchScript actor), ladder.json, curves.png, episodes.csv, learner.csv"
     )
     lad = summary["ladder"]
+    if lad.get("privileged"):
+        console.print(f"ladder privileged: {', '.join(lad['privileged'])} (handoffs {lad['handoff']})")
     for rung in config.ladder_rungs:
         if rung in lad:
             r = lad[rung]
