@@ -122,3 +122,21 @@ def test_cli_sets_the_thread_count_once_for_the_process():
         text=True,
     )
     assert bad.returncode == 2 and bad.stderr.strip() == "insertkit: error: --threads 0: use 1 or more"
+
+
+@pytest.mark.skipif(not int8_supported(), reason="no x86 int8 backend on this CPU")
+@pytest.mark.filterwarnings("ignore:torch.quantize_per_tensor:UserWarning")
+def test_the_quantized_group_norm_gives_the_float_round_trips_integers():
+    from insertkit.tracker.engine import _QuantizedGroupNorm, quantized_engine
+
+    torch.backends.quantized.engine = quantized_engine()
+    g = torch.Generator().manual_seed(0)
+    gn = torch.nn.GroupNorm(4, 64)
+    with torch.no_grad():
+        gn.weight.copy_(torch.randn(64, generator=g))
+        gn.bias.copy_(torch.randn(64, generator=g))
+    x = torch.randn(2, 64, 24, 24, generator=g).contiguous(memory_format=torch.channels_last)
+    qx = torch.quantize_per_tensor(x, 0.03, 70, torch.quint8)
+    ref = torch.quantize_per_tensor(gn(qx.dequantize()), 0.05, 64, torch.quint8).int_repr().int()
+    out = _QuantizedGroupNorm(gn, 0.05, 64)(qx).int_repr().int()
+    assert (out - ref).abs().max().item() <= 1 and (out != ref).float().mean().item() < 1e-3

@@ -19,6 +19,9 @@ The int8 graph is made with FX graph-mode post-training quantization of :meth:`K
 GroupNorm and the last 1 x 1 head convolution stay in float32 (the sub-pixel offsets come out of that
 convolution; quantizing it costs accuracy for no time). :func:`calibrate_int8` measures the activation
 ranges; ``python benchmarks/tracker.py --int8-calibration 24 --seed 5000 --write-int8 PATH`` writes them.
+The 64-channel GroupNorms (the large maps) run on the quantized tensors (:func:`_fuse_group_norms`).
+torch marks its eager/FX quantization API deprecated in favour of torchao's PT2E flow; the pinned torch
+(2.13) has it, and a move is one module.
 """
 
 from __future__ import annotations
@@ -191,6 +194,58 @@ def quantized_engine() -> str:
     return "onednn" if "onednn" in torch.backends.quantized.supported_engines else "x86"
 
 
+class _QuantizedGroupNorm(torch.nn.Module):
+    """GroupNorm on a quantized tensor, straight to the output's scale and zero point: the same integers
+    as dequantize -> float GroupNorm -> quantize (tested), in a sixth of the time on the 64-channel maps."""
+
+    def __init__(self, gn: torch.nn.GroupNorm, scale: float, zero_point: int) -> None:
+        super().__init__()
+        self.groups, self.eps = gn.num_groups, gn.eps
+        self.register_buffer("weight", gn.weight.detach().float().clone())
+        self.register_buffer("bias", gn.bias.detach().float().clone())
+        self.scale, self.zero_point = float(scale), int(zero_point)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.ops.quantized.group_norm(
+            x, self.groups, self.weight, self.bias, self.eps, self.scale, self.zero_point
+        )
+
+
+def _fuse_group_norms(gm: torch.fx.GraphModule, channels: int = 64) -> int:
+    """Rewrite ``dequantize -> GroupNorm -> quantize_per_tensor`` into one quantized GroupNorm where the
+    GroupNorm has ``channels`` channels (the stem, layer1 and the neck: the large maps, where the float
+    round trip dominates; on the small deep maps torch's quantized kernel is slower). Returns the count."""
+    modules = dict(gm.named_modules())
+    fused = 0
+    for node in list(gm.graph.nodes):
+        gn = modules.get(node.target) if node.op == "call_module" else None
+        if not isinstance(gn, torch.nn.GroupNorm) or gn.num_channels != channels:
+            continue
+        deq, users = node.args[0], list(node.users)
+        if (
+            not (isinstance(deq, torch.fx.Node) and deq.op == "call_method" and deq.target == "dequantize")
+            or len(users) != 1
+        ):
+            continue
+        quant = users[0]
+        if quant.target is not torch.quantize_per_tensor:
+            continue
+        scale, zero_point = (getattr(gm, a.target) for a in quant.args[1:3])
+        name = f"{node.target.replace('.', '_')}_quantized"
+        gm.add_submodule(name, _QuantizedGroupNorm(gn, scale, zero_point))
+        with gm.graph.inserting_after(quant):
+            new = gm.graph.call_module(name, (deq.args[0],))
+        quant.replace_all_uses_with(new)
+        for dead in (quant, node):
+            gm.graph.erase_node(dead)
+        if not deq.users:
+            gm.graph.erase_node(deq)
+        fused += 1
+    gm.graph.lint()
+    gm.recompile()
+    return fused
+
+
 def _convert(prepared: torch.nn.Module) -> torch.nn.Module:
     from torch.ao.quantization.quantize_fx import convert_fx
 
@@ -198,7 +253,9 @@ def _convert(prepared: torch.nn.Module) -> torch.nn.Module:
     torch.backends.quantized.engine = quantized_engine()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return convert_fx(prepared).eval()
+        gm = convert_fx(prepared).eval()
+    _fuse_group_norms(gm)
+    return gm
 
 
 def _activation_observers(prepared: torch.nn.Module) -> dict[str, torch.nn.Module]:
