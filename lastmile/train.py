@@ -272,8 +272,6 @@ class Trainer:
         self.trunk = trunk
         # The intervention anneal's horizon: this run's steps, or on resume the run's first (`_run_sac`).
         self.anneal_steps = c.steps
-        if c.threads:
-            torch.set_num_threads(int(c.threads))
         kind = c.kind
         self._check_same_run()
         has_prior = prior is not None or c.expert_prior > 0

@@ -2,6 +2,7 @@
 config or environment, reported; the int8 graph gives the float32 keypoints on a rendered standoff view;
 no detector constructor touches torch's thread count, and the CLI sets it."""
 
+import os
 import subprocess
 import sys
 
@@ -105,17 +106,20 @@ def test_no_detector_constructor_sets_the_thread_count(views):
 
 
 def test_cli_sets_the_thread_count_once_for_the_process():
-    code = (
-        "from insertkit.tools.cli import main\n"
-        "import torch\n"
-        "try:\n"
-        "    main(['--threads', '2', 'policies'])\n"
-        "except SystemExit:\n"
-        "    pass\n"
-        "print('threads', torch.get_num_threads())\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip().endswith("threads 2")
+    from insertkit.tools.cli import default_threads
+
+    def threads_after(args: list[str]) -> int:
+        code = (
+            "from insertkit.tools.cli import main\n"
+            "import torch\n"
+            f"main({args!r})\n"
+            "print('threads', torch.get_num_threads())\n"
+        )
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        return int(out.stdout.strip().rsplit(" ", 1)[1])
+
+    assert threads_after(["--threads", "3", "policies"]) == 3
+    assert threads_after(["policies"]) == default_threads() == max(1, min(4, len(os.sched_getaffinity(0))))
     bad = subprocess.run(
         [sys.executable, "-m", "insertkit.tools.cli", "--threads", "0", "policies"],
         capture_output=True,

@@ -28,16 +28,28 @@ console = Console(stderr=False)
 @app.callback()
 def _root(
     threads: Annotated[
-        int,
+        int | None,
         typer.Option(
             help="Torch intra-op threads for every network this command runs (the tracker's detector, "
-            "learned policies, training). 1 is fastest on a busy or shared machine and with --workers; "
-            "more on a dedicated one."
+            "learned policies, training). Default: the CPUs this process may use, at most 4, shared "
+            "out among --workers. On a busy or shared machine use 1: a thread that waits for a core "
+            "stalls the others at every barrier.",
+            show_default=False,
         ),
-    ] = 1,
+    ] = None,
 ) -> None:
     """Staged connector insertion toolkit."""
-    set_torch_threads(threads)
+    set_torch_threads(default_threads() if threads is None else threads)
+
+
+def default_threads() -> int:
+    """The CPUs this process may use (its affinity, not the machine's count), at most 4: beyond that a
+    batch-of-six 96 px forward gains little."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS and Windows have no affinity call
+        n = os.cpu_count() or 1
+    return max(1, min(4, n))
 
 
 def set_torch_threads(n: int) -> None:
@@ -49,6 +61,13 @@ def set_torch_threads(n: int) -> None:
     os.environ["OMP_NUM_THREADS"] = str(n)
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(n)
+
+
+def share_threads(workers: int) -> None:
+    """With worker processes, each gets its share of the threads (at least one), so they do not
+    oversubscribe the cores."""
+    if workers > 1:
+        set_torch_threads(max(1, int(os.environ.get("OMP_NUM_THREADS", "1")) // workers))
 
 
 def _trials(config: str | None, n: int, seed: int, plug: str):
@@ -224,6 +243,7 @@ def episode(
 
     if workers < 1:
         raise UsageError(f"--workers {workers}: need at least 1")
+    share_threads(workers)
     staged = kind(policy) == "lastmile"
     options = (
         _staged_options(

@@ -124,7 +124,9 @@ def train(
     ] = 0,
     dagger_episodes: Annotated[int, typer.Option(help="Clone episodes per DAgger round.")] = 20,
     dagger_updates: Annotated[int, typer.Option(help="Cloning updates after each DAgger round.")] = 1000,
-    threads: Annotated[int | None, typer.Option(help="torch threads (default: torch's).")] = None,
+    threads: Annotated[
+        int | None, typer.Option(help="torch threads (default: insertkit --threads, the CLI's default).")
+    ] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
     evaluate the axial base vs the initial vs the trained actor on fresh trials (privileged: the ladder's
@@ -167,6 +169,10 @@ def train(
         anchor_log_std_weight=anchor_log_std,
     )
     try:
+        if threads is not None:  # the CLI, not the trainer, sets the process's thread count
+            from insertkit.tools.cli import set_torch_threads
+
+            set_torch_threads(threads)
         config = TrainConfig(
             policy=policy,
             handoff=handoff,
