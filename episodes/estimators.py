@@ -154,6 +154,15 @@ class TrackerPortEstimator:
                     "or use --estimator noisy (privileged: the true port plus tracker-like noise) or truth"
                 ) from None
 
+    def engine(self) -> dict[str, str] | None:
+        """How the learned detector runs here (precision, backend, why; ``tracker/engine.py``), or None
+        for the oracle detector."""
+        if self._net is None:
+            return None
+        from insertkit.tracker.learned import LearnedConfig, detector_engine
+
+        return detector_engine(self._net, LearnedConfig().precision).describe()
+
     def cameras(self, cell: Any) -> dict[str, Any]:
         return {n: c.scaled(self.scale / cell.options.camera_scale) for n, c in cell.spec.cameras.items()}
 

@@ -279,7 +279,12 @@ def episode(
     if staged and estimator == "tracker":
         from insertkit.episodes.estimators import port_estimator
 
-        port_estimator("tracker", **options["estimator_options"])  # fails here, saying why, if not ready
+        # Fails here, saying why, if not ready; and says which precision the detector runs in.
+        engine = port_estimator("tracker", **options["estimator_options"]).engine()
+        if engine is not None:
+            console.print(f"detector: {engine['precision']} on {engine['cpu']} ({engine['reason']})")
+    else:
+        engine = None
     trial_list = _episode_trials(config, trials, seed, plug)
     bar = tqdm(total=len(trial_list), desc="episodes", unit="trial", disable=None)
 
@@ -322,6 +327,7 @@ def episode(
             from insertkit.episodes.report import handoff_stats
 
             doc["pipeline"] = {"lastmile": policy, **options}
+            doc["detector_engine"] = engine
             doc["handoff_stats"] = handoff_stats(records, [r.diagnostics for r in results])
         doc["records"] = [r.to_json() if staged else r.record.to_json() for r in results]
         atomic_write_json(json_path, doc)

@@ -191,6 +191,14 @@ def export_weights(checkpoint: str | Path, out_dir: str | Path = WEIGHTS_DIR) ->
     return out_dir / TRUNK_FILE, out_dir / HEAD_FILE
 
 
+def detector_engine(net: KeypointNet, precision: str = "auto") -> Engine:
+    """The net's engine at ``precision`` (``tracker/engine.py``), with the int8 ranges of its weights
+    folder (``keypoint_int8.pt``); built once per net and precision."""
+    src = getattr(net, "weights_path", None)
+    ranges = None if src is None else (src if src.is_dir() else src.parent) / INT8_FILE
+    return engine_for(net, precision, ranges)
+
+
 def focus_groups(module: str, port: str) -> list[NDArray[np.int64]]:
     """Keypoint groups the fine pass looks at: each SFP port of the focus card (the sibling port lengthens
     the baseline for yaw), or each channel half of an SC port; one window per group and camera."""
@@ -225,9 +233,7 @@ class LearnedDetector:
         self.net = net if net is not None else load_net(weights)
         self.net.eval()
         self.bias: FineBias | None = self._load_bias(fine_bias)
-        src = getattr(self.net, "weights_path", None)
-        ranges = None if src is None else (src if src.is_dir() else src.parent) / INT8_FILE
-        self.engine: Engine = engine_for(self.net, self.config.precision, ranges)
+        self.engine: Engine = detector_engine(self.net, self.config.precision)
         self.focus: tuple[str, str] | None = None
         self.fine_updates = 0
         self.names = [t.name for t in catalog()]
@@ -384,6 +390,7 @@ __all__ = [
     "FineBias",
     "LearnedConfig",
     "LearnedDetector",
+    "detector_engine",
     "export_weights",
     "focus_groups",
     "focus_type_ids",
