@@ -3,17 +3,18 @@ explicit pose keys), plus the arrays needed to recompute the score."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
-from insertkit.sim.scoring import (
-    InsertionOutcome,
+from insertkit.scoring import (
     ScoreBreakdown,
     Tier3Result,
     TrialTrace,
     entrance_depth_m,
+    insertion_outcome,
     tier3_score,
 )
 from insertkit.transforms import pose_from_dict, translation
@@ -66,46 +67,54 @@ def score_dict(breakdown: ScoreBreakdown) -> dict[str, Any]:
     return breakdown.to_dict()
 
 
-def tier3_from_record(rec: EpisodeRecord | dict[str, Any]) -> Tier3Result | None:
-    """Recompute Tier 3 from a record (an `EpisodeRecord` or its JSON dict) with `sim.scoring.tier3_score`,
-    using only what the record carries: the final tip pose in the port frame (`tip_in_port_final`), the
-    true port pose (`world_T_port`, to go back to the world axes the partial-insertion box is in), the
-    plug type, the insertion event against the target, `d0_m` and `success_returned`. None for an
-    aborted (unscored) record.
+def trace_from_record(
+    rec: EpisodeRecord | dict[str, Any], arrays: Mapping[str, np.ndarray] | None = None
+) -> TrialTrace | None:
+    """The scorer's input rebuilt from a record (an `EpisodeRecord` or its JSON dict) and, for Tier 2, its
+    arrays (`insertkit episode --arrays`: `t`, `tcp_vel`, `tcp_pos`, `t_force`, `force`); without arrays
+    the trace has no motion or force samples, which is all Tier 3 needs. None for an aborted (unscored)
+    record.
 
-    The entrance frame is the port frame moved back along its axis by the plug's entrance depth, as the
-    runner builds it. Records written before `success_returned` existed fall back to the stored
-    `tier3_kind` for the task end only."""
+    The final tip is `world_T_tip_final` where the record has it (the runner's own xyz, bit for bit), else
+    the tip pose in the port frame (`tip_in_port_final`) taken back to the world axes the partial-insertion
+    box is in. The entrance frame is the port frame moved back along its axis by the plug's entrance
+    depth, as the runner builds it. Records written before `success_returned` existed fall back to the
+    stored `tier3_kind` for the task end only."""
     d = rec.to_json() if isinstance(rec, EpisodeRecord) else rec
     if d.get("status") != "ok" or d.get("tip_in_port_final") is None or d.get("world_T_port") is None:
         return None
     world_T_port = pose_from_dict(d["world_T_port"])
-    world_T_tip = world_T_port @ pose_from_dict(d["tip_in_port_final"])
-    entrance = world_T_port @ translation(0.0, 0.0, -entrance_depth_m(d["plug_type"]))
-    if d.get("insertion_event") is None:
-        insertion = InsertionOutcome.NONE
-    elif d["insertion_event"] == d["target"]:
-        insertion = InsertionOutcome.CORRECT
+    if d.get("world_T_tip_final") is not None:
+        world_p_tip = np.array(d["world_T_tip_final"]["xyz"], dtype=float)
     else:
-        insertion = InsertionOutcome.WRONG
+        world_p_tip = (world_T_port @ pose_from_dict(d["tip_in_port_final"]))[:3, 3]
+    entrance = world_T_port @ translation(0.0, 0.0, -entrance_depth_m(d["plug_type"]))
     success = d.get("success_returned")
     if success is None:
         success = bool(d.get("score")) and d["score"].get("tier3_kind") != "no_task_end"
+    a = arrays if arrays is not None else {}
     empty = np.zeros((0, 3))
-    trace = TrialTrace(
+    return TrialTrace(
         plug_type=d["plug_type"],
         policy_ok=bool(d.get("policy_ok", True)),
         success_returned=bool(success),
         duration_s=float(d.get("duration_s", 0.0)),
         d0_m=float(d["d0_m"]),
-        world_p_tip_end=world_T_tip[:3, 3],
+        world_p_tip_end=world_p_tip,
         world_p_port_end=world_T_port[:3, 3],
         world_p_entrance_end=entrance[:3, 3],
-        insertion=insertion,
-        t_vel=np.zeros(0),
-        tcp_vel=empty,
-        tcp_pos=empty,
-        t_force=np.zeros(0),
-        force=empty,
+        insertion=insertion_outcome(d.get("insertion_event"), d["target"]),
+        t_vel=a.get("t", np.zeros(0)),
+        tcp_vel=a.get("tcp_vel", empty),
+        tcp_pos=a.get("tcp_pos", empty),
+        t_force=a.get("t_force", np.zeros(0)),
+        force=a.get("force", empty),
+        off_limit_contact=bool(d.get("offlimit_contacts")),
     )
-    return tier3_score(trace)
+
+
+def tier3_from_record(rec: EpisodeRecord | dict[str, Any]) -> Tier3Result | None:
+    """Tier 3 recomputed from a record alone with `scoring.tier3_score` (see `trace_from_record`); None for
+    an aborted (unscored) record."""
+    trace = trace_from_record(rec)
+    return None if trace is None else tier3_score(trace)

@@ -18,7 +18,7 @@ import yaml
 from insertkit.board.config import ENGINE_SAMPLE_LIMITS, Trial, TrialSet, dump_trials
 from insertkit.episodes import privileged
 from insertkit.episodes.record import EpisodeRecord
-from insertkit.sim.scoring import score_trial
+from insertkit.scoring import score_trial
 from insertkit.sim.trace import scoring_trace
 from insertkit.sim.workcell import SimulationUnstableError, TaskTimeoutError, Workcell
 from insertkit.sim.world import WorldOptions

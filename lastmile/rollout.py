@@ -20,8 +20,8 @@ from numpy.typing import NDArray
 from insertkit.api import Handoff, InvalidActionError, LastMilePolicy, parse_action
 from insertkit.lastmile.intervention import PrivilegedExpert
 from insertkit.lastmile.learned import Featurizer
+from insertkit.scoring import tier3_score
 from insertkit.sim.env import LastMileConfig, LastMileEnv
-from insertkit.sim.scoring import tier3_score
 from insertkit.sim.trace import scoring_trace
 from insertkit.transforms import Mat4, make_T, so3_exp, translation
 

@@ -92,6 +92,15 @@ class InsertionOutcome(str, enum.Enum):
     WRONG = "wrong"
 
 
+def insertion_outcome(fired: object | None, target: object) -> InsertionOutcome:
+    """Which outcome an insertion event is: ``fired`` names the port whose event fired (None: none did),
+    ``target`` the task's port, in the same form (a ``(module, port)`` pair or a ``"module/port"`` name).
+    An event on any other port of the plug's type is the wrong port."""
+    if fired is None:
+        return InsertionOutcome.NONE
+    return InsertionOutcome.CORRECT if fired == target else InsertionOutcome.WRONG
+
+
 # --------------------------------------------------------------------------------------------------
 # Input validation helpers: bad input raises ValueError naming the field and what would be right.
 # --------------------------------------------------------------------------------------------------

@@ -1,11 +1,11 @@
-"""The scoring input of a workcell episode (`sim.scoring.TrialTrace`) from the live cell: shared by the
-episode runner and the last-mile training harness, so both score the same way."""
+"""The scoring input of a workcell episode (`insertkit.scoring.TrialTrace`) from the live cell: shared by
+the episode runner and the last-mile training harness, so both score the same way."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from insertkit.sim.scoring import InsertionOutcome, TrialTrace
+from insertkit.scoring import TrialTrace, insertion_outcome
 from insertkit.sim.workcell import Workcell
 from insertkit.transforms import translation
 
@@ -16,12 +16,8 @@ def scoring_trace(cell: Workcell, success: bool, policy_ok: bool, duration: floa
     a = cell.trace.arrays()
     port = cell.port().world_T_port
     entrance = port @ translation(0, 0, -cell.entrance_depth())
-    if cell.event is None:
-        outcome = InsertionOutcome.NONE
-    elif (cell.event.module, cell.event.port) == (cell.task.target_module_name, cell.task.port_name):
-        outcome = InsertionOutcome.CORRECT
-    else:
-        outcome = InsertionOutcome.WRONG
+    fired = None if cell.event is None else (cell.event.module, cell.event.port)
+    outcome = insertion_outcome(fired, (cell.task.target_module_name, cell.task.port_name))
     return TrialTrace(
         plug_type=cell.plug_type,
         policy_ok=policy_ok,

@@ -2,6 +2,8 @@
 a wrong port scores -12, parallel runs equal serial ones, and the CLI writes what it promises."""
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -46,7 +48,7 @@ def test_wrong_port_scores_minus_12(sample_trials):
 
 def _assert_tier3_recomputes(rec):
     """Tier 3 recomputed from the JSON record alone (the final tip pose in the port frame, the port pose,
-    the event) with `sim.scoring.tier3_score` equals the stored score."""
+    the event) with `scoring.tier3_score` equals the stored score."""
     doc = json.loads(json.dumps(rec.to_json()))
     t3 = tier3_from_record(doc)
     assert t3.kind == doc["score"]["tier3_kind"]
@@ -58,7 +60,7 @@ def _assert_tier3_recomputes(rec):
 def test_tier3_recomputes_from_the_final_tip_in_port_pose():
     """Synthetic records through every Tier 3 branch, on a port turned about every axis: the tip pose in
     the port frame goes back to world axes (the partial box is in world axes, not the port frame)."""
-    from insertkit.sim.scoring import SFP_ENTRANCE_DEPTH_M
+    from insertkit.scoring import SFP_ENTRANCE_DEPTH_M
     from insertkit.transforms import make_T, pose_to_dict, rpy_to_rot
 
     port = make_T(rpy_to_rot(np.pi, 0.02, 0.7), [0.3, -0.1, 1.27])  # port z points down into the board
@@ -131,6 +133,25 @@ def test_cli_episode_writes_records(tmp_path, sample_trials):
     arrays = np.load(tmp_path / "arrays" / "trial_1.npz")
     assert arrays["tcp_vel"].shape[1] == 3 and len(arrays["t"]) == len(arrays["tcp_vel"])
     assert len(arrays["t_force"]) == len(arrays["force"]) == len(arrays["t"]) // 5  # 100 Hz sensor
+    _assert_rescores_offline(out, tmp_path / "arrays")
+
+
+def _assert_rescores_offline(run_json, arrays_dir):
+    """A fresh interpreter re-scores every record of a run from its JSON and arrays alone with
+    `insertkit.scoring`, to the stored totals bit for bit, and never loads MuJoCo or the simulator."""
+    code = (
+        "import json, sys, numpy as np\n"
+        "from insertkit.episodes.record import trace_from_record\n"
+        "from insertkit.scoring import score_trial\n"
+        f"doc = json.load(open({str(run_json)!r}))\n"
+        "for r in doc['records']:\n"
+        f"    a = dict(np.load({str(arrays_dir)!r} + '/' + r['trial'] + '.npz'))\n"
+        "    assert score_trial(trace_from_record(r, a)).to_dict() == r['score'], r['trial']\n"
+        "print(sorted(m for m in sys.modules if m == 'mujoco' or m.startswith('insertkit.sim')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
 
 
 @pytest.mark.parametrize(

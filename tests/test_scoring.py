@@ -1,14 +1,16 @@
-"""Unit tests for insertkit.sim.scoring with hand-computed expected values for every branch."""
+"""Unit tests for insertkit.scoring with hand-computed expected values for every branch."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
-from insertkit.sim import scoring as sc
+from insertkit import scoring as sc
 
 SFP = 0.0458  # SFP entrance depth (m), section 4
 SC_DEPTH = 0.01564  # SC entrance depth (m)
@@ -391,3 +393,26 @@ def test_trace_arrays_are_read_only_copies():
     assert sc.path_length(trace.tcp_pos) == 0.0
     with pytest.raises(ValueError):
         trace.tcp_pos[0, 0] = 1.0
+
+
+def test_insertion_outcome_compares_the_fired_port_with_the_target():
+    assert sc.insertion_outcome(None, ("m", "p")) is sc.InsertionOutcome.NONE
+    assert sc.insertion_outcome(("m", "p"), ("m", "p")) is sc.InsertionOutcome.CORRECT
+    assert sc.insertion_outcome(("m", "q"), ("m", "p")) is sc.InsertionOutcome.WRONG
+    assert sc.insertion_outcome("m/p", "m/p") is sc.InsertionOutcome.CORRECT  # a record's names
+
+
+def test_scoring_imports_without_the_simulator():
+    """The rules are pure: a fresh interpreter scores a trace without loading MuJoCo or `insertkit.sim`
+    (the AIC bridge and offline re-scoring use them where no simulator is installed)."""
+    code = (
+        "import sys, numpy as np\n"
+        "from insertkit.scoring import TrialTrace, score_trial\n"
+        "z = np.zeros((0, 3))\n"
+        "t = TrialTrace('sfp', True, True, 3.0, 0.2, [0, 0, 0], [0, 0, 0], [0, 0, 0.0458], 'correct',\n"
+        "               np.zeros(0), z, z, np.zeros(0), z)\n"
+        "assert score_trial(t).tier3 == 75.0\n"
+        "print(sorted(m for m in sys.modules if m == 'mujoco' or m.startswith('insertkit.sim')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
