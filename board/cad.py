@@ -13,6 +13,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
+from insertkit.board.depths import ENTRANCE_DEPTH, SC_ENGAGEMENT, SFP_ENGAGEMENT
 from insertkit.transforms import Mat4, make_T, rot_z, transform_points, translation
 
 # --- board base and rails (board frame = task_board_base_link) ---------------------------------
@@ -34,7 +35,6 @@ MOUNT_RAILS = {  # pick-zone rails: (x, y, z) of the mount origin at translation
 
 # --- SFP cage on the NIC card ------------------------------------------------------------------
 SFP_OPENING = (0.01450, 0.00945)  # inner opening, board x by board y
-SFP_ENGAGEMENT = 0.0458  # mouth (entrance) to port frame
 SFP_CAGE_WALL = 0.001
 SFP_BACK_WALL = 0.0027  # back wall extends this far past the port frame
 SFP_PORT_IN_MOUNT = ((0.010918, -0.01287, 0.1215), (-0.012282, -0.01287, 0.1215))  # port 0, port 1
@@ -46,7 +46,6 @@ SC_CHANNEL = (0.0097, 0.0081)  # per channel, along the pitch by across
 SC_PITCH = 0.0127
 SC_DIVIDER = 0.0030
 SC_WALL = 0.0012
-SC_ENGAGEMENT = 0.01564  # entrance (top face) to port base frame
 SC_PORT_BELOW_CENTRE = 0.002  # port base frame sits 2 mm below the adapter centre
 SC_ADAPTER_DEPTH = 0.02743
 
@@ -62,8 +61,6 @@ SC_REAR_START = 0.01567  # reference: rear body starts this far behind the tip (
 # the rear body starts 0.3 mm further back so the housings' front faces rest on the plate (the plate is
 # the depth stop), which keeps the 1 s touch event physical.
 SC_REAR_START_MODEL = SC_REAR_START + 0.0003
-
-ENTRANCE_DEPTH = {"sfp": SFP_ENGAGEMENT, "sc": SC_ENGAGEMENT}
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from insertkit.api import PLUG_INDEX
-from insertkit.board.cad import ENTRANCE_DEPTH
+from insertkit.board.depths import ENTRANCE_DEPTH
 from insertkit.sim.env import FunnelParams, LastMileConfig, funnel_potential
 
 INSERTIONS = ("none", "correct", "wrong")

@@ -33,6 +33,8 @@ from typing import Any, Literal
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from insertkit.board.depths import ENTRANCE_DEPTH
+
 # --------------------------------------------------------------------------------------------------
 # Rule constants. Each cites the rule in aic_task_board.md section 4 (and ScoringTier2.cc).
 # --------------------------------------------------------------------------------------------------
@@ -49,8 +51,7 @@ PARTIAL_MIN_SCORE = 38.0  # Partial insertion starts at 38 (just inside the entr
 PARTIAL_RANGE_SCORE = 12.0  # ... and rises by up to 12 (to 50) at the port bottom.
 PARTIAL_XY_TOL_M = 0.005  # |dx| and |dy| tip-to-port (world axes) must both be < 5 mm.
 PARTIAL_BELOW_PORT_TOL_M = 0.010  # Tip z must stay above port z - 10 mm (numerical slack past the bottom).
-SFP_ENTRANCE_DEPTH_M = 0.0458  # SFP entrance depth 45.8 mm (entrance frame above port frame).
-SC_ENTRANCE_DEPTH_M = 0.01564  # SC entrance depth 15.64 mm.
+# Entrance depths (SFP 45.8 mm, SC 15.64 mm): board's, `insertkit.board.depths.ENTRANCE_DEPTH`.
 
 # Tier 3: proximity
 PROXIMITY_MAX_SCORE = 25.0  # Proximity: 25 while d <= entrance_depth ...
@@ -78,8 +79,6 @@ FORCE_THRESHOLD_N = 20.0  # Force penalty counts time with |F| (tared, force onl
 FORCE_MAX_TIME_S = 1.0  # ... and applies when that cumulative time exceeds 1 s.
 FORCE_PENALTY = -12.0  # Force penalty: -12.
 CONTACT_PENALTY = -24.0  # Any off-limit robot contact (task_board, enclosure, walls): -24.
-
-_ENTRANCE_DEPTHS_M = {"sfp": SFP_ENTRANCE_DEPTH_M, "sc": SC_ENTRANCE_DEPTH_M}
 
 Tier3Kind = Literal["full", "wrong_port", "partial", "proximity", "no_task_end"]
 
@@ -163,9 +162,9 @@ def _times(name: str, value: Any) -> np.ndarray:
 def entrance_depth_m(plug_type: str) -> float:
     """Entrance depth (entrance frame to port-bottom frame) in m for plug type ``"sfp"`` or ``"sc"``."""
     key = plug_type.lower() if isinstance(plug_type, str) else plug_type
-    if key not in _ENTRANCE_DEPTHS_M:
-        raise ValueError(f"plug_type must be one of {sorted(_ENTRANCE_DEPTHS_M)}, got {plug_type!r}")
-    return _ENTRANCE_DEPTHS_M[key]
+    if key not in ENTRANCE_DEPTH:
+        raise ValueError(f"plug_type must be one of {sorted(ENTRANCE_DEPTH)}, got {plug_type!r}")
+    return ENTRANCE_DEPTH[key]
 
 
 @dataclass(frozen=True, eq=False)

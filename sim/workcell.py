@@ -14,9 +14,9 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from insertkit.board.cad import ENTRANCE_DEPTH
 from insertkit.board.config import HOME_JOINT_POSITIONS as HOME_Q
 from insertkit.board.config import Trial
+from insertkit.board.depths import ENTRANCE_DEPTH
 from insertkit.board.grasp import configured_tcp_T_tip, noisy_tcp_T_tip
 from insertkit.geometry_ctrl.impedance import CartesianImpedance, ImpedanceGains, TargetInterpolator
 from insertkit.geometry_ctrl.kinematics import ArmKinematics, Payload

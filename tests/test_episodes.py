@@ -60,7 +60,7 @@ def _assert_tier3_recomputes(rec):
 def test_tier3_recomputes_from_the_final_tip_in_port_pose():
     """Synthetic records through every Tier 3 branch, on a port turned about every axis: the tip pose in
     the port frame goes back to world axes (the partial box is in world axes, not the port frame)."""
-    from insertkit.scoring import SFP_ENTRANCE_DEPTH_M
+    from insertkit.board.depths import ENTRANCE_DEPTH
     from insertkit.transforms import make_T, pose_to_dict, rpy_to_rot
 
     port = make_T(rpy_to_rot(np.pi, 0.02, 0.7), [0.3, -0.1, 1.27])  # port z points down into the board
@@ -80,9 +80,9 @@ def test_tier3_recomputes_from_the_final_tip_in_port_pose():
     assert tier3_from_record(record([0, 0, 0], "m/p")).score == 75.0
     assert tier3_from_record(record([0, 0, 0], "m/q")).score == -12.0
     assert tier3_from_record(record([0, 0, 0], "m/p", success=False)).kind == "no_task_end"
-    half = tier3_from_record(record([0.001, 0.0, -SFP_ENTRANCE_DEPTH_M / 2]))
+    half = tier3_from_record(record([0.001, 0.0, -ENTRANCE_DEPTH["sfp"] / 2]))
     assert half.kind == "partial" and half.score == pytest.approx(44.0, abs=0.2)  # 38 + 12 * ~1/2
-    assert half.depth_remaining_m == pytest.approx(SFP_ENTRANCE_DEPTH_M / 2, abs=1e-3)
+    assert half.depth_remaining_m == pytest.approx(ENTRANCE_DEPTH["sfp"] / 2, abs=1e-3)
     # 6 mm along the port's x, turned 0.7 rad about world z: 4.6 / 3.9 mm in world x / y, inside the box
     assert tier3_from_record(record([0.006, 0.0, -0.01])).kind == "partial"
     out = tier3_from_record(record([0.008, 0.0, -0.01]))  # 6.1 / 5.2 mm: outside

@@ -66,6 +66,15 @@ def _force_trace(t: np.ndarray, above_idx) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ plug type
+def test_entrance_depth_is_the_boards():
+    """One definition: the scorer's entrance depths are the CAD's and the workcell's (board.depths)."""
+    from insertkit.board import cad, depths
+
+    assert cad.ENTRANCE_DEPTH is depths.ENTRANCE_DEPTH
+    for plug, depth in depths.ENTRANCE_DEPTH.items():
+        assert sc.entrance_depth_m(plug) == depth
+
+
 def test_entrance_depth_per_plug():
     assert sc.entrance_depth_m("sfp") == 0.0458
     assert sc.entrance_depth_m("sc") == 0.01564
@@ -403,8 +412,8 @@ def test_insertion_outcome_compares_the_fired_port_with_the_target():
 
 
 def test_scoring_imports_without_the_simulator():
-    """The rules are pure: a fresh interpreter scores a trace without loading MuJoCo or `insertkit.sim`
-    (the AIC bridge and offline re-scoring use them where no simulator is installed)."""
+    """The rules are pure: a fresh interpreter scores a trace without loading MuJoCo, `insertkit.sim` or
+    trimesh (the AIC bridge and offline re-scoring use them where no simulator is installed)."""
     code = (
         "import sys, numpy as np\n"
         "from insertkit.scoring import TrialTrace, score_trial\n"
@@ -412,7 +421,7 @@ def test_scoring_imports_without_the_simulator():
         "t = TrialTrace('sfp', True, True, 3.0, 0.2, [0, 0, 0], [0, 0, 0], [0, 0, 0.0458], 'correct',\n"
         "               np.zeros(0), z, z, np.zeros(0), z)\n"
         "assert score_trial(t).tier3 == 75.0\n"
-        "print(sorted(m for m in sys.modules if m == 'mujoco' or m.startswith('insertkit.sim')))\n"
+        "print(sorted(m for m in sys.modules if m in ('mujoco', 'trimesh') or m.startswith('insertkit.sim')))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
