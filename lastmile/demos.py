@@ -41,6 +41,8 @@ from insertkit.board.config import Trial
 from insertkit.errors import InsertkitError
 from insertkit.geometry_ctrl.actions import action_from_targets
 from insertkit.lastmile.interface import Observation
+from insertkit.scoring import InsertionOutcome
+from insertkit.sim.trace import insertion_of
 from insertkit.sim.workcell import SimulationUnstableError, TaskTimeoutError, Workcell
 from insertkit.sim.world import WORLD_T_ROBOT_BASE, WorldOptions
 from insertkit.transforms import Mat4
@@ -202,8 +204,7 @@ def record_episode(
     last = rec.finish()
     task = cell.task
     target = (task.target_module_name, task.port_name)
-    event = cell.event
-    success = status == "ok" and event is not None and (event.module, event.port) == target
+    success = status == "ok" and insertion_of(cell.event, task) is InsertionOutcome.CORRECT
     rows = [r for r in rec.rows if r["started"]]
     obs_rows = [*rows, last] if rows else []
     E = cell.entrance_depth()
@@ -238,7 +239,7 @@ def record_episode(
         ev = r.get("event")
         if ev is not None and (i == 0 or rows[i - 1].get("event") is None):
             ep.terminated[i] = True
-            ep.insertion[i] = 1 if (ev.module, ev.port) == target else 2
+            ep.insertion[i] = 1 if insertion_of(ev, task) is InsertionOutcome.CORRECT else 2
     cell.close()
     return ep
 

@@ -42,6 +42,7 @@ from insertkit.api import (
     state_observation,
 )
 from insertkit.board.config import PLUG_TYPES, Trial, random_trial
+from insertkit.sim.trace import insertion_of
 from insertkit.sim.workcell import SimulationUnstableError, Workcell
 from insertkit.sim.world import WORLD_T_ROBOT_BASE, WorldOptions
 from insertkit.transforms import Mat4, inv, make_T, so3_exp, translation
@@ -322,13 +323,7 @@ class LastMileEnv(gym.Env):
         cell.reset(settle_s=self.config.settle_s)
 
     def _insertion(self) -> str:
-        event = self._cell.event
-        if event is None:
-            return "none"
-        task = self._cell.task
-        return (
-            "correct" if (event.module, event.port) == (task.target_module_name, task.port_name) else "wrong"
-        )
+        return insertion_of(self._cell.event, self._cell.task).value
 
     def _observe(self) -> tuple[dict[str, Any], dict[str, Any]]:
         cell, n = self._cell, self.config.image_size

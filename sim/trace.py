@@ -5,9 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from insertkit.scoring import TrialTrace, insertion_outcome
-from insertkit.sim.workcell import Workcell
+from insertkit.api import Task
+from insertkit.scoring import InsertionOutcome, TrialTrace, insertion_outcome
+from insertkit.sim.workcell import InsertionEvent, Workcell
 from insertkit.transforms import translation
+
+
+def insertion_of(event: InsertionEvent | None, task: Task) -> InsertionOutcome:
+    """What a cell's insertion event (None: none fired) is for its task: the target port or a wrong one.
+    The one classification the scorer's trace, the last-mile env and the demos recorder use."""
+    fired = None if event is None else (event.module, event.port)
+    return insertion_outcome(fired, (task.target_module_name, task.port_name))
 
 
 def scoring_trace(cell: Workcell, success: bool, policy_ok: bool, duration: float) -> TrialTrace:
@@ -16,8 +24,7 @@ def scoring_trace(cell: Workcell, success: bool, policy_ok: bool, duration: floa
     a = cell.trace.arrays()
     port = cell.port().world_T_port
     entrance = port @ translation(0, 0, -cell.entrance_depth())
-    fired = None if cell.event is None else (cell.event.module, cell.event.port)
-    outcome = insertion_outcome(fired, (cell.task.target_module_name, cell.task.port_name))
+    outcome = insertion_of(cell.event, cell.task)
     return TrialTrace(
         plug_type=cell.plug_type,
         policy_ok=policy_ok,

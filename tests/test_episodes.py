@@ -199,3 +199,19 @@ def test_time_limit_cancels_the_task(sample_trials):
     assert rec.status == "ok" and 1.0 <= rec.duration_s < 1.6
     assert rec.score["tier3"] == 0.0 and rec.score["tier3_kind"] == "no_task_end"
     assert rec.score["tier1"] == 1.0
+
+
+def test_insertion_of_classifies_the_cells_event_against_its_task():
+    """The one classification the trace, the env's `info["insertion"]` and the demos recorder share."""
+    from types import SimpleNamespace
+
+    from insertkit.scoring import InsertionOutcome
+    from insertkit.sim.trace import insertion_of
+    from insertkit.sim.workcell import InsertionEvent
+
+    task = SimpleNamespace(target_module_name="nic_card_mount_0", port_name="sfp_port_0")
+    assert insertion_of(None, task) is InsertionOutcome.NONE
+    assert (
+        insertion_of(InsertionEvent("nic_card_mount_0", "sfp_port_0", 1.0), task) is InsertionOutcome.CORRECT
+    )
+    assert insertion_of(InsertionEvent("nic_card_mount_0", "sfp_port_1", 1.0), task) is InsertionOutcome.WRONG
