@@ -17,6 +17,7 @@ import yaml
 
 from insertkit.board.config import ENGINE_SAMPLE_LIMITS, Trial, TrialSet, dump_trials
 from insertkit.episodes import privileged
+from insertkit.episodes.faults import Fault, inject
 from insertkit.episodes.record import EpisodeRecord
 from insertkit.scoring import score_trial
 from insertkit.sim.trace import scoring_trace
@@ -35,6 +36,7 @@ class EpisodePolicy(Protocol):
 class RunOptions:
     grasp_noise: bool = True
     world: WorldOptions = WorldOptions()
+    faults: tuple[Fault, ...] = ()  # injected sensor faults (episodes.faults), for robustness runs
 
 
 def trial_document(trial: Trial) -> dict:
@@ -64,6 +66,7 @@ def run_episode(
     )
     cell = Workcell(trial, seed=seed, options=options.world, grasp_noise=options.grasp_noise)
     cell.time_limit = float(task.time_limit)
+    inject(cell, options.faults)
     policy_ok, success = True, False
     try:
         success = bool(policy.insert(cell))
@@ -71,9 +74,9 @@ def run_episode(
         record.status, record.abort_reason = "aborted", str(exc)
     except TaskTimeoutError:
         success = False  # the engine cancels the goal: no task end, so no Tier 3 and no bonuses
-    except Exception as exc:  # a crashing policy loses Tier 1, the trial is still scored
+    except (Exception, SystemExit) as exc:  # a crashing policy (or one calling sys.exit) loses Tier 1
         policy_ok, record.abort_reason = False, f"policy raised {type(exc).__name__}: {exc}"
-    duration = cell.time
+    duration = _duration(cell)
     record.duration_s = duration
     record.success_returned, record.policy_ok = success, policy_ok
     record.stage_times_s = dict(getattr(cell, "stage_times", {}))
@@ -87,13 +90,24 @@ def run_episode(
         record.insertion_event = f"{cell.event.module}/{cell.event.port}"
         record.insertion_correct = record.insertion_event == record.target
     if record.status == "ok":
-        trace = scoring_trace(cell, success, policy_ok, duration)
-        record.d0_m = trace.d0_m
-        record.score = score_trial(trace).to_dict()
         record.arrays = cell.trace.arrays()
+        try:
+            trace = scoring_trace(cell, success, policy_ok, duration)
+            record.d0_m = trace.d0_m
+            record.score = score_trial(trace).to_dict()
+        except Exception as exc:  # a sensor fault (NaN F/T) voids this trial, not the batch
+            record.status, record.abort_reason = "aborted", f"not scored: {type(exc).__name__}: {exc}"
     cell.close()
     record.wall_time_s = time.perf_counter() - wall0
     return record
+
+
+def _duration(cell: Workcell) -> float:
+    """Episode seconds; MuJoCo resets its clock when the physics diverges, so an unstable episode ends at
+    its last recorded cycle rather than at a negative time."""
+    if cell.time >= 0.0:
+        return cell.time
+    return float(cell.trace.t[-1]) if cell.trace.t else 0.0
 
 
 def _run_one(args: tuple) -> EpisodeRecord:

@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,6 +37,7 @@ import numpy as np
 
 from insertkit.board.config import Trial
 from insertkit.episodes.estimators import plug_pose_estimator, port_estimator, privileged_inputs
+from insertkit.episodes.interrupt import Interrupted, worker_signals
 from insertkit.episodes.privileged import PORT_TRUTH, ordered
 from insertkit.episodes.record import EpisodeRecord
 from insertkit.episodes.runner import RunOptions, run_episode
@@ -440,24 +441,55 @@ def run_staged_batch(
     workers: int = 1,
     options: RunOptions | None = None,
     progress: Callable[[StagedResult], None] | None = None,
+    done: Mapping[int, StagedResult] | None = None,
 ) -> list[StagedResult]:
     """`run_batch` that also returns each policy's diagnostics (handoff offsets, estimate errors, the
     last-mile log). Trial i runs with seed `seed + i`; a parallel run equals a serial one. Works for any
-    episode policy (those without `diagnostics` get an empty dict)."""
+    episode policy (those without `diagnostics` get an empty dict).
+
+    `done` holds results already finished (by trial index, from a resumed journal): those trials are not
+    run again. `progress` is called with each newly finished result as it finishes (in completion order
+    with workers). On `Interrupted` (episodes.interrupt) no trial is launched any more, running workers are
+    stopped, and the exception carries the finished results in trial order."""
     jobs = [(trial, policy_factory, seed + i, options) for i, trial in enumerate(trials)]
-    out: list[StagedResult] = []
-    if workers <= 1:
-        for job in jobs:
-            out.append(_run_one(job))
-            if progress:
-                progress(out[-1])
-        return out
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        for res in pool.map(_run_one, jobs):
-            out.append(res)
-            if progress:
-                progress(res)
-    return out
+    slots: list[StagedResult | None] = [None] * len(jobs)
+    for i, res in (done or {}).items():
+        slots[i] = res
+    todo = [i for i, res in enumerate(slots) if res is None]
+
+    def finish(i: int, res: StagedResult) -> None:
+        slots[i] = res
+        if progress:
+            progress(res)
+
+    try:
+        if workers <= 1:
+            for i in todo:
+                finish(i, _run_one(jobs[i]))
+        else:
+            _run_parallel(jobs, todo, workers, finish)
+    except Interrupted as exc:
+        exc.results = [r for r in slots if r is not None]
+        raise
+    return [r for r in slots if r is not None]
+
+
+def _run_parallel(
+    jobs: list[tuple], todo: list[int], workers: int, finish: Callable[[int, StagedResult], None]
+) -> None:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_signals)
+    try:
+        futures = {pool.submit(_run_one, jobs[i]): i for i in todo}
+        for fut in as_completed(futures):
+            finish(futures[fut], fut.result())
+    except BaseException:
+        # Interrupted (or a failure): no queued trial starts, and the running ones are not waited for.
+        procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown forgets them
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.kill()
+        raise
+    pool.shutdown()
 
 
 def with_options(config: StagedConfig, **changes: Any) -> StagedConfig:

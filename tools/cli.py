@@ -17,7 +17,7 @@ from rich.console import Console
 
 from insertkit.board.exceptions import InsertkitConfigError
 from insertkit.errors import InsertkitError, UsageError
-from insertkit.tools.options import parse_key_values
+from insertkit.tools.options import check_option_types, parse_key_values
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Staged connector insertion toolkit.")
 sim_app = typer.Typer(no_args_is_help=True, help="The embedded MuJoCo workcell.")
@@ -228,6 +228,20 @@ def episode(
         bool,
         typer.Option("--grasp-noise/--no-grasp-noise", help="Eval-style grasp noise (~2 mm, 0.04 rad)."),
     ] = True,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            help="Continue the interrupted batch of the same command from its journal beside --json "
+            "(r.json -> r.jsonl): finished trials are not run again."
+        ),
+    ] = False,
+    inject: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Fault injection, repeatable: KIND@SECONDS of episode time (ft_nan@2, ft_inf@2): every "
+            "F/T reading from then on is NaN or inf."
+        ),
+    ] = None,
 ) -> None:
     """Run scored insertion episodes on the embedded workcell and print a summary table."""
     import shlex
@@ -236,6 +250,8 @@ def episode(
     from tqdm import tqdm
 
     from insertkit.atomic import atomic_write, atomic_write_json
+    from insertkit.episodes.faults import parse_fault
+    from insertkit.episodes.interrupt import Interrupted, interruptible
     from insertkit.episodes.policies import factory, kind
     from insertkit.episodes.runner import RunOptions
     from insertkit.episodes.staged import run_staged_batch
@@ -243,6 +259,9 @@ def episode(
 
     if workers < 1:
         raise UsageError(f"--workers {workers}: need at least 1")
+    if resume and json_path is None:
+        raise UsageError("--resume needs --json PATH: the batch's journal is beside it (r.json -> r.jsonl)")
+    faults = tuple(parse_fault(f) for f in inject or ())
     share_threads(workers)
     staged = kind(policy) == "lastmile"
     options = (
@@ -272,9 +291,13 @@ def episode(
         from insertkit.lastmile import registry
 
         try:  # a missing artifact or an unknown option fails here
-            registry.create(policy, **options.get("lastmile_options", {}))
+            made = registry.create(policy, **options.get("lastmile_options", {}))
         except TypeError as e:
             raise UsageError(f"--lastmile-option: {e}") from None
+        if lastmile_option:  # a wrong-typed value would otherwise fail in every trial, not here
+            check_option_types(
+                made, parse_key_values(lastmile_option, "--lastmile-option"), "--lastmile-option"
+            )
     make_policy = factory(policy, **options)
     if staged and estimator == "tracker":
         from insertkit.episodes.estimators import port_estimator
@@ -286,16 +309,42 @@ def episode(
     else:
         engine = None
     trial_list = _episode_trials(config, trials, seed, plug)
-    bar = tqdm(total=len(trial_list), desc="episodes", unit="trial", disable=None)
+    if arrays is not None:
+        _check_file_names(trial_list, "--arrays")
+    journal, done = None, {}
+    if json_path is not None:
+        batch = _batch_key(policy, seed, options, grasp_noise, faults, trial_list)
+        journal, done = _open_journal(json_path, batch, resume, arrays)
+    bar = tqdm(total=len(trial_list), initial=len(done), desc="episodes", unit="trial", disable=None)
 
     def tick(res):
         rec = res.record
+        if arrays is not None:  # before the journal line: a journalled trial has its arrays
+            atomic_write(arrays / f"{rec.trial}.npz", lambda f: np.savez_compressed(f, **rec.arrays))
+        if journal is not None:
+            journal.append(_journal_entry(res, rec.seed - seed))
         bar.update(1)
         bar.set_postfix_str(f"{rec.trial}: {rec.score['tier3_kind'] if rec.score else rec.status}")
 
-    results = run_staged_batch(
-        trial_list, make_policy, seed, workers, RunOptions(grasp_noise=grasp_noise), tick
-    )
+    run_options = RunOptions(grasp_noise=grasp_noise, faults=faults)
+    try:
+        with interruptible():
+            results = run_staged_batch(trial_list, make_policy, seed, workers, run_options, tick, done)
+    except Interrupted as stop:
+        bar.close()
+        if json_path is not None:
+            doc = _episode_doc(policy, seed, staged, options, engine, stop.results)
+            atomic_write_json(json_path, {**doc, "interrupted": True})
+        where = f"; kept in {journal.path}, rerun with --resume to finish" if journal is not None else ""
+        print(
+            f"insertkit: interrupted ({stop.signal_name}): {len(stop.results)} of {len(trial_list)} "
+            f"trials finished{where}",
+            file=sys.stderr,
+        )
+        raise SystemExit(stop.exit_code) from None
+    finally:
+        if journal is not None:
+            journal.close()
     bar.close()
     records = [r.record for r in results]
     summary = summarize(records)
@@ -312,9 +361,6 @@ def episode(
         kind_ = rec.score["tier3_kind"] if rec.score else rec.status
         total = f"{rec.total:6.2f}" if rec.score else "  void"
         console.print(f"  {rec.trial:>10}  {rec.target:<32} {kind_:<10} total {total}")
-    if arrays is not None:
-        for rec in records:
-            atomic_write(arrays / f"{rec.trial}.npz", lambda f, r=rec: np.savez_compressed(f, **r.arrays))
     command = "insertkit " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
     if report is not None:
         from insertkit.episodes.report import write_report
@@ -322,16 +368,99 @@ def episode(
         write_report(records, report, title, [r.diagnostics for r in results], command)
         console.print(f"wrote {report}/")
     if json_path is not None:
-        doc = {"policy": policy, "seed": seed, "privileged": summary["all"]["privileged"], "summary": summary}
-        if staged:
-            from insertkit.episodes.report import handoff_stats
-
-            doc["pipeline"] = {"lastmile": policy, **options}
-            doc["detector_engine"] = engine
-            doc["handoff_stats"] = handoff_stats(records, [r.diagnostics for r in results])
-        doc["records"] = [r.to_json() if staged else r.record.to_json() for r in results]
-        atomic_write_json(json_path, doc)
+        atomic_write_json(json_path, _episode_doc(policy, seed, staged, options, engine, results))
         console.print(f"wrote {json_path}")
+
+
+def _episode_doc(
+    policy: str, seed: int, staged: bool, options: dict, engine: dict | None, results: list
+) -> dict:
+    """The `--json` document of a batch's results (all of them, or those finished when interrupted)."""
+    from insertkit.episodes.summary import summarize
+
+    records = [r.record for r in results]
+    summary = summarize(records)
+    doc = {"policy": policy, "seed": seed, "privileged": summary["all"]["privileged"], "summary": summary}
+    if staged:
+        from insertkit.episodes.report import handoff_stats
+
+        doc["pipeline"] = {"lastmile": policy, **options}
+        doc["detector_engine"] = engine
+        doc["handoff_stats"] = handoff_stats(records, [r.diagnostics for r in results])
+    doc["records"] = [r.to_json() if staged else r.record.to_json() for r in results]
+    return doc
+
+
+def _check_file_names(trial_list: list, flag: str) -> None:
+    """A trial's name becomes a file name in `flag`'s folder, so it must not reach outside it."""
+    for t in trial_list:
+        name = str(t.name)
+        if name in ("", ".", "..") or Path(name).name != name or "\\" in name or "\0" in name:
+            raise UsageError(
+                f"trial {name[:80]!r}: not a plain file name, so it cannot name a file in {flag}"
+            )
+
+
+def _batch_key(
+    policy: str, seed: int, options: dict, grasp_noise: bool, faults: tuple, trial_list: list
+) -> dict:
+    """What decides a batch's records (not where they are written, nor --workers: a parallel run equals a
+    serial one); a journal is resumed only by the same batch."""
+    from insertkit.episodes.journal import batch_trials
+
+    return {
+        "policy": policy,
+        "seed": seed,
+        "options": options,
+        "grasp_noise": grasp_noise,
+        "faults": [str(f) for f in faults],
+        "trials": batch_trials(trial_list, seed),
+    }
+
+
+def _journal_entry(res, index: int) -> dict:
+    rec = res.record
+    return {
+        "index": index,
+        "trial": rec.trial,
+        "seed": rec.seed,
+        "record": rec.to_json(),
+        "diagnostics": res.diagnostics,
+    }
+
+
+def _open_journal(json_path: Path, batch: dict, resume: bool, arrays: Path | None):
+    """The batch's journal and, with --resume, the results it already holds by trial index (a trial
+    whose --arrays file is missing runs again)."""
+    import numpy as np
+
+    from insertkit.episodes.journal import Journal, journal_path
+    from insertkit.episodes.record import EpisodeRecord
+    from insertkit.episodes.staged import StagedResult
+
+    path = journal_path(json_path)
+    if not resume:
+        return Journal.create(path, batch), {}
+    journal, entries = Journal.resume(path, batch)
+    expected = batch["trials"]
+    done = {}
+    for e in entries:
+        i = e.get("index")
+        if (
+            not (isinstance(i, int) and 0 <= i < len(expected))
+            or [e.get("trial"), e.get("seed")] != expected[i][:2]
+        ):
+            journal.close()
+            raise UsageError(f"--resume: {path} holds a trial this batch does not have ({e.get('trial')!r})")
+        rec = EpisodeRecord(**e["record"])
+        if arrays is not None:
+            npz = arrays / f"{rec.trial}.npz"
+            if not npz.is_file():
+                continue
+            with np.load(npz) as z:
+                rec.arrays = {k: z[k] for k in z.files}
+        done[i] = StagedResult(rec, e.get("diagnostics") or {})
+    return journal, done
 
 
 @sim_app.command("render")
@@ -413,7 +542,7 @@ def main(argv: list[str] | None = None) -> None:
     from insertkit.episodes.policies import UnknownPolicyError
 
     try:
-        app(args=argv, standalone_mode=False)
+        code = app(args=argv, standalone_mode=False)
     except (InsertkitConfigError, InsertkitError, UnknownPolicyError) as exc:
         print(f"insertkit: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -426,6 +555,9 @@ def main(argv: list[str] | None = None) -> None:
             exc.show()
             raise SystemExit(2) from None
         raise
+    # Outside standalone mode typer returns an exit code instead of exiting (130 for a Ctrl-C in any verb).
+    if isinstance(code, int) and not isinstance(code, bool) and code != 0:
+        raise SystemExit(code)
 
 
 if __name__ == "__main__":

@@ -22,3 +22,36 @@ def parse_key_values(items: Iterable[str], flag: str) -> dict[str, Any]:
         except json.JSONDecodeError:
             out[key.strip()] = raw
     return out
+
+
+def check_option_types(made: Any, options: dict[str, Any], flag: str) -> None:
+    """UsageError (one line) when a value's kind differs from its default's: `follow_gain=abc` for a float
+    would construct, then fail in every trial. The default is the constructor's keyword, else the field of
+    the policy's `config` dataclass (the built-ins take `**overrides` of it); an option without a bool,
+    number or string default is not checked."""
+    import dataclasses
+    import inspect
+
+    params = inspect.signature(type(made)).parameters
+    config = getattr(made, "config", None)
+    fields = {f.name: f for f in dataclasses.fields(config)} if dataclasses.is_dataclass(config) else {}
+    for key, value in options.items():
+        if key in params and params[key].default is not inspect.Parameter.empty:
+            default = params[key].default
+        elif key in fields and fields[key].default is not dataclasses.MISSING:
+            default = fields[key].default
+        else:
+            continue
+        want = _kind(default)
+        if want is not None and _kind(value) != want:
+            raise UsageError(f"{flag} {key}={value!r}: expected a {want} (the default is {default!r})")
+
+
+def _kind(value: Any) -> str | None:
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, int | float):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    return None

@@ -1,0 +1,120 @@
+"""The batch journal: an append-only JSONL beside `--json`, one line per finished trial, so an interrupted
+batch loses only the trials still running and `--resume` continues it.
+
+The first line is the header: `{"journal": "insertkit episode", "version": 1, "batch": {...}}`, where
+`batch` is everything that decides the records (policy, seed, pipeline options, grasp noise, faults, and
+each trial's name, seed and config digest); the output paths, `--workers` and `--threads` are not in it
+(a parallel run equals a serial one). Every other line is one trial: `{"index", "trial", "seed",
+"config", "record", "diagnostics"}`, written whole, flushed and fsynced before the next. A torn last line
+(the process killed mid-write) is dropped on resume.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from insertkit.atomic import _json_default
+from insertkit.board.config import Trial
+from insertkit.errors import UsageError
+
+JOURNAL = "insertkit episode"
+VERSION = 1
+
+
+def journal_path(json_path: Path) -> Path:
+    """`r.json` -> `r.jsonl`; any other name gets `.jsonl` appended (`r.out` -> `r.out.jsonl`)."""
+    name = json_path.name
+    return json_path.with_name(name + "l" if name.endswith(".json") else name + ".jsonl")
+
+
+def trial_digest(trial: Trial) -> str:
+    """The trial's config (the engine's YAML shape) hashed: a resumed trial must be the same trial."""
+    from insertkit.episodes.runner import trial_document
+
+    text = json.dumps(trial_document(trial), sort_keys=True, default=_json_default)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def batch_trials(trials: Sequence[Trial], seed: int) -> list[list[Any]]:
+    """[name, seed, digest] per trial, trial i with seed `seed + i` as the runner gives it."""
+    return [[t.name, seed + i, trial_digest(t)] for i, t in enumerate(trials)]
+
+
+def _normal(obj: Any) -> Any:
+    """What `obj` reads back as from JSON (tuples become lists, numpy scalars floats), for comparing."""
+    return json.loads(json.dumps(obj, default=_json_default))
+
+
+def _line(obj: Any) -> str:
+    return json.dumps(obj, default=_json_default, separators=(",", ":")) + "\n"
+
+
+@dataclass
+class Journal:
+    path: Path
+    file: IO[str]
+
+    @classmethod
+    def create(cls, path: Path, batch: dict[str, Any]) -> Journal:
+        """A new journal (an old one at `path` is replaced: a run without --resume starts over)."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        journal = cls(path, path.open("w", encoding="utf-8"))
+        journal._write({"journal": JOURNAL, "version": VERSION, "batch": _normal(batch)})
+        return journal
+
+    @classmethod
+    def resume(cls, path: Path, batch: dict[str, Any]) -> tuple[Journal, list[dict[str, Any]]]:
+        """The journal at `path` opened for appending, and its finished trials; UsageError (one line) when
+        there is none or another batch (other options or trials) wrote it."""
+        if not path.is_file():
+            raise UsageError(
+                f"--resume: no journal {path} to resume; run without --resume to start the batch"
+            )
+        entries, good = _read(path)
+        header = entries[0] if entries else None
+        if not header or header.get("journal") != JOURNAL or header.get("version") != VERSION:
+            raise UsageError(f"--resume: {path} is not an insertkit episode journal")
+        if header.get("batch") != _normal(batch):
+            raise UsageError(
+                f"--resume: {path} was written by a different batch (other policy, options, seed or "
+                "trials); rerun that command, or drop --resume to start over"
+            )
+        with path.open("r+b") as f:  # drop a torn last line before appending after it
+            f.truncate(good)
+        return cls(path, path.open("a", encoding="utf-8")), entries[1:]
+
+    def append(self, entry: dict[str, Any]) -> None:
+        self._write(entry)
+
+    def _write(self, obj: Any) -> None:
+        self.file.write(_line(obj))
+        self.file.flush()
+        os.fsync(self.file.fileno())  # a finished trial survives a kill or a power cut from here on
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def _read(path: Path) -> tuple[list[dict[str, Any]], int]:
+    """The whole lines that parse, and the byte length they take (a torn or garbled tail is left out)."""
+    entries: list[dict[str, Any]] = []
+    good = 0
+    with path.open("rb") as f:
+        for raw in f:
+            if not raw.endswith(b"\n"):
+                break
+            try:
+                obj = json.loads(raw)
+            except (UnicodeDecodeError, json.JSONDecodeError):
+                break
+            if not isinstance(obj, dict):
+                break
+            entries.append(obj)
+            good += len(raw)
+    return entries, good

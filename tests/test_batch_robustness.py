@@ -1,0 +1,187 @@
+"""Batch robustness of `insertkit episode` (issue 14): an interrupted batch keeps every finished trial in
+its journal and `--resume` finishes it with the records of an uninterrupted run; a plugin calling
+sys.exit or a NaN force reading ends that trial with a recorded reason and the batch goes on; a
+wrong-typed option or a trial name that reaches outside `--arrays` exits 2 before any trial runs."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from insertkit.episodes.journal import Journal, journal_path
+from insertkit.episodes.runner import RunOptions, _duration
+from insertkit.episodes.staged import run_staged_batch, staged_factory
+from insertkit.tools.cli import _episode_trials, main
+
+BATCH = ["episode", "--policy", "teacher", "--trials", "4", "--plug", "balanced"]
+WALL = ("wall_time_s",)  # wall-clock seconds: the only fields a rerun may change
+
+
+def _cli(args: list[str], **kw) -> subprocess.Popen:
+    cmd = [sys.executable, "-c", "from insertkit.tools.cli import main; main()", *args]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _records(path: Path) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in WALL} for r in json.loads(path.read_text())["records"]]
+
+
+def _journal_records(path: Path) -> int:
+    if not path.is_file():
+        return 0
+    return sum(1 for line in path.read_text().splitlines()[1:] if line.endswith("}"))
+
+
+def test_sigint_keeps_finished_trials_and_resume_equals_an_uninterrupted_run(tmp_path):
+    ref, out = tmp_path / "ref.json", tmp_path / "r.json"
+    reference = _cli([*BATCH, "--json", str(ref)])  # runs beside the interrupted one (2 cores)
+    proc = _cli([*BATCH, "--json", str(out)])
+    deadline = time.monotonic() + 60
+    while _journal_records(journal_path(out)) < 1 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1].startswith("insertkit: interrupted (SIGINT)")
+    finished = _journal_records(journal_path(out))
+    assert 1 <= finished < 4
+    partial = json.loads(out.read_text())
+    assert partial["interrupted"] is True and len(partial["records"]) >= 1
+
+    resumed = _cli([*BATCH, "--json", str(out), "--resume"])
+    _, err = resumed.communicate(timeout=120)
+    assert resumed.returncode == 0, err
+    _, err = reference.communicate(timeout=120)
+    assert reference.returncode == 0, err
+    assert "interrupted" not in json.loads(out.read_text())
+    assert _records(out) == _records(ref)  # scores, final poses, events, stage times: all equal
+    assert _journal_records(journal_path(out)) == 4  # the resumed run appended only the missing trials
+
+
+def test_resume_refuses_another_batchs_journal_and_drops_a_torn_line(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    with pytest.raises(SystemExit) as e:
+        main([*BATCH, "--json", str(out), "--resume"])
+    assert e.value.code == 2 and "no journal" in capsys.readouterr().err
+    Journal.create(journal_path(out), {"policy": "search"}).close()
+    with pytest.raises(SystemExit) as e:
+        main([*BATCH, "--json", str(out), "--resume"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "different batch" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+    path = tmp_path / "j.jsonl"
+    journal = Journal.create(path, {"a": 1})
+    journal.append({"index": 0})
+    journal.close()
+    with path.open("a") as f:
+        f.write('{"index": 1, "trial": "tr')  # killed mid-write
+    journal, entries = Journal.resume(path, {"a": 1})
+    journal.append({"index": 1})
+    journal.close()
+    assert entries == [{"index": 0}]
+    assert [json.loads(x)["index"] for x in path.read_text().splitlines()[1:]] == [0, 1]
+
+
+def test_resume_without_json_exits_2(capsys):
+    with pytest.raises(SystemExit) as e:
+        main([*BATCH, "--resume"])
+    assert e.value.code == 2 and "--resume needs --json" in capsys.readouterr().err
+
+
+# A plugin that ends the process: the trial must end, not the batch.
+EXITING = """
+class ExitPolicy:
+    name = "exiter"
+
+    def reset(self, task, handoff):
+        pass
+
+    def act(self, obs):
+        raise SystemExit(3)
+"""
+
+
+@pytest.fixture
+def exiting_plugin(tmp_path, monkeypatch):
+    (tmp_path / "exit_policies.py").write_text(textwrap.dedent(EXITING))
+    info = tmp_path / "exit_policies-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: exit-policies\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[insertkit.lastmile]\nexiter = exit_policies:ExitPolicy\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+
+def test_a_plugin_calling_sys_exit_ends_its_trial_not_the_batch(exiting_plugin):
+    trials = _episode_trials(None, 2, 7, "balanced")
+    make = staged_factory("exiter", estimator="truth", plug_pose="truth")
+    results = run_staged_batch(trials, make, 7, 1, RunOptions())
+    assert len(results) == 2
+    for res in results:
+        rec = res.record
+        assert rec.abort_reason == "policy raised SystemExit: 3" and not rec.policy_ok
+        assert rec.score["tier1"] == 0 and rec.score["tier3"] == 0
+
+
+def test_a_nan_force_reading_voids_its_trial_and_the_batch_goes_on(tmp_path):
+    out = tmp_path / "r.json"
+    main(["episode", "--policy", "teacher", "--trials", "2", "--json", str(out), "--inject", "ft_nan@1.0"])
+    records = json.loads(out.read_text())["records"]
+    assert len(records) == 2
+    for rec in records:
+        assert rec["status"] == "aborted" and rec["score"] is None
+        assert rec["abort_reason"].startswith("not scored: ValueError") and "finite" in rec["abort_reason"]
+
+
+@pytest.mark.parametrize("bad", ["ft_nan", "ft_nan@x", "ft_nan@-1", "camera@1"])
+def test_bad_inject_exits_2(bad, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["episode", "--policy", "teacher", "--trials", "1", "--inject", bad])
+    assert e.value.code == 2 and "--inject" in capsys.readouterr().err
+
+
+def test_wrong_typed_lastmile_option_exits_2_before_any_trial(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    args = ["episode", "--policy", "search", "--estimator", "truth", "--trials", "1", "--json", str(out)]
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--lastmile-option", "follow_gain=abc"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.strip().splitlines()) == 1
+    assert "follow_gain='abc'" in err and "number" in err
+    assert not out.exists() and not journal_path(out).exists()
+
+
+def test_a_trial_name_outside_the_arrays_folder_exits_2(tmp_path, capsys):
+    from insertkit.resources import resolve_config
+
+    text = resolve_config("aic_sample").read_text().replace("  trial_1:", "  ../escaped_trial:", 1)
+    config = tmp_path / "cfg" / "escape.yaml"
+    config.parent.mkdir()
+    config.write_text(text)
+    arrays = tmp_path / "cfg" / "arrays"
+    with pytest.raises(SystemExit) as e:
+        main(["episode", "--config", str(config), "--arrays", str(arrays)])
+    assert e.value.code == 2 and "escaped_trial" in capsys.readouterr().err
+    assert not (tmp_path / "cfg" / "escaped_trial.npz").exists() and not arrays.exists()
+
+
+def test_an_unstable_episode_ends_at_its_last_cycle_not_a_negative_time():
+    # MuJoCo resets its clock when the physics diverges: the cell's time goes negative.
+    cell = SimpleNamespace(time=-0.7, trace=SimpleNamespace(t=[0.002, 0.004, 1.25]))
+    assert _duration(cell) == 1.25
+    assert _duration(SimpleNamespace(time=-0.7, trace=SimpleNamespace(t=[]))) == 0.0
+    assert _duration(SimpleNamespace(time=3.5, trace=None)) == 3.5
+
+
+def test_interrupted_carries_the_exit_code():
+    from insertkit.episodes.interrupt import Interrupted
+
+    assert Interrupted(signal.SIGINT).exit_code == 130 and Interrupted(signal.SIGTERM).exit_code == 143
+    assert os.name != "posix" or Interrupted(signal.SIGTERM).signal_name == "SIGTERM"
