@@ -132,25 +132,16 @@ def check_torch_cpu() -> Check:
 
 
 def check_bf16() -> Check:
-    """Whether bfloat16 runs natively, as torch reports it (AVX512-BF16 or AMX on the CPU, or a CUDA GPU);
-    elsewhere torch emulates it and float32 is the faster dtype."""
-    import torch
+    """Whether bfloat16 runs natively (AVX512-BF16 or AMX; ``tracker/engine.py``), and the precision the
+    learned detector runs in here because of it."""
+    from insertkit.tracker.engine import INT8_FILE, choose_precision, cpu_summary, native_bf16
+    from insertkit.tracker.learned import WEIGHTS_DIR
 
-    # Private but stable helpers of torch.cpu; report "unknown" rather than guess if a version lacks them.
-    def flag(name: str) -> bool | None:
-        fn = getattr(torch.cpu, name, None)
-        return bool(fn()) if callable(fn) else None
-
-    avx512_bf16, amx = flag("_is_avx512_bf16_supported"), flag("_is_amx_tile_supported")
-    cuda = bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
-    native = bool(avx512_bf16 or amx or cuda)
-
-    def word(v: bool | None) -> str:
-        return "unknown" if v is None else ("yes" if v else "no")
-
-    detail = f"AVX512-BF16 {word(avx512_bf16)}, AMX {word(amx)}, CUDA bf16 {word(cuda)}"
-    fix = "" if native else "hardware only: needs AVX512-BF16, AMX or a CUDA GPU; float32 runs instead"
-    return Check("bfloat16 native", "faster bfloat16 inference", native, detail, fix)
+    native = native_bf16()
+    precision, reason = choose_precision("auto", (WEIGHTS_DIR / INT8_FILE).is_file())
+    detail = f"{cpu_summary()}; the detector runs in {precision} ({reason})"
+    fix = "" if native else "hardware only (AVX512-BF16 or AMX); the detector's auto precision allows for it"
+    return Check("bfloat16 native", "bfloat16 inference at full speed", native, detail, fix)
 
 
 def check_peer(module: str, dist: str) -> Check:
