@@ -14,14 +14,11 @@ truth: the most favourable peer). Ratios below 1 mean the refinement wins.
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 from insertkit.atomic import atomic_write_json
 from insertkit.calib.handeye import ALL_METHODS, pose_error

@@ -31,8 +31,6 @@ import shlex
 import sys
 import time
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 import numpy as np
 import pycolmap
 

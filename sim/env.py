@@ -17,10 +17,6 @@ plus a terminal bonus on the insertion event (+75 in the target port, -12 in ano
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede the first mujoco import
-
 import dataclasses
 from dataclasses import dataclass
 from typing import Any

@@ -207,6 +207,13 @@ class Workcell:
         self.recording = True
         self.world_T_tip_start = self.world_T_tip()
 
+    def place_arm(self, q: NDArray[np.float64]) -> None:
+        """Put the arm at joints `q`, at rest, and recompute the frames, with no physics step: a teleport
+        for scenes and capture poses, where no dynamics may run in between."""
+        self.data.qpos[:6] = q
+        self.data.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
     # --- frames ---------------------------------------------------------------------------------
     @property
     def time(self) -> float:

@@ -1,10 +1,6 @@
 """Every bad-input path of calibration: board not found (skipped and listed), too few views, pose file and
 images that disagree, malformed files, an existing output; each a clear error, nothing half-written."""
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 import shutil
 
 import cv2

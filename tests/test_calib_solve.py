@@ -1,10 +1,6 @@
 """The calibration on a small simulated capture set (real renderer, real GTSAM): accuracy against the
 workcell's ground truth, the calibration file, the report, `calibrate run` and `calibrate check`."""
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 import json
 
 import numpy as np

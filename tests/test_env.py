@@ -1,7 +1,3 @@
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 import warnings
 
 import gymnasium as gym

@@ -85,3 +85,31 @@ def test_nominal_camera_has_square_pixels_at_any_scale():
     assert (cam.width, cam.height) == (346, 307)
     assert cam.fx == cam.fy == (307 / 2) / np.tan(np.deg2rad(44.982) / 2)
     assert (cam.cx, cam.cy) == (172.5, 153.0)
+
+
+@pytest.mark.parametrize(
+    "module", ["insertkit.sim.workcell", "insertkit.tracker.synth.scenes", "insertkit.lastmile.demos"]
+)
+def test_mujoco_is_first_imported_with_the_headless_backend_chosen(module):
+    """MuJoCo reads MUJOCO_GL once, at its first import; `insertkit.sim` sets it (the one place), so the
+    first import from any module that renders sees it, with the variable unset in the environment."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import importlib, os, sys\n"
+        "seen = []\n"
+        "class Spy:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'mujoco' and not seen:\n"
+        "            seen.append(os.environ.get('MUJOCO_GL'))\n"
+        "        return None\n"
+        "sys.meta_path.insert(0, Spy())\n"
+        f"importlib.import_module({module!r})\n"
+        "print(seen)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "['egl']"

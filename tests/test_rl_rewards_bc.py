@@ -1,9 +1,5 @@
 """Reward relabelling equals the env's reward; the BC probe's relative frame and loss."""
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 import numpy as np
 import pytest
 import torch

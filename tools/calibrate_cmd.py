@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -44,7 +43,6 @@ def capture(
     json_path: Annotated[Path | None, typer.Option("--json", help="Write a JSON summary.")] = None,
 ) -> None:
     """Make a capture set: ChArUco board fixed in the cell, robot through planned diverse poses."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from tqdm import tqdm
 
     from insertkit.atomic import atomic_write_json

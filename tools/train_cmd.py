@@ -3,11 +3,8 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated
-
-os.environ.setdefault("MUJOCO_GL", "egl")  # must be set before mujoco is imported
 
 import typer
 from rich.console import Console

@@ -115,9 +115,6 @@ def capture_sim(
     progress: Callable[[int], None] | None = None,
 ) -> SimCapture:
     """Make a capture set in the workcell (teleport-by-IK, mj_forward, render) with truth.yaml beside it."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    import mujoco
-
     from insertkit.board.config import random_trial_set
     from insertkit.sim.workcell import Workcell
     from insertkit.sim.world import TABLE_TOP_Z, WORLD_T_ROBOT_BASE, WorldOptions
@@ -164,9 +161,7 @@ def capture_sim(
             continue
         if np.any(q < lo) or np.any(q > hi):
             continue
-        d.qpos[:6] = q
-        d.qvel[:] = 0
-        mujoco.mj_forward(m, d)
+        cell.place_arm(q)
         tcp = cell.world_T_tcp()
         # everything of the tool stays above the plate (its height = -z in the target frame)
         tip_h = -(inv(world_T_target) @ cell.world_T_tip())[2, 3]
@@ -181,9 +176,7 @@ def capture_sim(
     with staged_output_dir(out, overwrite) as staging:
         writer = CaptureWriter(staging, opt.target, sizes)
         for i, q in enumerate(accepted):
-            d.qpos[:6] = q
-            d.qvel[:] = 0
-            mujoco.mj_forward(m, d)
+            cell.place_arm(q)
             images = {n: cell.render(n) for n in CAMERA_NAMES}
             writer.add(f"{i:04d}", base_T_world @ cell.world_T_tcp(), images)
             if progress is not None:

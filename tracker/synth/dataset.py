@@ -19,10 +19,6 @@ resumed (``generate(..., resume=True)`` skips shards already on disk).
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 from dataclasses import dataclass
 from pathlib import Path
 

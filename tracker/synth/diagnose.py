@@ -12,10 +12,6 @@ for the refined estimate.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 

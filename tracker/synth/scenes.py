@@ -7,13 +7,8 @@ world build (~20 ms) and the renders.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
@@ -55,16 +50,12 @@ def jittered(world_T_tcp: Mat4, rng: np.random.Generator, pos_sigma: float, rot_
 def teleport(cell: Workcell, world_T_tcp: Mat4) -> Mat4:
     """Put the arm at ``world_T_tcp`` by IK from the current joints; returns the pose reached."""
     q = cell.kin.ik(inv(WORLD_T_ROBOT_BASE) @ world_T_tcp, cell.data.qpos[:6].copy())
-    cell.data.qpos[:6] = q
-    cell.data.qvel[:] = 0.0
-    mujoco.mj_forward(cell.model, cell.data)
+    cell.place_arm(q)
     return cell.world_T_tcp()
 
 
 def go_home(cell: Workcell) -> Mat4:
-    cell.data.qpos[:6] = cell.home_q
-    cell.data.qvel[:] = 0.0
-    mujoco.mj_forward(cell.model, cell.data)
+    cell.place_arm(cell.home_q)
     return cell.world_T_tcp()
 
 
