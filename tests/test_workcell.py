@@ -6,7 +6,7 @@ import pytest
 
 from insertkit.sim.workcell import SimulationUnstableError, Workcell
 from insertkit.sim.world import WORLD_T_ROBOT_BASE
-from insertkit.transforms import inv
+from insertkit.transforms import inv, make_T, rpy_to_rot
 
 
 @pytest.fixture(scope="module")
@@ -106,6 +106,17 @@ def test_offlimit_contact_classification(sample_trials):
     assert not any(a.startswith("plug/") or b.startswith("plug/") for a, b in pairs)
 
 
-def test_tip_in_port_is_identity_when_seated_frame_math(cell):
-    port = cell.port().world_T_port
-    assert np.allclose(inv(port) @ port, np.eye(4))
+@pytest.mark.parametrize("index", [0, 2])  # an SFP and the SC trial
+def test_tip_pose_accessors_agree_with_the_kinematics(sample_trials, index):
+    """`world_T_tip` (MuJoCo's plug body) and `tip_in_port` against an independent chain: the arm put by
+    IK where the grasp the cell was built with (noisy) puts the tip at a known offset in the port frame
+    (tilted and off-axis, so a wrong order or world axes would show); pinocchio's TCP times that grasp
+    is the tip, and the tip in the port frame is the offset. 1e-7: the MJCF text rounds the grasp."""
+    c = Workcell(sample_trials.trials[index], seed=0)
+    port_T_tip = make_T(rpy_to_rot(0.05, -0.03, 0.4), [0.002, -0.001, -0.02])
+    world_T_tcp = c.port().world_T_port @ port_T_tip @ inv(c.tcp_T_tip_true)
+    q = c.kin.ik(inv(WORLD_T_ROBOT_BASE) @ world_T_tcp, c.home_q)
+    c.place_arm(q)
+    assert np.allclose(c.world_T_tip(), WORLD_T_ROBOT_BASE @ c.kin.fk(q) @ c.tcp_T_tip_true, atol=1e-7)
+    assert np.allclose(c.tip_in_port(), port_T_tip, atol=1e-7)
+    c.close()
