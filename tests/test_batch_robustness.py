@@ -65,6 +65,29 @@ def test_sigint_keeps_finished_trials_and_resume_equals_an_uninterrupted_run(tmp
     assert _journal_records(journal_path(out)) == 4  # the resumed run appended only the missing trials
 
 
+def test_sigterm_stops_the_workers_and_resume_runs_only_the_missing_trials(tmp_path):
+    out = tmp_path / "r.json"
+    args = [*BATCH, "--workers", "2", "--json", str(out)]
+    proc = _cli(args)
+    deadline = time.monotonic() + 60
+    while _journal_records(journal_path(out)) < 1 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)  # returns promptly: the running workers are killed
+    assert proc.returncode == 143, err
+    lines = journal_path(out).read_text().splitlines()[1:]
+    before = {json.loads(x)["trial"]: json.loads(x)["record"] for x in lines}
+    assert 1 <= len(before) < 4
+
+    resumed = _cli([*args, "--resume"])
+    _, err = resumed.communicate(timeout=120)
+    assert resumed.returncode == 0, err
+    records = json.loads(out.read_text())["records"]
+    assert [r["trial"] for r in records] == [f"trial_{i}" for i in range(1, 5)]  # trial order
+    assert all(records[int(t[6:]) - 1] == rec for t, rec in before.items())  # kept, not rerun
+    assert _journal_records(journal_path(out)) == 4
+
+
 def test_resume_refuses_another_batchs_journal_and_drops_a_torn_line(tmp_path, capsys):
     out = tmp_path / "r.json"
     with pytest.raises(SystemExit) as e:
