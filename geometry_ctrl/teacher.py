@@ -22,8 +22,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.api import ImpedanceGains
-from insertkit.geometry_ctrl.standoff import interpolate_pose, min_jerk
-from insertkit.transforms import Mat4, inv, so3_log, translation
+from insertkit.geometry_ctrl.standoff import interpolate_pose, min_jerk, standoff_tcp_target
+from insertkit.transforms import Mat4, so3_log, translation
 
 
 class TeacherCell(Protocol):
@@ -84,13 +84,13 @@ class PrivilegedTeacher:
         return self.target or (None, None)
 
     def tcp_goal(self, cell: TeacherCell, depth_past_mouth: float, lateral: np.ndarray | None = None) -> Mat4:
-        """TCP pose that puts the true tip on the port axis, `depth_past_mouth` beyond the mouth."""
+        """TCP pose that puts the true tip on the port axis, `depth_past_mouth` beyond the mouth (a standoff
+        of `-depth_past_mouth`)."""
         port = cell.port(*self._target).world_T_port
-        offset = np.zeros(3) if lateral is None else np.array([lateral[0], lateral[1], 0.0])
-        world_T_tip = port @ translation(
-            *(offset + np.array([0.0, 0.0, depth_past_mouth - cell.entrance_depth()]))
+        offset = (0.0, 0.0) if lateral is None else (float(lateral[0]), float(lateral[1]))
+        return standoff_tcp_target(
+            port, cell.tcp_T_tip_true, cell.entrance_depth(), -depth_past_mouth, offset
         )
-        return world_T_tip @ inv(cell.tcp_T_tip_true)
 
     def insert(self, cell: TeacherCell) -> bool:
         c = self.config

@@ -38,10 +38,11 @@ from insertkit.api import (
     state_observation,
 )
 from insertkit.board.config import PLUG_TYPES, Trial, random_trial
+from insertkit.geometry_ctrl.standoff import standoff_tcp_target
 from insertkit.sim.trace import insertion_of
 from insertkit.sim.workcell import SimulationUnstableError, Workcell
 from insertkit.sim.world import WORLD_T_ROBOT_BASE, WorldOptions
-from insertkit.transforms import Mat4, inv, make_T, so3_exp, translation
+from insertkit.transforms import Mat4, inv, make_T, so3_exp
 
 ENV_ID = "insertkit/LastMile-v0"
 HANDOFF_ATTEMPTS = 20  # trials redrawn when the handoff pose is out of reach
@@ -142,10 +143,11 @@ class LastMileConfig:
 def handoff_tcp_target(cell: Workcell, handoff: float, lateral: NDArray[np.float64] | None = None) -> Mat4:
     """World TCP pose that puts the true plug tip on the port axis `handoff` before the mouth, offset by
     `lateral` (x, y in the port frame). Same pose as `PrivilegedTeacher.tcp_goal(cell, -handoff, lateral)`
-    (`insertkit.geometry_ctrl.teacher`)."""
+    (`insertkit.geometry_ctrl.teacher`); both are `standoff_tcp_target`."""
     dx, dy = (0.0, 0.0) if lateral is None else (float(lateral[0]), float(lateral[1]))
-    world_T_tip = cell.port().world_T_port @ translation(dx, dy, -handoff - cell.entrance_depth())
-    return world_T_tip @ inv(cell.tcp_T_tip_true)
+    return standoff_tcp_target(
+        cell.port().world_T_port, cell.tcp_T_tip_true, cell.entrance_depth(), handoff, (dx, dy)
+    )
 
 
 # --- environment ----------------------------------------------------------------------------------
