@@ -1,10 +1,9 @@
 """How the keypoint network runs on this machine: the inference precision, chosen by the hardware.
 
-bfloat16 is fast only where the CPU executes it (AMX-BF16 or AVX512-BF16; a CUDA GPU with bf16 units);
-everywhere else (most laptops and AMD servers: AVX2) torch emulates it and a forward is 5-8x slower than
-float32. int8 (torch's x86 quantized backend, fbgemm/oneDNN kernels, per-channel weights, per-tensor
-activations whose ranges were measured on rendered standoff scenes and ship in
-``weights/keypoint_int8.pt``; oneDNN's kernels) runs in 0.4-0.5x the float32 time on AVX2. So ``precision="auto"`` picks:
+bfloat16 is fast only where the CPU executes it (AMX-BF16 or AVX512-BF16). Everywhere else (most
+laptops and AMD servers: AVX2) torch emulates it, and a forward takes 4-6x the float32 time. int8 runs in
+about 0.5-0.65x the float32 time there (docs/track.md, "Precision and threads"). So ``precision="auto"``
+picks:
 
 * ``bfloat16`` where the CPU has native bf16 units;
 * else ``int8`` on x86-64 with AVX2 when the activation ranges for these weights ship (else float32,
@@ -13,15 +12,16 @@ activations whose ranges were measured on rendered standoff scenes and ship in
 
 Any of ``float32``, ``bfloat16``, ``int8`` can be forced (``LearnedConfig.precision``, ``insertkit track
 diagnose --precision``, or the ``INSERTKIT_DETECTOR_PRECISION`` environment variable for every command).
-:class:`Engine` says which ran and why; the diagnostics JSON and the episode records carry it.
+:class:`Engine` says which ran and why; the diagnostics JSON and the episode JSON carry it.
 
-The int8 graph is made with FX graph-mode post-training quantization of :meth:`KeypointNet.forward_raw`.
-GroupNorm and the last 1 x 1 head convolution stay in float32 (the sub-pixel offsets come out of that
-convolution; quantizing it costs accuracy for no time). :func:`calibrate_int8` measures the activation
-ranges; ``python benchmarks/tracker.py --int8-calibration 24 --seed 5000 --write-int8 PATH`` writes them.
-The 64-channel GroupNorms (the large maps) run on the quantized tensors (:func:`_fuse_group_norms`).
-torch marks its eager/FX quantization API deprecated in favour of torchao's PT2E flow; the pinned torch
-(2.13) has it, and a move is one module.
+The int8 graph is FX graph-mode post-training quantization of :meth:`KeypointNet.forward_raw`:
+per-channel int8 weights, per-tensor 7-bit activations whose ranges were measured on rendered standoff
+scenes (:func:`calibrate_int8`; ``python benchmarks/tracker.py --int8-calibration 24 --seed 5000
+--write-int8 PATH``; shipped as ``weights/keypoint_int8.pt``), oneDNN's kernels. The 64-channel
+GroupNorms (the large maps) run on the quantized tensors (:func:`_fuse_group_norms`), the deeper ones in
+float32 between a dequantize and a quantize, and the last 1 x 1 head convolution stays in float32 (the
+sub-pixel offsets come out of it). torch marks its FX quantization API deprecated in favour of torchao's
+PT2E flow; the pinned torch (2.13) has it, and a move is this one module.
 """
 
 from __future__ import annotations
