@@ -45,6 +45,30 @@ def trial_document(trial: Trial) -> dict:
     return doc["trials"][trial.name]
 
 
+def new_record(trial: Trial, seed: int, policy: str, labels: list[str] | None = None) -> EpisodeRecord:
+    """The record of a trial before it runs (status ok, nothing scored yet)."""
+    task = trial.task
+    return EpisodeRecord(
+        trial=trial.name,
+        seed=seed,
+        policy=policy,
+        plug_type=task.plug_type,
+        target=f"{task.target_module_name}/{task.port_name}",
+        task=dict(task.__dict__),
+        board=trial_document(trial)["scene"],
+        status="ok",
+        privileged=list(labels or []),
+    )
+
+
+def failed_record(trial: Trial, seed: int, policy: str, exc: BaseException) -> EpisodeRecord:
+    """An unscored (aborted) record of a trial that failed outside the episode's own handling (building
+    its policy or cell): the batch records the reason and goes on."""
+    record = new_record(trial, seed, policy)
+    record.status, record.abort_reason = "aborted", f"episode failed: {type(exc).__name__}: {exc}"
+    return record
+
+
 def run_episode(
     trial: Trial, policy_factory: Callable[[], EpisodePolicy], seed: int, options: RunOptions | None = None
 ) -> EpisodeRecord:
@@ -53,17 +77,7 @@ def run_episode(
     wall0 = time.perf_counter()
     policy = policy_factory()
     task = trial.task
-    record = EpisodeRecord(
-        trial=trial.name,
-        seed=seed,
-        policy=policy.name,
-        plug_type=task.plug_type,
-        target=f"{task.target_module_name}/{task.port_name}",
-        task=dict(task.__dict__),
-        board=trial_document(trial)["scene"],
-        status="ok",
-        privileged=privileged.of_policy(policy),
-    )
+    record = new_record(trial, seed, policy.name, privileged.of_policy(policy))
     cell = Workcell(trial, seed=seed, options=options.world, grasp_noise=options.grasp_noise)
     cell.time_limit = float(task.time_limit)
     inject(cell, options.faults)

@@ -40,7 +40,7 @@ from insertkit.episodes.estimators import plug_pose_estimator, port_estimator, p
 from insertkit.episodes.interrupt import Interrupted, worker_signals
 from insertkit.episodes.privileged import PORT_TRUTH, ordered
 from insertkit.episodes.record import EpisodeRecord
-from insertkit.episodes.runner import RunOptions, run_episode
+from insertkit.episodes.runner import RunOptions, failed_record, run_episode
 from insertkit.episodes.viewing import expected_port_position, look_poses
 from insertkit.geometry_ctrl.impedance import ImpedanceGains
 from insertkit.geometry_ctrl.standoff import (
@@ -427,7 +427,10 @@ def _run_one(args: tuple) -> StagedResult:
         made.append(factory())
         return made[-1]
 
-    rec = run_episode(trial, make, seed, options)
+    try:
+        rec = run_episode(trial, make, seed, options)
+    except (Exception, SystemExit) as exc:  # e.g. the policy's constructor: this trial fails, not the batch
+        rec = failed_record(trial, seed, getattr(factory, "name", "policy"), exc)
     diag = dict(getattr(made[0], "diagnostics", {})) if made else {}
     if diag:
         diag["lastmile_policy"] = rec.policy

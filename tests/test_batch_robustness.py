@@ -153,6 +153,23 @@ def test_a_plugin_calling_sys_exit_ends_its_trial_not_the_batch(exiting_plugin):
         assert rec.score["tier1"] == 0 and rec.score["tier3"] == 0
 
 
+class _BrokenFactory:
+    name = "broken"
+
+    def __call__(self):
+        raise RuntimeError("no policy today")
+
+
+def test_a_policy_that_cannot_be_built_fails_its_trial_not_the_batch():
+    trials = _episode_trials(None, 2, 3, "balanced")
+    results = run_staged_batch(trials, _BrokenFactory(), 3, 1, RunOptions())
+    assert [r.record.trial for r in results] == ["trial_1", "trial_2"]
+    for res in results:
+        rec = res.record
+        assert rec.status == "aborted" and rec.score is None and rec.policy == "broken"
+        assert rec.abort_reason == "episode failed: RuntimeError: no policy today"
+
+
 def test_a_nan_force_reading_voids_its_trial_and_the_batch_goes_on(tmp_path):
     out = tmp_path / "r.json"
     main(["episode", "--policy", "teacher", "--trials", "2", "--json", str(out), "--inject", "ft_nan@1.0"])
