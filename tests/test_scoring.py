@@ -413,7 +413,8 @@ def test_insertion_outcome_compares_the_fired_port_with_the_target():
 
 def test_scoring_imports_without_the_simulator():
     """The rules are pure: a fresh interpreter scores a trace without loading MuJoCo, `insertkit.sim` or
-    trimesh (the AIC bridge and offline re-scoring use them where no simulator is installed)."""
+    trimesh (the AIC bridge and offline re-scoring use them where no simulator is installed), and of
+    insertkit only what design.md lets scoring import (board, the root package)."""
     code = (
         "import sys, numpy as np\n"
         "from insertkit.scoring import TrialTrace, score_trial\n"
@@ -422,6 +423,9 @@ def test_scoring_imports_without_the_simulator():
         "               np.zeros(0), z, z, np.zeros(0), z)\n"
         "assert score_trial(t).tier3 == 75.0\n"
         "print(sorted(m for m in sys.modules if m in ('mujoco', 'trimesh') or m.startswith('insertkit.sim')))\n"
+        "print(' '.join(sorted({m.split('.')[1] for m in sys.modules if m.startswith('insertkit.')})))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
+    forbidden, layers = out.stdout.strip().splitlines()
+    assert forbidden == "[]"
+    assert set(layers.split()) <= {"scoring", "board"}, layers
