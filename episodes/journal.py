@@ -63,8 +63,11 @@ class Journal:
     @classmethod
     def create(cls, path: Path, batch: dict[str, Any]) -> Journal:
         """A new journal (an old one at `path` is replaced: a run without --resume starts over)."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        journal = cls(path, path.open("w", encoding="utf-8"))
+        try:  # before any trial runs: an unwritable --json place fails here, not after the batch
+            path.parent.mkdir(parents=True, exist_ok=True)
+            journal = cls(path, path.open("w", encoding="utf-8"))
+        except OSError as e:
+            raise UsageError(f"--json: cannot write the batch journal {path} ({e.strerror or e})") from None
         journal._write({"journal": JOURNAL, "version": VERSION, "batch": _normal(batch)})
         return journal
 

@@ -113,6 +113,27 @@ def test_resume_refuses_another_batchs_journal_and_drops_a_torn_line(tmp_path, c
     assert [json.loads(x)["index"] for x in path.read_text().splitlines()[1:]] == [0, 1]
 
 
+def test_an_unwritable_json_place_exits_2_before_any_trial(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(SystemExit) as e:
+        main([*BATCH, "--json", str(blocker / "r.json")])
+    err = capsys.readouterr().err
+    assert (
+        e.value.code == 2 and "cannot write the batch journal" in err and len(err.strip().splitlines()) == 1
+    )
+
+
+def test_ctrl_c_in_any_verb_exits_130(monkeypatch):
+    def interrupted():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("insertkit.episodes.policies.available", interrupted)
+    with pytest.raises(SystemExit) as e:
+        main(["policies"])
+    assert e.value.code == 130
+
+
 def test_resume_without_json_exits_2(capsys):
     with pytest.raises(SystemExit) as e:
         main([*BATCH, "--resume"])
