@@ -8,6 +8,7 @@ exits 128 + the signal number (130, 143), as a shell reports a process the signa
 from __future__ import annotations
 
 import signal
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -40,6 +41,9 @@ def _raise(signum: int, frame: Any) -> None:
 def interruptible() -> Iterator[None]:
     """SIGINT / SIGTERM raise `Interrupted` inside the block (main thread only); the old handlers come back
     after it."""
+    if threading.current_thread() is not threading.main_thread():  # Python delivers signals there only
+        yield
+        return
     old = {s: signal.signal(s, _raise) for s in SIGNALS}
     try:
         yield

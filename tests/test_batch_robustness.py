@@ -241,6 +241,24 @@ def test_an_unstable_episode_ends_at_its_last_cycle_not_a_negative_time():
     assert _duration(SimpleNamespace(time=3.5, trace=None)) == 3.5
 
 
+def test_interruptible_outside_the_main_thread_is_a_no_op():
+    import threading
+
+    from insertkit.episodes.interrupt import interruptible
+
+    seen = []
+
+    def body():
+        with interruptible():
+            seen.append(signal.getsignal(signal.SIGINT))
+
+    before = signal.getsignal(signal.SIGINT)
+    worker = threading.Thread(target=body)
+    worker.start()
+    worker.join()
+    assert seen == [before] and signal.getsignal(signal.SIGINT) == before
+
+
 def test_interrupted_carries_the_exit_code():
     from insertkit.episodes.interrupt import Interrupted
 
