@@ -27,6 +27,7 @@ and `.retrack` switch them off.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -480,7 +481,11 @@ def run_staged_batch(
 def _run_parallel(
     jobs: list[tuple], todo: list[int], workers: int, finish: Callable[[int, StagedResult], None]
 ) -> None:
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_signals)
+    # Spawned, not forked: a fork after torch (the parent checks the tracker's detector) or the renderer
+    # started their thread pools leaves the child waiting on locks no thread will release.
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=worker_signals
+    )
     try:
         futures = {pool.submit(_run_one, jobs[i]): i for i in todo}
         for fut in as_completed(futures):

@@ -304,3 +304,27 @@ def test_an_estimator_failure_is_recorded_and_reports_still_build(monkeypatch, s
     assert handoff_stats(records, diags)["all"]["trials"] == 1
     written = write_report(records, tmp_path, "mixed", diags)
     assert {p.name for p in written} >= {"summary.md", "tip_offsets.png"}
+
+
+def test_workers_with_the_learned_tracker_neither_hang_nor_change_results(tmp_path):
+    """The parent loads torch (it checks the detector and builds its engine) before the pool starts:
+    forked workers used to wait forever on the parent's thread-pool locks. Spawned ones run, and give
+    the serial run's records at the same thread count (the detector's float reductions, and so its
+    last bits, depend on it; each of two workers on two cores gets one thread)."""
+    import json
+    import subprocess
+    import sys
+
+    def run(workers: int) -> list[dict]:
+        out = tmp_path / f"w{workers}.json"
+        args = ["--trials", "2", "--plug", "balanced", "--seed", "6161", "--json", str(out)]
+        cli = [sys.executable, "-m", "insertkit.tools.cli", "--threads", str(workers)]  # 1 per process
+        cmd = [*cli, "episode", "--policy", "search", *args]
+        subprocess.run([*cmd, "--workers", str(workers)], check=True, capture_output=True, timeout=240)
+        doc = json.loads(out.read_text())
+        assert doc["privileged"] == [] and doc["detector_engine"]["precision"]
+        return doc["records"]
+
+    parallel, serial = run(2), run(1)
+    for a, b in zip(serial, parallel, strict=True):
+        assert a["score"] == b["score"] and a["tip_in_port_final"] == b["tip_in_port_final"]
