@@ -168,7 +168,13 @@ def episode(
     plug: Annotated[
         str, typer.Option(help="Random trials' plug type: sfp, sc, mixed, or balanced (alternating).")
     ] = "mixed",
-    workers: Annotated[int, typer.Option(help="Parallel worker processes, spawned (results equal a serial run with the same threads per process).")] = 1,
+    workers: Annotated[
+        int,
+        typer.Option(
+            help="Parallel worker processes, spawned (results equal a serial run with the same threads "
+            "per process)."
+        ),
+    ] = 1,
     handoff: Annotated[
         float, typer.Option(help="Staged: plug-tip standoff before the port mouth at the handoff, m.")
     ] = 0.04,
