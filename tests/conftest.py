@@ -60,3 +60,18 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+def install_plugin_dist(tmp_path: Path, monkeypatch, module: str, source: str, entry_points: str) -> None:
+    """A distribution holding ``module`` (its ``source``) put on sys.path, declaring ``entry_points``
+    (lines ``name = module:Class``) in the ``insertkit.lastmile`` group: a plugin package as a third party
+    ships one, found through importlib.metadata."""
+    import textwrap
+
+    (tmp_path / f"{module}.py").write_text(textwrap.dedent(source))
+    dist = module.replace("_", "-")
+    info = tmp_path / f"{module}-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(f"[insertkit.lastmile]\n{entry_points}")
+    monkeypatch.syspath_prepend(str(tmp_path))

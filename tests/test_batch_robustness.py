@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -19,6 +18,7 @@ from insertkit.episodes.journal import Journal, journal_path
 from insertkit.episodes.runner import RunOptions, _duration
 from insertkit.episodes.staged import run_staged_batch, staged_factory
 from insertkit.tools.cli import _episode_trials, main
+from tests.conftest import install_plugin_dist
 
 BATCH = ["episode", "--policy", "teacher", "--trials", "4", "--plug", "balanced"]
 WALL = ("wall_time_s",)  # wall-clock seconds: the only fields a rerun may change
@@ -155,12 +155,9 @@ class ExitPolicy:
 
 @pytest.fixture
 def exiting_plugin(tmp_path, monkeypatch):
-    (tmp_path / "exit_policies.py").write_text(textwrap.dedent(EXITING))
-    info = tmp_path / "exit_policies-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: exit-policies\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text("[insertkit.lastmile]\nexiter = exit_policies:ExitPolicy\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
+    install_plugin_dist(
+        tmp_path, monkeypatch, "exit_policies", EXITING, "exiter = exit_policies:ExitPolicy\n"
+    )
 
 
 def test_a_plugin_calling_sys_exit_ends_its_trial_not_the_batch(exiting_plugin):

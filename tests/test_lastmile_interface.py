@@ -7,7 +7,6 @@ import json
 import os
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -25,6 +24,7 @@ from insertkit.lastmile.geometric import GeometricDescent
 from insertkit.lastmile.interface import LastMileExecutor, Observation
 from insertkit.lastmile.search import SpiralSearch
 from insertkit.tools.cli import main
+from tests.conftest import install_plugin_dist
 
 # A third-party plugin module: it imports numpy and insertkit.api, nothing else of insertkit.
 PLUGIN = '''
@@ -60,15 +60,14 @@ class NotAPolicy:
 @pytest.fixture
 def plugin_dist(tmp_path, monkeypatch):
     """A distribution 'creep-policies' on sys.path declaring two `insertkit.lastmile` entry points."""
-    (tmp_path / "creep_policies.py").write_text(textwrap.dedent(PLUGIN))
-    info = tmp_path / "creep_policies-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: creep-policies\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(
-        "[insertkit.lastmile]\ncreep = creep_policies:CreepPolicy\nbroken = creep_policies:NotAPolicy\n"
-        "missing = creep_policies_missing:Nope\n"
+    install_plugin_dist(
+        tmp_path,
+        monkeypatch,
+        "creep_policies",
+        PLUGIN,
+        "creep = creep_policies:CreepPolicy\nbroken = creep_policies:NotAPolicy\n"
+        "missing = creep_policies_missing:Nope\n",
     )
-    monkeypatch.syspath_prepend(str(tmp_path))
     yield tmp_path
 
 
