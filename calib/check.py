@@ -45,19 +45,35 @@ class CheckResult:
     capture: str
     cameras: dict[str, CameraCheck]
     skipped: list[dict[str, str]]
-    not_checked: list[str]
+    not_checked: list[str]  # calibrated cameras whose new images gave no usable board view
+    uncalibrated: list[str] = field(default_factory=list)  # captured cameras the calibration lacks
 
     @property
     def drifted(self) -> bool:
         return any(c.drifted for c in self.cameras.values())
 
+    @property
+    def complete(self) -> bool:
+        """Every camera of the calibration and of the capture was checked: a check that skipped one
+        cannot vouch for it."""
+        return not self.not_checked and not self.uncalibrated
+
+    @property
+    def verdict(self) -> str:
+        if self.drifted:
+            return "DRIFTED"
+        return "ok" if self.complete else "INCOMPLETE"
+
     def to_json(self) -> dict[str, Any]:
         return {
             "capture": self.capture,
+            "verdict": self.verdict,
             "drifted": self.drifted,
+            "complete": self.complete,
             "cameras": {n: c.__dict__ for n, c in self.cameras.items()},
             "skipped": self.skipped,
             "not_checked": self.not_checked,
+            "uncalibrated": self.uncalibrated,
         }
 
 
@@ -144,7 +160,8 @@ def check_calibration(
         out[c] = CameraCheck(c, len(p.detections), rms, cal_rms, limit, mm, deg, maha, bool(reasons), reasons)
     skipped = [{"camera": s.camera, "view": s.view_id, "reason": s.reason} for s in dets.skipped]
     not_checked = [c for c in cal.cameras if c not in out]
-    return CheckResult(str(cs.root), out, skipped, not_checked)
+    uncalibrated = [c for c in cs.cameras if c not in cal.cameras]
+    return CheckResult(str(cs.root), out, skipped, not_checked, uncalibrated)
 
 
 def check_text(res: CheckResult) -> str:
@@ -159,9 +176,11 @@ def check_text(res: CheckResult) -> str:
         )
     for n in res.not_checked:
         lines.append(f"{n:<8} not checked: the board was not found in its images")
+    for n in res.uncalibrated:
+        lines.append(f"{n:<8} not checked: the calibration has no camera {n!r}")
     if res.skipped:
         lines.append(
             "skipped: " + ", ".join(f"{s['camera']}/{s['view']} ({s['reason']})" for s in res.skipped)
         )
-    lines.append("verdict: " + ("DRIFTED" if res.drifted else "ok"))
+    lines.append("verdict: " + res.verdict)
     return "\n".join(lines) + "\n"

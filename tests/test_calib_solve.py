@@ -165,6 +165,27 @@ def test_cli_run_and_check(small_set, tmp_path, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert any(line.startswith("left") and "DRIFTED" in line for line in lines)
     assert all("DRIFTED" not in line for line in lines if line.startswith(("center", "right")))
+    # a calibration without the right camera cannot vouch for it: INCOMPLETE, exit code 1
+    cal = load_calibration(out)
+    cal.cameras = {n: c for n, c in cal.cameras.items() if n != "right"}
+    save_calibration(tmp_path / "two.yaml", cal)
+    with pytest.raises(SystemExit) as exc:
+        main(
+            [
+                "calibrate",
+                "check",
+                str(tmp_path / "two.yaml"),
+                str(check_set),
+                "--json",
+                str(tmp_path / "c2.json"),
+            ]
+        )
+    assert exc.value.code == 1
+    text = capsys.readouterr().out
+    assert "right    not checked: the calibration has no camera 'right'" in text
+    assert text.rstrip().endswith("verdict: INCOMPLETE")
+    doc = json.loads((tmp_path / "c2.json").read_text())
+    assert doc["verdict"] == "INCOMPLETE" and doc["uncalibrated"] == ["right"] and not doc["drifted"]
 
 
 @pytest.mark.slow

@@ -126,7 +126,8 @@ def check(
     ] = 2.0,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the check as JSON.")] = None,
 ) -> None:
-    """Re-score a deployed calibration on new captures; exit code 1 when a camera drifted."""
+    """Re-score a deployed calibration on new captures; exit code 1 when a camera drifted or could not
+    be checked (no usable view of it, or the calibration lacks a captured camera)."""
     from insertkit.atomic import atomic_write_json
     from insertkit.calib.check import check_calibration, check_text
     from insertkit.calib.io import load_calibration
@@ -138,5 +139,5 @@ def check(
     print(check_text(res), end="")
     if json_path is not None:
         atomic_write_json(json_path, res.to_json())
-    if res.drifted:
+    if res.verdict != "ok":
         raise SystemExit(1)  # click would swallow typer.Exit under standalone_mode=False
