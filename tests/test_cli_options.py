@@ -31,3 +31,32 @@ def test_episode_cli_rejects_bad_lastmile_options_in_one_line(args, needle, caps
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "args,line",
+    [
+        (
+            ["episode", "--policy", "search", "--estimator", "noisy", "--port-noise-mm", "inf"],
+            "insertkit: error: --port-noise-mm inf: use a finite value >= 0",
+        ),
+        (
+            ["episode", "--policy", "search", "--port-noise-deg", "-1"],
+            "insertkit: error: --port-noise-deg -1.0: use a finite value >= 0",
+        ),
+        (
+            ["track", "diagnose", "--detector", "oracle", "--n", "1", "--outlier-px", "80", "8"],
+            "insertkit: error: --outlier-px 80 8: use MIN MAX with 0 <= MIN <= MAX (e.g. 8 80)",
+        ),
+        (
+            ["track", "diagnose", "--detector", "oracle", "--n", "1", "--sigma-px", "-1"],
+            "insertkit: error: --sigma-px -1.0: use a finite pixel noise > 0",
+        ),
+    ],
+)
+def test_out_of_range_numbers_are_one_line_and_exit_2(args, line, capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--json", str(tmp_path / "out.json")])
+    assert e.value.code == 2
+    assert capsys.readouterr().err.strip() == line
+    assert not (tmp_path / "out.json").exists()

@@ -5,6 +5,7 @@ Bad input (a malformed config, an unknown policy or port) prints one line on std
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from pathlib import Path
@@ -125,10 +126,11 @@ def _staged_options(
         raise UsageError(
             f"--plug-pose {plug_pose!r} is not known; use one of {', '.join(PLUG_POSE_ESTIMATORS)}"
         )
-    if not (port_noise_mm >= 0 and port_noise_deg >= 0):
-        raise UsageError("--port-noise-mm and --port-noise-deg must be >= 0")
-    if not time_cap > 0:
-        raise UsageError(f"--time-cap {time_cap}: must be > 0 s")
+    for flag, value in (("--port-noise-mm", port_noise_mm), ("--port-noise-deg", port_noise_deg)):
+        if not (math.isfinite(value) and value >= 0):
+            raise UsageError(f"{flag} {value}: use a finite value >= 0")
+    if not (math.isfinite(time_cap) and time_cap > 0):
+        raise UsageError(f"--time-cap {time_cap}: use a finite time > 0 s")
     if tracker_detector not in ("learned", "oracle"):
         raise UsageError(f"--tracker-detector {tracker_detector!r} is not known; use learned or oracle")
     est_opts: dict = {}

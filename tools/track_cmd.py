@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -115,6 +116,13 @@ def diagnose(
     if outliers is not None or sigma_px is not None or outlier_px is not None:
         if not 0.0 <= (outliers or 0.0) < 1.0:
             raise UsageError(f"--outliers {outliers}: use a fraction in [0, 1)")
+        if sigma_px is not None and not (math.isfinite(sigma_px) and sigma_px > 0):
+            raise UsageError(f"--sigma-px {sigma_px}: use a finite pixel noise > 0")
+        if outlier_px is not None and not (
+            all(math.isfinite(v) for v in outlier_px) and 0 <= outlier_px[0] <= outlier_px[1]
+        ):
+            lo, hi = outlier_px
+            raise UsageError(f"--outlier-px {lo:g} {hi:g}: use MIN MAX with 0 <= MIN <= MAX (e.g. 8 80)")
         vset = replace(
             vset,
             oracle=replace(
