@@ -7,6 +7,7 @@ returns, the insertion event fires, or the task's time limit passes, then scores
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -124,6 +125,15 @@ def _duration(cell: Workcell) -> float:
     return float(cell.trace.t[-1]) if cell.trace.t else 0.0
 
 
+def worker_pool(workers: int, initializer: Callable[[], None] | None = None) -> ProcessPoolExecutor:
+    """The batch's worker processes, spawned, not forked: a fork after torch (the parent checks the
+    tracker's detector) or the renderer started their thread pools leaves the child waiting on locks no
+    thread will release."""
+    return ProcessPoolExecutor(
+        max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=initializer
+    )
+
+
 def _run_one(args: tuple) -> EpisodeRecord:
     trial, factory, seed, options = args
     return run_episode(trial, factory, seed, options)
@@ -147,7 +157,7 @@ def run_batch(
             if progress:
                 progress(rec)
         return records
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with worker_pool(workers) as pool:
         for rec in pool.map(_run_one, jobs):
             records.append(rec)
             if progress:

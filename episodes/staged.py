@@ -27,10 +27,9 @@ and `.retrack` switch them off.
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
 import time
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,7 +40,7 @@ from insertkit.episodes.estimators import plug_pose_estimator, port_estimator, p
 from insertkit.episodes.interrupt import Interrupted, worker_signals
 from insertkit.episodes.privileged import PORT_TRUTH, ordered
 from insertkit.episodes.record import EpisodeRecord
-from insertkit.episodes.runner import RunOptions, failed_record, run_episode
+from insertkit.episodes.runner import RunOptions, failed_record, run_episode, worker_pool
 from insertkit.episodes.viewing import expected_port_position, look_poses
 from insertkit.geometry_ctrl.impedance import ImpedanceGains
 from insertkit.geometry_ctrl.standoff import (
@@ -481,11 +480,7 @@ def run_staged_batch(
 def _run_parallel(
     jobs: list[tuple], todo: list[int], workers: int, finish: Callable[[int, StagedResult], None]
 ) -> None:
-    # Spawned, not forked: a fork after torch (the parent checks the tracker's detector) or the renderer
-    # started their thread pools leaves the child waiting on locks no thread will release.
-    pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=worker_signals
-    )
+    pool = worker_pool(workers, initializer=worker_signals)
     try:
         futures = {pool.submit(_run_one, jobs[i]): i for i in todo}
         for fut in as_completed(futures):
