@@ -159,9 +159,9 @@ class TrackerPortEstimator:
         for the oracle detector."""
         if self._net is None:
             return None
-        from insertkit.tracker.learned import LearnedConfig, detector_engine
+        from insertkit.tracker.learned import LearnedConfig, detector_precision
 
-        return detector_engine(self._net, LearnedConfig().precision).describe()
+        return detector_precision(self._net, LearnedConfig().precision)  # reported, not built here
 
     def cameras(self, cell: Any) -> dict[str, Any]:
         return {n: c.scaled(self.scale / cell.options.camera_scale) for n, c in cell.spec.cameras.items()}

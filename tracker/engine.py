@@ -66,12 +66,17 @@ class Engine:
         return self.module(x.contiguous(memory_format=torch.channels_last)).float()
 
     def describe(self) -> dict[str, str]:
-        return {
-            "precision": self.precision,
-            "backend": _backend_name(self.precision),
-            "reason": self.reason,
-            "cpu": cpu_summary(),
-        }
+        return describe(self.precision, self.reason)
+
+
+def describe(precision: str, reason: str) -> dict[str, str]:
+    """What the JSON outputs say of an engine: precision, backend, why, and the CPU."""
+    return {
+        "precision": precision,
+        "backend": _backend_name(precision),
+        "reason": reason,
+        "cpu": cpu_summary(),
+    }
 
 
 def cpu_capabilities() -> dict:
@@ -330,28 +335,34 @@ def build_engine(net: KeypointNet, precision: str, reason: str, ranges: dict | N
     return Engine(precision, reason, _Raw(module).eval())
 
 
-def engine_for(net: KeypointNet, requested: str, ranges_path: Path | None) -> Engine:
-    """The engine for ``net`` at the requested precision, built once per (net, precision) and cached on
-    the net (episodes share one loaded net across their detectors)."""
+def resolve_precision(
+    net: KeypointNet, requested: str, ranges_path: Path | None
+) -> tuple[str, str, dict | None]:
+    """(precision, reason, int8 ranges or None) for ``net`` at the requested precision, without building
+    anything: what :func:`engine_for` builds, and what a caller that only reports it needs."""
     requested = requested_precision(requested)
-    cache: dict = net.__dict__.setdefault("_insertkit_engines", {})
-    if requested in cache:
-        return cache[requested]
-    sha = getattr(net, "weights_sha256", None)
     ranges = None
     if ranges_path is not None and requested in ("auto", "int8") and int8_supported():
-        ranges = load_int8_ranges(ranges_path, sha)
+        ranges = load_int8_ranges(ranges_path, getattr(net, "weights_sha256", None))
         if ranges is None and requested == "auto" and not native_bf16():
             warnings.warn(
                 f"no int8 activation ranges for these weights at {ranges_path}: the detector runs in "
                 "float32 (about 2x slower on AVX2); measure them with `python benchmarks/tracker.py "
                 f"--int8-calibration 24 --seed 5000 --write-int8 {ranges_path}`",
-                stacklevel=3,
+                stacklevel=4,
             )
     precision, reason = choose_precision(requested, ranges is not None)
-    engine = build_engine(net, precision, reason, ranges)
-    cache[requested] = engine
-    return engine
+    return precision, reason, ranges
+
+
+def engine_for(net: KeypointNet, requested: str, ranges_path: Path | None) -> Engine:
+    """The engine for ``net`` at the requested precision, built once per (net, precision) and cached on
+    the net (episodes share one loaded net across their detectors)."""
+    key = requested_precision(requested)
+    cache: dict = net.__dict__.setdefault("_insertkit_engines", {})
+    if key not in cache:
+        cache[key] = build_engine(net, *resolve_precision(net, key, ranges_path))
+    return cache[key]
 
 
 __all__ = [
@@ -364,8 +375,10 @@ __all__ = [
     "calibrate_int8",
     "choose_precision",
     "cpu_summary",
+    "describe",
     "engine_for",
     "int8_supported",
     "load_int8_ranges",
     "native_bf16",
+    "resolve_precision",
 ]

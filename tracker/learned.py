@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from insertkit.calib.camera import CameraModel
 from insertkit.tracker.detection import Detection
-from insertkit.tracker.engine import INT8_FILE, Engine, engine_for
+from insertkit.tracker.engine import INT8_FILE, Engine, describe, engine_for, resolve_precision
 from insertkit.tracker.errors import CheckpointError
 from insertkit.tracker.geometry import project_world
 from insertkit.tracker.keypoints import catalog, parse_module
@@ -191,12 +191,22 @@ def export_weights(checkpoint: str | Path, out_dir: str | Path = WEIGHTS_DIR) ->
     return out_dir / TRUNK_FILE, out_dir / HEAD_FILE
 
 
+def int8_ranges_path(net: KeypointNet) -> Path | None:
+    """``keypoint_int8.pt`` beside the net's weights (None for a net without provenance)."""
+    src = getattr(net, "weights_path", None)
+    return None if src is None else (src if src.is_dir() else src.parent) / INT8_FILE
+
+
 def detector_engine(net: KeypointNet, precision: str = "auto") -> Engine:
     """The net's engine at ``precision`` (``tracker/engine.py``), with the int8 ranges of its weights
-    folder (``keypoint_int8.pt``); built once per net and precision."""
-    src = getattr(net, "weights_path", None)
-    ranges = None if src is None else (src if src.is_dir() else src.parent) / INT8_FILE
-    return engine_for(net, precision, ranges)
+    folder; built once per net and precision."""
+    return engine_for(net, precision, int8_ranges_path(net))
+
+
+def detector_precision(net: KeypointNet, precision: str = "auto") -> dict[str, str]:
+    """What :func:`detector_engine` would run in here and why, without building it (``Engine.describe``)."""
+    resolved, reason, _ = resolve_precision(net, precision, int8_ranges_path(net))
+    return describe(resolved, reason)
 
 
 def focus_groups(module: str, port: str) -> list[NDArray[np.int64]]:
@@ -391,6 +401,7 @@ __all__ = [
     "LearnedConfig",
     "LearnedDetector",
     "detector_engine",
+    "detector_precision",
     "export_weights",
     "focus_groups",
     "focus_type_ids",
