@@ -121,3 +121,63 @@ def _read(path: Path) -> tuple[list[dict[str, Any]], int]:
             entries.append(obj)
             good += len(raw)
     return entries, good
+
+
+def batch_key(
+    policy: str, seed: int, options: dict, grasp_noise: bool, faults: tuple, trial_list: list
+) -> dict:
+    """What decides a batch's records (not where they are written, nor --workers: a parallel run equals a
+    serial one); a journal is resumed only by the same batch."""
+    return {
+        "policy": policy,
+        "seed": seed,
+        "options": options,
+        "grasp_noise": grasp_noise,
+        "faults": [str(f) for f in faults],
+        "trials": batch_trials(trial_list, seed),
+    }
+
+
+def journal_entry(res: Any, index: int) -> dict[str, Any]:
+    """A finished trial's journal line: its record and diagnostics, by trial index."""
+    rec = res.record
+    return {
+        "index": index,
+        "trial": rec.trial,
+        "seed": rec.seed,
+        "record": rec.to_json(),
+        "diagnostics": res.diagnostics,
+    }
+
+
+def open_batch_journal(json_path: Path, batch: dict, resume: bool, arrays: Path | None):
+    """The batch's journal and, with --resume, the results it already holds by trial index (a trial
+    whose --arrays file is missing runs again)."""
+    import numpy as np
+
+    from insertkit.episodes.record import EpisodeRecord
+    from insertkit.episodes.staged import StagedResult
+
+    path = journal_path(json_path)
+    if not resume:
+        return Journal.create(path, batch), {}
+    journal, entries = Journal.resume(path, batch)
+    expected = batch["trials"]
+    done = {}
+    for e in entries:
+        i = e.get("index")
+        if (
+            not (isinstance(i, int) and 0 <= i < len(expected))
+            or [e.get("trial"), e.get("seed")] != expected[i][:2]
+        ):
+            journal.close()
+            raise UsageError(f"--resume: {path} holds a trial this batch does not have ({e.get('trial')!r})")
+        rec = EpisodeRecord(**e["record"])
+        if arrays is not None:
+            npz = arrays / f"{rec.trial}.npz"
+            if not npz.is_file():
+                continue
+            with np.load(npz) as z:
+                rec.arrays = {k: z[k] for k in z.files}
+        done[i] = StagedResult(rec, e.get("diagnostics") or {})
+    return journal, done

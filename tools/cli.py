@@ -260,6 +260,7 @@ def episode(
     from insertkit.atomic import atomic_write, atomic_write_json
     from insertkit.episodes.faults import parse_fault
     from insertkit.episodes.interrupt import Interrupted, interruptible
+    from insertkit.episodes.journal import batch_key, journal_entry, open_batch_journal
     from insertkit.episodes.policies import factory, kind
     from insertkit.episodes.runner import RunOptions
     from insertkit.episodes.staged import run_staged_batch
@@ -321,8 +322,8 @@ def episode(
         _check_file_names(trial_list, "--arrays")
     journal, done = None, {}
     if json_path is not None:
-        batch = _batch_key(policy, seed, options, grasp_noise, faults, trial_list)
-        journal, done = _open_journal(json_path, batch, resume, arrays)
+        batch = batch_key(policy, seed, options, grasp_noise, faults, trial_list)
+        journal, done = open_batch_journal(json_path, batch, resume, arrays)
     bar = tqdm(total=len(trial_list), initial=len(done), desc="episodes", unit="trial", disable=None)
 
     def tick(res):
@@ -330,7 +331,7 @@ def episode(
         if arrays is not None:  # before the journal line: a journalled trial has its arrays
             atomic_write(arrays / f"{rec.trial}.npz", lambda f: np.savez_compressed(f, **rec.arrays))
         if journal is not None:
-            journal.append(_journal_entry(res, rec.seed - seed))
+            journal.append(journal_entry(res, rec.seed - seed))
         bar.update(1)
         bar.set_postfix_str(f"{rec.trial}: {rec.score['tier3_kind'] if rec.score else rec.status}")
 
@@ -376,18 +377,25 @@ def episode(
         write_report(records, report, title, [r.diagnostics for r in results], command)
         console.print(f"wrote {report}/")
     if json_path is not None:
-        atomic_write_json(json_path, _episode_doc(policy, seed, staged, options, engine, results))
+        atomic_write_json(json_path, _episode_doc(policy, seed, staged, options, engine, results, summary))
         console.print(f"wrote {json_path}")
 
 
 def _episode_doc(
-    policy: str, seed: int, staged: bool, options: dict, engine: dict | None, results: list
+    policy: str,
+    seed: int,
+    staged: bool,
+    options: dict,
+    engine: dict | None,
+    results: list,
+    summary: dict | None = None,
 ) -> dict:
-    """The `--json` document of a batch's results (all of them, or those finished when interrupted)."""
+    """The `--json` document of a batch's results (all of them, or those finished when interrupted);
+    ``summary`` is theirs when the caller has it already."""
     from insertkit.episodes.summary import summarize
 
     records = [r.record for r in results]
-    summary = summarize(records)
+    summary = summarize(records) if summary is None else summary
     doc = {"policy": policy, "seed": seed, "privileged": summary["all"]["privileged"], "summary": summary}
     if staged:
         from insertkit.episodes.report import handoff_stats
@@ -407,68 +415,6 @@ def _check_file_names(trial_list: list, flag: str) -> None:
             raise UsageError(
                 f"trial {name[:80]!r}: not a plain file name, so it cannot name a file in {flag}"
             )
-
-
-def _batch_key(
-    policy: str, seed: int, options: dict, grasp_noise: bool, faults: tuple, trial_list: list
-) -> dict:
-    """What decides a batch's records (not where they are written, nor --workers: a parallel run equals a
-    serial one); a journal is resumed only by the same batch."""
-    from insertkit.episodes.journal import batch_trials
-
-    return {
-        "policy": policy,
-        "seed": seed,
-        "options": options,
-        "grasp_noise": grasp_noise,
-        "faults": [str(f) for f in faults],
-        "trials": batch_trials(trial_list, seed),
-    }
-
-
-def _journal_entry(res, index: int) -> dict:
-    rec = res.record
-    return {
-        "index": index,
-        "trial": rec.trial,
-        "seed": rec.seed,
-        "record": rec.to_json(),
-        "diagnostics": res.diagnostics,
-    }
-
-
-def _open_journal(json_path: Path, batch: dict, resume: bool, arrays: Path | None):
-    """The batch's journal and, with --resume, the results it already holds by trial index (a trial
-    whose --arrays file is missing runs again)."""
-    import numpy as np
-
-    from insertkit.episodes.journal import Journal, journal_path
-    from insertkit.episodes.record import EpisodeRecord
-    from insertkit.episodes.staged import StagedResult
-
-    path = journal_path(json_path)
-    if not resume:
-        return Journal.create(path, batch), {}
-    journal, entries = Journal.resume(path, batch)
-    expected = batch["trials"]
-    done = {}
-    for e in entries:
-        i = e.get("index")
-        if (
-            not (isinstance(i, int) and 0 <= i < len(expected))
-            or [e.get("trial"), e.get("seed")] != expected[i][:2]
-        ):
-            journal.close()
-            raise UsageError(f"--resume: {path} holds a trial this batch does not have ({e.get('trial')!r})")
-        rec = EpisodeRecord(**e["record"])
-        if arrays is not None:
-            npz = arrays / f"{rec.trial}.npz"
-            if not npz.is_file():
-                continue
-            with np.load(npz) as z:
-                rec.arrays = {k: z[k] for k in z.files}
-        done[i] = StagedResult(rec, e.get("diagnostics") or {})
-    return journal, done
 
 
 @sim_app.command("render")
