@@ -63,7 +63,7 @@ class TrackerConfig:
     reassociate_rounds: int = 2
     isam_relinearize_threshold: float = 1e-5
     # Extra iSAM2 iterations per later frame. 1 (was 2) and lm_relative_tol 1e-6 (was 1e-10): errors
-    # within 0.002 deg / 0.001 mm on held-out configurations (docs/track.md, "Measured"), ~2 ms less.
+    # within 0.002 deg / 0.001 mm on held-out configurations (docs/experiments/2026-12-15-tracker-measured.md), ~2 ms less.
     isam_extra_updates: int = 1
     window_frames: int = 0  # 0: keep every frame's factors (iSAM2); >0: a sliding batch of N frames
 
