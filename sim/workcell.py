@@ -8,6 +8,7 @@ and the episode is aborted with that reason, never scored.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import mujoco
@@ -39,6 +40,7 @@ OFFLIMIT_PERIOD_S = 0.2  # the off-limit plugin samples at 5 Hz
 FT_NOISE = (0.2, 0.05)  # N, N m (Gazebo sensor sigma)
 FT_PERIOD_CYCLES = 5  # the Gazebo F/T sensor runs at 100 Hz: one sample every 5 control cycles
 _FT_SIGMA = np.repeat(FT_NOISE, 3)
+TorqueLaw = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]  # (q, dq) -> tau
 
 
 class TaskTimeoutError(RuntimeError):
@@ -140,6 +142,9 @@ class Workcell:
             ur5e_mjcf_path(), BASE_LINK_T_MENAGERIE_BASE, WRIST3_T_FLANGE @ FLANGE_T_TCP, payload
         )
         self.controller = CartesianImpedance(self.kin, CONTROL_DT)
+        # Another control law (the AIC bridge's controller modes): (q, dq) -> joint torques, run every
+        # control cycle instead of the Cartesian impedance on `interp`; None keeps the built-in one.
+        self.torque_law: TorqueLaw | None = None
         self._n_sub = round(CONTROL_DT / self.model.opt.timestep)
         self._index_geoms()
         self._renderer: dict[tuple[int, int], mujoco.Renderer] = {}
@@ -287,7 +292,10 @@ class Workcell:
     def _control_cycle(self) -> None:
         m, d = self.model, self.data
         q, dq = d.qpos[:6].copy(), d.qvel[:6].copy()
-        tau = self.controller.torque(q, dq, self.interp.next(), self.gains)
+        if self.torque_law is not None:
+            tau = self.torque_law(q, dq)
+        else:
+            tau = self.controller.torque(q, dq, self.interp.next(), self.gains)
         d.ctrl[:6] = tau
         for _ in range(self._n_sub):
             mujoco.mj_step(m, d)
