@@ -124,11 +124,18 @@ def _read(path: Path) -> tuple[list[dict[str, Any]], int]:
 
 
 def batch_key(
-    policy: str, seed: int, options: dict, grasp_noise: bool, faults: tuple, trial_list: list
+    policy: str,
+    seed: int,
+    options: dict,
+    grasp_noise: bool,
+    faults: tuple,
+    trial_list: list,
+    trial_timeout: float | None = None,
 ) -> dict:
     """What decides a batch's records (not where they are written, nor --workers: a parallel run equals a
-    serial one); a journal is resumed only by the same batch."""
-    return {
+    serial one); a journal is resumed only by the same batch. A `--trial-timeout` is in it only when set
+    (journals written before it existed still resume)."""
+    key = {
         "policy": policy,
         "seed": seed,
         "options": options,
@@ -136,6 +143,9 @@ def batch_key(
         "faults": [str(f) for f in faults],
         "trials": batch_trials(trial_list, seed),
     }
+    if trial_timeout is not None:
+        key["trial_timeout_s"] = trial_timeout
+    return key
 
 
 def journal_entry(res: Any, index: int) -> dict[str, Any]:

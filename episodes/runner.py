@@ -65,8 +65,14 @@ def new_record(trial: Trial, seed: int, policy: str, labels: list[str] | None = 
 def failed_record(trial: Trial, seed: int, policy: str, exc: BaseException) -> EpisodeRecord:
     """An unscored (aborted) record of a trial that failed outside the episode's own handling (building
     its policy or cell): the batch records the reason and goes on."""
+    return lost_record(trial, seed, policy, f"episode failed: {type(exc).__name__}: {exc}")
+
+
+def lost_record(trial: Trial, seed: int, policy: str, reason: str) -> EpisodeRecord:
+    """An unscored (aborted) record with `reason`, for a trial that gave no record of its own (it failed,
+    ran past `--trial-timeout`, or its worker process died); its policy did not finish (Tier 1 lost)."""
     record = new_record(trial, seed, policy)
-    record.status, record.abort_reason = "aborted", f"episode failed: {type(exc).__name__}: {exc}"
+    record.status, record.abort_reason, record.policy_ok = "aborted", reason, False
     return record
 
 

@@ -40,8 +40,9 @@ from insertkit.episodes.estimators import plug_pose_estimator, port_estimator, p
 from insertkit.episodes.interrupt import Interrupted, worker_signals
 from insertkit.episodes.privileged import PORT_TRUTH, ordered
 from insertkit.episodes.record import EpisodeRecord
-from insertkit.episodes.runner import RunOptions, failed_record, run_episode, worker_pool
+from insertkit.episodes.runner import RunOptions, failed_record, lost_record, run_episode, worker_pool
 from insertkit.episodes.viewing import expected_port_position, look_poses
+from insertkit.episodes.watchdog import run_watched
 from insertkit.geometry_ctrl.impedance import ImpedanceGains
 from insertkit.geometry_ctrl.standoff import (
     ApproachConfig,
@@ -437,6 +438,11 @@ def _run_one(args: tuple) -> StagedResult:
     return StagedResult(rec, diag)
 
 
+def _lost(job: tuple, reason: str) -> StagedResult:
+    trial, factory, seed, _ = job
+    return StagedResult(lost_record(trial, seed, getattr(factory, "name", "policy"), reason), {})
+
+
 def run_staged_batch(
     trials: Sequence[Trial],
     policy_factory: Callable[[], Any],
@@ -445,6 +451,7 @@ def run_staged_batch(
     options: RunOptions | None = None,
     progress: Callable[[StagedResult], None] | None = None,
     done: Mapping[int, StagedResult] | None = None,
+    trial_timeout: float | None = None,
 ) -> list[StagedResult]:
     """`run_batch` that also returns each policy's diagnostics (handoff offsets, estimate errors, the
     last-mile log). Trial i runs with seed `seed + i`; a parallel run equals a serial one. Works for any
@@ -453,7 +460,10 @@ def run_staged_batch(
     `done` holds results already finished (by trial index, from a resumed journal): those trials are not
     run again. `progress` is called with each newly finished result as it finishes (in completion order
     with workers). On `Interrupted` (episodes.interrupt) no trial is launched any more, running workers are
-    stopped, and the exception carries the finished results in trial order."""
+    stopped, and the exception carries the finished results in trial order.
+
+    `trial_timeout` (s of wall time): each trial runs in a spawned worker process that is killed when
+    the trial runs longer (`episodes.watchdog`); its record is aborted with the reason, the batch goes on."""
     jobs = [(trial, policy_factory, seed + i, options) for i, trial in enumerate(trials)]
     slots: list[StagedResult | None] = [None] * len(jobs)
     for i, res in (done or {}).items():
@@ -466,7 +476,9 @@ def run_staged_batch(
             progress(res)
 
     try:
-        if workers <= 1:
+        if trial_timeout is not None:
+            run_watched(jobs, todo, workers, trial_timeout, _run_one, finish, _lost)
+        elif workers <= 1:
             for i in todo:
                 finish(i, _run_one(jobs[i]))
         else:

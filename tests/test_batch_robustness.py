@@ -261,3 +261,48 @@ def test_interrupted_carries_the_exit_code():
 
     assert Interrupted(signal.SIGINT).exit_code == 130 and Interrupted(signal.SIGTERM).exit_code == 143
     assert os.name != "posix" or Interrupted(signal.SIGTERM).signal_name == "SIGTERM"
+
+
+# A plugin that blocks in act() on SFP trials (time.sleep: no simulated time passes, so --time-cap never
+# fires) and hands back a zero action on SC trials.
+SLEEPING = """
+import time
+
+import numpy as np
+
+from insertkit.api import LastMileAction
+
+
+class SleepPolicy:
+    name = "sleeper"
+
+    def reset(self, task, handoff):
+        self.blocks = task.plug_type == "sfp"
+
+    def act(self, obs):
+        if self.blocks:
+            time.sleep(3600)
+        return LastMileAction(np.zeros(6))
+"""
+
+
+@pytest.fixture
+def sleeping_plugin(tmp_path, monkeypatch):
+    install_plugin_dist(
+        tmp_path, monkeypatch, "sleep_policies", SLEEPING, "sleeper = sleep_policies:SleepPolicy\n"
+    )
+
+
+def test_a_blocking_plugin_ends_its_trial_at_the_trial_timeout_and_the_batch_goes_on(sleeping_plugin):
+    trials = _episode_trials(None, 2, 11, "balanced")  # sfp, sc
+    make = staged_factory("sleeper", estimator="truth", plug_pose="truth", time_cap=0.5)
+    t0 = time.monotonic()
+    results = run_staged_batch(trials, make, 11, 1, RunOptions(), trial_timeout=3.0)
+    wall = time.monotonic() - t0
+    assert [r.record.trial for r in results] == ["trial_1", "trial_2"]
+    sfp, sc = (r.record for r in results)
+    assert sfp.status == "aborted" and sfp.score is None and not sfp.policy_ok
+    assert sfp.abort_reason.startswith("trial timeout: not finished after 3 s of wall time")
+    assert sc.status == "ok" and sc.score is not None and sc.abort_reason is None  # a fresh worker ran it
+    assert results[1].diagnostics["lastmile"]["duration_s"] >= 0.5  # its own time cap ended it
+    assert wall < 60  # a 3 s deadline and two worker start-ups: never the plugin's hour

@@ -250,6 +250,14 @@ def episode(
             "F/T reading from then on is NaN or inf."
         ),
     ] = None,
+    trial_timeout: Annotated[
+        float | None,
+        typer.Option(
+            help="Wall-clock seconds a trial may take: each trial runs in a spawned worker process, killed "
+            "at the deadline; that trial is recorded as aborted (trial timeout), the batch goes on.",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
     """Run scored insertion episodes on the embedded workcell and print a summary table."""
     import shlex
@@ -271,6 +279,8 @@ def episode(
     if resume and json_path is None:
         raise UsageError("--resume needs --json PATH: the batch's journal is beside it (r.json -> r.jsonl)")
     faults = tuple(parse_fault(f) for f in inject or ())
+    if trial_timeout is not None and not (math.isfinite(trial_timeout) and trial_timeout > 0):
+        raise UsageError(f"--trial-timeout {trial_timeout}: use a finite time > 0 s of wall time")
     share_threads(workers)
     staged = kind(policy) == "lastmile"
     options = (
@@ -322,7 +332,7 @@ def episode(
         _check_file_names(trial_list, "--arrays")
     journal, done = None, {}
     if json_path is not None:
-        batch = batch_key(policy, seed, options, grasp_noise, faults, trial_list)
+        batch = batch_key(policy, seed, options, grasp_noise, faults, trial_list, trial_timeout)
         journal, done = open_batch_journal(json_path, batch, resume, arrays)
     bar = tqdm(total=len(trial_list), initial=len(done), desc="episodes", unit="trial", disable=None)
 
@@ -338,7 +348,9 @@ def episode(
     run_options = RunOptions(grasp_noise=grasp_noise, faults=faults)
     try:
         with interruptible():
-            results = run_staged_batch(trial_list, make_policy, seed, workers, run_options, tick, done)
+            results = run_staged_batch(
+                trial_list, make_policy, seed, workers, run_options, tick, done, trial_timeout
+            )
     except Interrupted as stop:
         bar.close()
         if json_path is not None:
