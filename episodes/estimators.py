@@ -39,6 +39,7 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from insertkit.episodes.faults import live_cameras
 from insertkit.episodes.privileged import PLUG_TRUTH, PORT_TRUTH, ordered
 from insertkit.errors import InsertkitError
 from insertkit.transforms import Mat4, make_T, so3_exp
@@ -204,6 +205,7 @@ class TrackerSession:
         self.tracker.set_focus(self.module, self.port_name)
         self.result: Any = None
         self.updates = 0
+        self.blind_updates = 0  # observations with no camera delivering an image
 
     def restart(self) -> None:
         """Forget everything seen so far (a fresh tracker, same detector and focus)."""
@@ -213,10 +215,15 @@ class TrackerSession:
     def observe(self, cell: Any, frames: int = 1) -> Any:
         for _ in range(max(1, int(frames))):
             world_T_tcp = cell.world_T_tcp()
+            live = live_cameras(cell, self.cams)  # a dropped camera's view is left out
             if self._oracle is None:
-                obs = {n: cell.render(n, c.width, c.height) for n, c in self.cams.items()}
+                obs = {n: cell.render(n, self.cams[n].width, self.cams[n].height) for n in live}
             else:
                 obs = self._oracle.detect(cell.trial.board, world_T_tcp, self._rng)
+                obs = {n: v for n, v in obs.items() if n in live}
+            if not obs:  # no usable view (tracking loss): nothing to update with
+                self.blind_updates += 1
+                continue
             self.result = self.tracker.update(obs, world_T_tcp)
             self.updates += 1
         return self.result
@@ -301,15 +308,18 @@ class VisionPlugPose:
 
     def estimate(self, cell: Any) -> Mat4:
         fit = self.fit(cell)
-        return fit.tcp_T_tip if fit.converged else cell.tcp_T_tip_nominal.copy()
+        return fit.tcp_T_tip if fit is not None and fit.converged else cell.tcp_T_tip_nominal.copy()
 
     def fit(self, cell: Any) -> Any:
+        """The in-hand fit, or None when no camera delivers an image (an injected fault)."""
         from insertkit.geometry_ctrl.inhand import fit_inhand_pose
 
         cams = {
-            name: cam.scaled(self.scale / cell.options.camera_scale)
-            for name, cam in cell.spec.cameras.items()
+            name: cell.spec.cameras[name].scaled(self.scale / cell.options.camera_scale)
+            for name in live_cameras(cell, cell.spec.cameras)  # a dropped camera's view is left out
         }
+        if not cams:
+            return None
         images = {name: cell.render(name, cam.width, cam.height) for name, cam in cams.items()}
         return fit_inhand_pose(
             images, cams, cell.plug_type, cell.tcp_T_tip_nominal, gripper_occluders(cell), rounds=self.rounds

@@ -46,6 +46,8 @@ class EpisodeRecord:
     world_T_port: dict[str, list[float]] | None = None
     grasp_tcp_T_tip: dict[str, list[float]] | None = None
     offlimit_contacts: list[list[Any]] = field(default_factory=list)
+    # Injected faults (`episodes.faults`): each with its outcome and what the tracker did.
+    faults: list[dict[str, Any]] = field(default_factory=list)
     score: dict[str, Any] | None = None
     arrays: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 

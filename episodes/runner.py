@@ -87,7 +87,7 @@ def run_episode(
     record = new_record(trial, seed, policy.name, privileged.of_policy(policy))
     cell = Workcell(trial, seed=seed, options=options.world, grasp_noise=options.grasp_noise)
     cell.time_limit = float(task.time_limit)
-    inject(cell, options.faults)
+    fault_logs = inject(cell, options.faults)
     policy_ok, success = True, False
     try:
         success = bool(policy.insert(cell))
@@ -118,6 +118,8 @@ def run_episode(
             record.score = score_trial(trace).to_dict()
         except Exception as exc:  # a sensor fault (NaN F/T) voids this trial, not the batch
             record.status, record.abort_reason = "aborted", f"not scored: {type(exc).__name__}: {exc}"
+    diagnostics = getattr(policy, "diagnostics", None) or {}
+    record.faults = [log.outcome(record, diagnostics) for log in fault_logs]
     cell.close()
     record.wall_time_s = time.perf_counter() - wall0
     return record

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from insertkit.episodes.journal import Journal, journal_path
@@ -196,9 +197,14 @@ def test_a_nan_force_reading_voids_its_trial_and_the_batch_goes_on(tmp_path):
     for rec in records:
         assert rec["status"] == "aborted" and rec["score"] is None
         assert rec["abort_reason"].startswith("not scored: ValueError") and "finite" in rec["abort_reason"]
+        (fault,) = rec["faults"]
+        assert fault["fault"] == "ft_nan@1" and fault["outcome"] == "aborted" and fault["readings"] > 0
 
 
-@pytest.mark.parametrize("bad", ["ft_nan", "ft_nan@x", "ft_nan@-1", "camera@1"])
+@pytest.mark.parametrize(
+    "bad",
+    ["ft_nan", "ft_nan@x", "ft_nan@-1", "camera@1", "ft_nan@1:2", "camera_drop@1:top", "ft_spike@1:-5"],
+)
 def test_bad_inject_exits_2(bad, capsys):
     with pytest.raises(SystemExit) as e:
         main(["episode", "--policy", "teacher", "--trials", "1", "--inject", bad])
@@ -306,3 +312,54 @@ def test_a_blocking_plugin_ends_its_trial_at_the_trial_timeout_and_the_batch_goe
     assert sc.status == "ok" and sc.score is not None and sc.abort_reason is None  # a fresh worker ran it
     assert results[1].diagnostics["lastmile"]["duration_s"] >= 0.5  # its own time cap ended it
     assert wall < 60  # a 3 s deadline and two worker start-ups: never the plugin's hour
+
+
+def _faulted(n: int, seed: int, faults: tuple[str, ...]) -> list:
+    from insertkit.episodes.faults import parse_fault
+
+    trials = _episode_trials(None, n, seed, "balanced")
+    make = staged_factory(
+        "search", estimator_options={"detector": "oracle"}, plug_pose="nominal", time_cap=5.0
+    )
+    return run_staged_batch(trials, make, seed, 1, RunOptions(faults=tuple(map(parse_fault, faults))))
+
+
+def test_camera_faults_and_a_force_spike_are_recorded_with_what_the_tracker_did():
+    faults = ("camera_drop@0:left", "tracking_loss@0:1", "ft_spike@4", "ft_nan@1000")
+    (res,) = _faulted(1, 5, faults)
+    rec = res.record
+    assert rec.status == "ok" and rec.score is not None  # degraded sensors, still a scored trial
+    drop, loss, spike, late = rec.faults
+    assert [f["fault"] for f in rec.faults] == [
+        "camera_drop@0:left",
+        "tracking_loss@0:1",
+        "ft_spike@4:100",
+        "ft_nan@1000",
+    ]
+    # No view at the start pose: the tracker looked around (after the loss) and found the port there.
+    assert loss["readings"] > 0 and loss["first_s"] == 0.0
+    assert loss["tracker"]["look_around_views"] >= 1 and loss["tracker"]["found"] is True
+    assert res.diagnostics["look_around"]["tried"][0]["found"]
+    # The loss blinds all three cameras, the drop only the left one, but after the loss ends too.
+    assert drop["readings"] > loss["readings"] // 3
+    expected = "recovered" if rec.insertion_correct else "degraded"
+    assert drop["outcome"] == loss["outcome"] == spike["outcome"] == expected
+    # The spike is in the scored force trace, for SPIKE_S only.
+    t, fz = rec.arrays["t_force"], np.abs(rec.arrays["force"][:, 2])
+    assert fz[(t >= 4.0) & (t < 4.05)].min() > 50 and fz[t >= 4.1].max() < 50
+    assert late == {
+        "fault": "ft_nan@1000",
+        "outcome": "not reached",
+        "readings": 0,
+        "first_s": None,
+        "reason": None,
+    }
+
+
+def test_a_tracking_loss_that_outlasts_the_look_around_fails_the_trial_cleanly():
+    (res,) = _faulted(1, 5, ("tracking_loss@0:600",))
+    rec = res.record
+    (loss,) = rec.faults
+    assert rec.status == "ok" and not rec.success_returned and rec.insertion_event is None
+    assert loss["outcome"] == "degraded" and "not found by the tracker" in loss["tracker"]["failure"]
+    assert loss["tracker"]["look_around_views"] == 2 and loss["tracker"]["found"] is False

@@ -246,8 +246,9 @@ def episode(
     inject: Annotated[
         list[str] | None,
         typer.Option(
-            help="Fault injection, repeatable: KIND@SECONDS of episode time (ft_nan@2, ft_inf@2): every "
-            "F/T reading from then on is NaN or inf."
+            help="Fault injection, repeatable: KIND@SECONDS[:ARG] of episode time: ft_nan@2, ft_inf@2 "
+            "(every F/T reading from then on), ft_spike@2[:NEWTONS], camera_drop@2[:CAMERA], "
+            "tracking_loss@2[:SECONDS]; each trial records each fault's outcome (docs/episode.md)."
         ),
     ] = None,
     trial_timeout: Annotated[
