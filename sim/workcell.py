@@ -118,6 +118,7 @@ class Workcell:
         options: WorldOptions | None = None,
         grasp_noise: bool = True,
         home_q: tuple[float, ...] | None = None,
+        grasp_offset: Mat4 | None = None,
     ) -> None:
         self.trial = trial
         self.task = trial.task
@@ -130,6 +131,8 @@ class Workcell:
             self.plug_type, cable.gripper_offset_xyz, (cable.roll, cable.pitch, cable.yaw)
         )
         self.tcp_T_tip_true = noisy_tcp_T_tip(tcp_T_tip, self.rng) if grasp_noise else tcp_T_tip
+        if grasp_offset is not None:  # a plug held misoriented beyond the noise (a failure scenario)
+            self.tcp_T_tip_true = self.tcp_T_tip_true @ grasp_offset
         self.tcp_T_tip_nominal = tcp_T_tip
         self.spec = build_world(trial, self.tcp_T_tip_true, self.options)
         self.model = mujoco.MjModel.from_xml_string(self.spec.xml)
@@ -352,8 +355,15 @@ class Workcell:
 
     # --- rendering ------------------------------------------------------------------------------
     def render(
-        self, camera: str, width: int | None = None, height: int | None = None, depth: bool = False
+        self,
+        camera: str,
+        width: int | None = None,
+        height: int | None = None,
+        depth: bool = False,
+        data: mujoco.MjData | None = None,
     ) -> NDArray:
+        """One view of the live state, or of `data` (another MjData of this model: a stored state, e.g. the
+        AIC bridge's 20 Hz observation rendered when the policy asks for it)."""
         cam = self.spec.cameras.get(camera)
         if width is None or height is None:
             width, height = (cam.width, cam.height) if cam else self.options.overview_size
@@ -368,7 +378,7 @@ class Workcell:
             r.enable_depth_rendering()
         else:
             r.disable_depth_rendering()
-        r.update_scene(self.data, camera=camera, scene_option=opt)
+        r.update_scene(self.data if data is None else data, camera=camera, scene_option=opt)
         return r.render().copy()
 
     def close(self) -> None:
