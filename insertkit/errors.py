@@ -7,3 +7,22 @@ class InsertkitError(Exception):
 
 class UsageError(InsertkitError, ValueError):
     """A command-line argument or file the user passed is wrong."""
+
+
+QUOTE_LIMIT = 80  # characters of a value an error message quotes
+
+
+def quoted(value: object, limit: int = QUOTE_LIMIT) -> str:
+    """`repr(value)` for an error message, cut to about `limit` characters: a message quotes what the user
+    passed, never megabytes of it (a YAML alias bomb expands to gigabytes). The work is bounded too: nested
+    containers are cut by `reprlib` before they are formatted, and an integer too long to print (Python
+    refuses beyond 4300 digits) is described by its length."""
+    import reprlib
+
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 3 * limit:
+        return f"<an integer of about {int(value.bit_length() * 0.30103) + 1} digits>"
+    short = reprlib.Repr()  # attributes, not keywords: Python 3.11's Repr takes none
+    short.maxlevel, short.maxstring, short.maxother = 3, limit, limit
+    short.maxdict = short.maxlist = short.maxtuple = short.maxset = short.maxfrozenset = 6
+    text = short.repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."
