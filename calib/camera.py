@@ -36,6 +36,20 @@ class CameraModel:
     cy: float
     dist: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # k1, k2, p1, p2
     tool_T_cam: Mat4 = field(default_factory=lambda: np.eye(4))
+    # "tool": a wrist camera, tool_T_cam is its pose in the TCP frame; "base": a camera fixed in the cell
+    # (eye-to-hand), its pose in the robot base frame is `base_T_cam` (kept in the same slot, so the
+    # solver and the uncertainty treat both alike) and `tool_T_cam` must not be used
+    mount: str = "tool"
+
+    @property
+    def base_T_cam(self) -> Mat4:
+        if self.mount != "base":
+            raise ValueError(f"camera {self.name!r} is on the wrist: it has tool_T_cam, not base_T_cam")
+        return self.tool_T_cam
+
+    @property
+    def mount_pose_name(self) -> str:
+        return "base_T_cam" if self.mount == "base" else "tool_T_cam"
 
     @property
     def K(self) -> NDArray[np.float64]:
@@ -53,6 +67,8 @@ class CameraModel:
         return np.column_stack([self.fx * xd + self.cx, self.fy * yd + self.cy])
 
     def project_world(self, world_T_tool: Mat4, world_points: NDArray[np.float64]) -> NDArray[np.float64]:
+        if self.mount != "tool":
+            raise ValueError(f"camera {self.name!r} is fixed in the cell; project with inv(base_T_cam)")
         cam_T_world = inv(world_T_tool @ self.tool_T_cam)
         p = np.asarray(world_points, dtype=float).reshape(-1, 3) @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
         return self.project(p)

@@ -18,7 +18,7 @@ import shutil
 import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +26,14 @@ import numpy as np
 import yaml
 
 from insertkit.calib.errors import CaptureSetError, OutputExistsError, PoseImageMismatchError
-from insertkit.calib.target import CharucoTarget
+from insertkit.calib.target import Target, target_from_dict
 from insertkit.transforms import Mat4, pose_from_dict, pose_to_dict
 
 FORMAT = "insertkit-capture/1"
 IMAGE_EXT = ".png"
+SETUPS = ("eye_in_hand", "eye_to_hand")
+# capture.yaml's keys; `poses` is the writer's note on the pose convention, `source` where the set came from
+META_KEYS = ("format", "target", "cameras", "setup", "poses", "source")
 
 
 @dataclass(frozen=True)
@@ -42,10 +45,13 @@ class View:
 @dataclass(frozen=True)
 class CaptureSet:
     root: Path
-    target: CharucoTarget
+    target: Target
     image_sizes: dict[str, tuple[int, int]]  # camera -> (width, height)
     views: tuple[View, ...]
     meta: dict[str, Any]
+    # camera -> eye_in_hand (on the wrist, the target fixed in the cell) or eye_to_hand (fixed in the
+    # cell, the target on the tool)
+    setup: dict[str, str] = field(default_factory=dict)
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -93,7 +99,12 @@ def load_capture_set(root: str | os.PathLike[str]) -> CaptureSet:
         raise CaptureSetError(f"{root / 'capture.yaml'}: expected a mapping")
     if meta.get("format") != FORMAT:
         raise CaptureSetError(f"{root / 'capture.yaml'}: format {meta.get('format')!r}; expected {FORMAT!r}")
-    target = CharucoTarget.from_dict(meta.get("target"), "capture.yaml target")
+    unknown = sorted(str(k) for k in meta if k not in META_KEYS)
+    if unknown:
+        raise CaptureSetError(
+            f"{root / 'capture.yaml'}: unknown key(s) {unknown}; known: {list(META_KEYS)} (docs/calibrate.md)"
+        )
+    target = target_from_dict(meta.get("target"), "capture.yaml target")
     cams = meta.get("cameras")
     if not isinstance(cams, dict) or not cams:
         raise CaptureSetError(
@@ -107,6 +118,7 @@ def load_capture_set(root: str | os.PathLike[str]) -> CaptureSet:
             raise CaptureSetError(
                 f"capture.yaml cameras.{name}: expected {{width: W, height: H}}, got {c!r}"
             ) from None
+    setup = _parse_setup(meta.get("setup", "eye_in_hand"), sizes, root / "capture.yaml")
     poses = _read_yaml(root / "poses.yaml", "poses.yaml (the robot's base_T_tcp per capture)")
     entries = poses.get("poses") if isinstance(poses, dict) else None
     if not isinstance(entries, list):
@@ -139,7 +151,22 @@ def load_capture_set(root: str | os.PathLike[str]) -> CaptureSet:
             problems.append(f"camera {cam!r}: image(s) {_short(no_pose)} have no entry in poses.yaml")
     if problems:
         raise PoseImageMismatchError(f"{root}: pose file and images do not match: " + "; ".join(problems))
-    return CaptureSet(root, target, sizes, tuple(views), meta)
+    return CaptureSet(root, target, sizes, tuple(views), meta, setup)
+
+
+def _parse_setup(value: Any, sizes: dict[str, tuple[int, int]], where: Path) -> dict[str, str]:
+    """`setup: eye_in_hand | eye_to_hand` for every camera, or a mapping camera -> setup (a mix)."""
+    per_cam = value if isinstance(value, dict) else dict.fromkeys(sizes, value)
+    extra = sorted(str(c) for c in per_cam if c not in sizes)
+    if extra:
+        raise CaptureSetError(f"{where}: setup names camera(s) {extra} that are not in cameras {list(sizes)}")
+    out = {}
+    for cam in sizes:
+        v = per_cam.get(cam, "eye_in_hand")
+        if v not in SETUPS:
+            raise CaptureSetError(f"{where}: setup {v!r} for camera {cam!r}; use one of {list(SETUPS)}")
+        out[cam] = v
+    return out
 
 
 def _short(ids: Sequence[str], n: int = 8) -> str:
@@ -150,8 +177,15 @@ def _short(ids: Sequence[str], n: int = 8) -> str:
 class CaptureWriter:
     """Writes a capture set into a staging folder; `finish()` renames it into place (nothing half-written)."""
 
-    def __init__(self, staging: Path, target: CharucoTarget, image_sizes: dict[str, tuple[int, int]]):
+    def __init__(
+        self,
+        staging: Path,
+        target: Target,
+        image_sizes: dict[str, tuple[int, int]],
+        setup: str | dict[str, str] | None = None,
+    ):
         self.dir = staging
+        self.setup = setup
         self.target = target
         self.image_sizes = dict(image_sizes)
         self.views: list[View] = []
@@ -181,6 +215,7 @@ class CaptureWriter:
             "format": FORMAT,
             "target": self.target.to_dict(),
             "cameras": {c: {"width": w, "height": h} for c, (w, h) in self.image_sizes.items()},
+            **({"setup": self.setup} if self.setup else {}),
             "poses": "poses.yaml: base_T_tcp = the TCP in the robot base frame (m, quaternion w x y z)",
             **(extra or {}),
         }

@@ -1,5 +1,5 @@
-"""ChArUco detection (OpenCV's CharucoDetector) over a capture set; views without the board are skipped
-and listed with the reason."""
+"""Target detection over a capture set (OpenCV's CharucoDetector, findChessboardCornersSB,
+findCirclesGrid); views without the board are skipped and listed with the reason."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from numpy.typing import NDArray
 
 from insertkit.calib.captureset import CaptureSet
 from insertkit.calib.errors import CaptureSetError
-from insertkit.calib.target import CharucoTarget
+from insertkit.calib.grids import ChessboardTarget, CircleGridTarget, detect_chessboard, detect_circle_grid
+from insertkit.calib.target import CharucoTarget, Target
 
 MIN_CORNERS = 12  # a view with fewer detected corners is skipped
 
@@ -50,11 +51,18 @@ def make_detector(target: CharucoTarget) -> cv2.aruco.CharucoDetector:
 
 def detect_image(
     image: NDArray[np.uint8],
-    target: CharucoTarget,
+    target: Target,
     detector: cv2.aruco.CharucoDetector | None = None,
 ) -> tuple[NDArray[np.int32], NDArray[np.float64]]:
-    """Corner ids (N,) and pixel positions (N, 2) of the board in one image (N may be 0)."""
+    """Corner ids (N,) and pixel positions (N, 2) of the board in one image (N may be 0). Chessboards
+    and circle grids are found whole or not at all; ids are then the target's point indices."""
     gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    if isinstance(target, ChessboardTarget | CircleGridTarget):
+        find = detect_chessboard if isinstance(target, ChessboardTarget) else detect_circle_grid
+        pts = find(gray, target)
+        if pts is None:
+            return np.zeros(0, np.int32), np.zeros((0, 2))
+        return np.arange(len(pts), dtype=np.int32), pts
     det = detector or make_detector(target)
     corners, ids, _, _ = det.detectBoard(gray)
     if ids is None or len(ids) == 0:
@@ -69,7 +77,7 @@ def detect_capture_set(
     progress: Callable[[int], None] | None = None,
 ) -> Detections:
     """Detect the board in every image; a view with fewer than `min_corners` corners is skipped."""
-    detector = make_detector(cs.target)
+    detector = make_detector(cs.target) if isinstance(cs.target, CharucoTarget) else None
     out = Detections()
     for cam in cameras or cs.cameras:
         out.by_camera[cam] = []

@@ -53,9 +53,11 @@ def calibrate_intrinsics(
     reject_sigma: float = 4.0,
     min_threshold_px: float = 0.1,
     rounds: int = 4,
+    known: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> IntrinsicsResult:
     """OpenCV calibrateCamera (no k3), then drop corners beyond `reject_sigma` robust sigmas (and views
-    left with too few corners) and recalibrate until nothing changes."""
+    left with too few corners) and recalibrate until nothing changes. With `known` (K, k1 k2 p1 p2) the
+    intrinsics are not estimated: each view's pose comes from solvePnP with them."""
     dets = list(detections)
     rejected_views: dict[str, str] = {}
     n_rejected = 0
@@ -64,9 +66,7 @@ def calibrate_intrinsics(
     for _ in range(rounds):
         obj = [d.object_points.astype(np.float32) for d in dets]
         img = [d.image_points.astype(np.float32) for d in dets]
-        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
-            obj, img, image_size, None, None, flags=FLAGS, criteria=criteria
-        )
+        rms, K, dist, rvecs, tvecs = _fit(obj, img, image_size, criteria, known)
         res = _residuals(dets, K, dist, rvecs, tvecs)
         sigma = robust_sigma(np.concatenate(res))
         thr = max(reject_sigma * sigma, min_threshold_px)
@@ -92,9 +92,7 @@ def calibrate_intrinsics(
     else:
         obj = [d.object_points.astype(np.float32) for d in dets]
         img = [d.image_points.astype(np.float32) for d in dets]
-        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
-            obj, img, image_size, None, None, flags=FLAGS, criteria=criteria
-        )
+        rms, K, dist, rvecs, tvecs = _fit(obj, img, image_size, criteria, known)
         sigma = robust_sigma(np.concatenate(_residuals(dets, K, dist, rvecs, tvecs)))
     dist = np.asarray(dist, dtype=float).ravel()
     cam_T_target = {
@@ -113,6 +111,25 @@ def calibrate_intrinsics(
         rejected_views,
         n_rejected,
     )
+
+
+def _fit(obj, img, image_size, criteria, known):
+    if known is None:
+        return cv2.calibrateCamera(obj, img, image_size, None, None, flags=FLAGS, criteria=criteria)
+    K, dist = np.asarray(known[0], dtype=float), np.r_[np.asarray(known[1], dtype=float)[:4], 0.0]
+    rvecs, tvecs, sq, n = [], [], 0.0, 0
+    for o, i in zip(obj, img, strict=True):
+        # IPPE for planar targets, then LM polish with all points
+        ok, rv, tv = cv2.solvePnP(o, i, K, dist, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            ok, rv, tv = cv2.solvePnP(o, i, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+        rv, tv = cv2.solvePnPRefineLM(o, i, K, dist, rv, tv)
+        uv, _ = cv2.projectPoints(o, rv, tv, K, dist)
+        sq += float(((uv.reshape(-1, 2) - i.reshape(-1, 2)) ** 2).sum())
+        n += len(o)
+        rvecs.append(rv)
+        tvecs.append(tv)
+    return float(np.sqrt(sq / max(n, 1))), K, dist, rvecs, tvecs
 
 
 def _require(camera: str, dets: list[Detection], min_views: int, rejected: dict[str, str]) -> None:

@@ -7,11 +7,13 @@
         image_size: {width: W, height: H}
         fx, fy, cx, cy                   # px; OpenCV convention, pixel centres at integers
         dist: {k1, k2, p1, p2}
-        tool_T_cam: {xyz, quat_wxyz}     # the camera's optical frame in the TCP frame
+        tool_T_cam: {xyz, quat_wxyz}     # the camera's optical frame in the TCP frame (wrist cameras)
+        base_T_cam: {xyz, quat_wxyz}     # instead, for a camera fixed in the cell (setup eye_to_hand)
         rms_px, sigma_px                 # reprojection RMS and the robust per-axis corner noise
         covariance: {order: [fx, fy, cx, cy, k1, k2, p1, p2, rx, ry, rz, x, y, z], matrix: 14x14}
-    base_T_target: {xyz, quat_wxyz}      # where the board was (robot base frame)
+    base_T_target: {xyz, quat_wxyz}      # where the board was (robot base frame; wrist cameras)
     base_T_target_covariance: {order: [rx, ry, rz, x, y, z], matrix: 6x6}
+    tool_T_target, tool_T_target_covariance   # the board on the tool (static cameras)
 
 Pose covariances are GTSAM's: tangent [rotation (rad); translation (m)] in the pose's own (body) frame,
 i.e. tool_T_cam's is in the camera frame. docs/calibrate.md describes every field.
@@ -69,6 +71,8 @@ class Calibration:
     sigma_px: dict[str, float] = field(default_factory=dict)
     rms_px: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    tool_T_target: Mat4 | None = None  # the board on the tool, when static cameras were calibrated
+    tool_T_target_cov: NDArray[np.float64] | None = None
 
 
 def _matrix(m: NDArray[np.float64]) -> list[list[float]]:
@@ -86,7 +90,7 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
             "cx": float(c.cx),
             "cy": float(c.cy),
             "dist": dict(zip(("k1", "k2", "p1", "p2"), (float(v) for v in c.dist), strict=True)),
-            "tool_T_cam": pose_to_dict(c.tool_T_cam),
+            c.mount_pose_name: pose_to_dict(c.tool_T_cam),
         }
         if name in cal.rms_px:
             entry["rms_px"] = float(cal.rms_px[name])
@@ -106,6 +110,13 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
         out["base_T_target_covariance"] = {
             "order": list(POSE_ORDER),
             "matrix": _matrix(cal.base_T_target_cov),
+        }
+    if cal.tool_T_target is not None:
+        out["tool_T_target"] = pose_to_dict(cal.tool_T_target)
+    if cal.tool_T_target_cov is not None:
+        out["tool_T_target_covariance"] = {
+            "order": list(POSE_ORDER),
+            "matrix": _matrix(cal.tool_T_target_cov),
         }
     if cal.info:
         out["info"] = cal.info
@@ -188,6 +199,11 @@ def load_calibration(
             raise CalibrationFileError(f"{path}: {w}.image_size must be {{width: W, height: H}}") from None
         dist = _get(c, "dist", w)
         k = tuple(_get(dist, key, f"{w}.dist", float) for key in ("k1", "k2", "p1", "p2"))
+        if isinstance(c, dict) and ("tool_T_cam" in c) == ("base_T_cam" in c):
+            raise CalibrationFileError(
+                f"{path}: {w} needs exactly one of tool_T_cam (a wrist camera) or base_T_cam (a static one)"
+            )
+        mount_key = "tool_T_cam" if "tool_T_cam" in c else "base_T_cam"
         cameras[name] = CameraModel(
             str(name),
             width,
@@ -197,7 +213,8 @@ def load_calibration(
             _get(c, "cx", w, float),
             _get(c, "cy", w, float),
             k,
-            _pose(_get(c, "tool_T_cam", w), f"{path}: {w}.tool_T_cam"),
+            _pose(_get(c, mount_key, w), f"{path}: {w}.{mount_key}"),
+            "tool" if mount_key == "tool_T_cam" else "base",
         )
         if "covariance" in c:
             cv = c["covariance"]
@@ -217,7 +234,13 @@ def load_calibration(
         B_cov = _square(
             d["base_T_target_covariance"].get("matrix"), 6, f"{path}: base_T_target_covariance.matrix"
         )
-    return Calibration(cameras, covs, B, B_cov, sig, rms, d.get("info") or {})
+    tool_T_target = _pose(d["tool_T_target"], f"{path}: tool_T_target") if "tool_T_target" in d else None
+    tt_cov = None
+    if "tool_T_target_covariance" in d:
+        tt_cov = _square(
+            d["tool_T_target_covariance"].get("matrix"), 6, f"{path}: tool_T_target_covariance.matrix"
+        )
+    return Calibration(cameras, covs, B, B_cov, sig, rms, d.get("info") or {}, tool_T_target, tt_cov)
 
 
 def _check_size(path: Path, cameras: dict[str, CameraModel], expect) -> None:

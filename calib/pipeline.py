@@ -1,10 +1,17 @@
-"""The whole calibration of a capture set: detection -> per-camera intrinsics -> OpenCV hand-eye seeds ->
-joint GTSAM refinement -> camera models with covariances. `calibrate run` and the benchmark call this."""
+"""The whole calibration of a capture set: detection -> per-camera intrinsics (estimated, or known from a
+file) -> OpenCV hand-eye seeds -> joint GTSAM refinement -> camera models with covariances.
+`calibrate run` and the benchmark call this.
+
+Eye-to-hand cameras (fixed in the cell, the target on the tool) use the same seeds and factor with the
+robot poses inverted: the chain cam_T_target = inv(base_T_cam) base_T_tcp tool_T_target is the
+eye-in-hand chain inv(tool_T_cam) inv(base_T_tcp) base_T_target with base_T_tcp -> tcp_T_base,
+tool_T_cam -> base_T_cam and base_T_target -> tool_T_target. Wrist and static cameras of one set are
+solved as two groups (each shares its own target pose)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -15,9 +22,10 @@ from insertkit.calib.errors import CaptureSetError, DegenerateDataError, TooFewV
 from insertkit.calib.handeye import Seed, best_seed, mean_pose, opencv_seeds
 from insertkit.calib.intrinsics import IntrinsicsResult, calibrate_intrinsics
 from insertkit.calib.io import Calibration, CameraCovariance
+from insertkit.calib.known_intrinsics import KnownIntrinsics
 from insertkit.calib.projection import cal9_from_model
 from insertkit.calib.refine import CameraProblem, RefineResult, refine
-from insertkit.transforms import Mat4
+from insertkit.transforms import Mat4, inv
 
 MIN_VIEWS = 8
 
@@ -28,16 +36,20 @@ class CalibrationRun:
     detections: Detections
     intrinsics: dict[str, IntrinsicsResult]
     seeds: dict[str, list[Seed]]
-    refined: RefineResult
+    refined: RefineResult  # the groups' results merged (residuals of every camera)
     calibration: Calibration
+    known: dict[str, KnownIntrinsics] = field(default_factory=dict)
 
 
-def _models(res: RefineResult, sizes: dict[str, tuple[int, int]]) -> dict[str, CameraModel]:
+def _models(
+    res: RefineResult, sizes: dict[str, tuple[int, int]], setup: dict[str, str]
+) -> dict[str, CameraModel]:
     out = {}
     for c, cal in res.cal9.items():
         fx, fy, _, cx, cy, k1, k2, p1, p2 = (float(v) for v in cal)
         w, h = sizes[c]
-        out[c] = CameraModel(c, w, h, fx, fy, cx, cy, (k1, k2, p1, p2), res.tool_T_cam[c].copy())
+        mount = "base" if setup.get(c) == "eye_to_hand" else "tool"
+        out[c] = CameraModel(c, w, h, fx, fy, cx, cy, (k1, k2, p1, p2), res.tool_T_cam[c].copy(), mount)
     return out
 
 
@@ -52,7 +64,10 @@ def run_calibration(
     min_views: int = MIN_VIEWS,
     min_corners: int = MIN_CORNERS,
     progress: Callable[[int], None] | None = None,
+    known_intrinsics: dict[str, KnownIntrinsics] | None = None,
 ) -> CalibrationRun:
+    """Calibrate the cameras of a capture set; `known_intrinsics` (camera -> intrinsics held fixed or
+    used as a prior) replaces their estimation from the images."""
     cs = capture if isinstance(capture, CaptureSet) else load_capture_set(capture)
     cams = tuple(cameras) if cameras else cs.cameras
     unknown = [c for c in cams if c not in cs.cameras]
@@ -71,12 +86,33 @@ def run_calibration(
                 f"{min_views}; skipped: {', '.join(skipped) or 'none'}. Capture more views with the whole "
                 "board in this camera's image"
             )
-    base_T_tcp = {v.id: v.base_T_tcp for v in cs.views}
-    intr = {c: calibrate_intrinsics(c, dets.by_camera[c], cs.image_sizes[c], min_views) for c in cams}
-    seeds, problems, board_guesses = {}, [], []
+    known = dict(known_intrinsics or {})
+    extra = sorted(set(known) - set(cams))
+    if extra:
+        raise CaptureSetError(
+            f"--intrinsics for camera(s) {extra} not calibrated here; cameras: {list(cams)}"
+        )
+    intr = {
+        c: calibrate_intrinsics(
+            c,
+            dets.by_camera[c],
+            cs.image_sizes[c],
+            min_views,
+            known=(known[c].K, np.asarray(known[c].dist)) if c in known else None,
+        )
+        for c in cams
+    }
+    # eye-to-hand cameras see the chain with the robot poses inverted (module docstring)
+    robot = {v.id: v.base_T_tcp for v in cs.views}
+    inverted = {i: inv(T) for i, T in robot.items()}
+    seeds: dict[str, list[Seed]] = {}
+    groups: dict[str, list[CameraProblem]] = {}
+    guesses: dict[str, list[Mat4]] = {}
     for c in cams:
         r = intr[c]
-        seeds[c] = opencv_seeds(r.K, r.dist, r.cam_T_target, base_T_tcp, r.detections)
+        setup = cs.setup.get(c, "eye_in_hand")
+        poses = inverted if setup == "eye_to_hand" else robot
+        seeds[c] = opencv_seeds(r.K, r.dist, r.cam_T_target, poses, r.detections)
         try:
             best = best_seed(seeds[c])
         except ValueError:
@@ -84,31 +120,66 @@ def run_calibration(
                 f"camera {c!r}: every OpenCV hand-eye method failed; the robot poses need more rotation "
                 "(tilts of 20-45 deg about different axes)"
             ) from None
-        board_guesses.append((best.rms_px, best.base_T_target))
-        problems.append(
+        k = known.get(c)
+        groups.setdefault(setup, []).append(
             CameraProblem(
                 c,
                 cs.image_sizes[c],
                 r.detections,
-                cal9_from_model(r.K[0, 0], r.K[1, 1], r.K[0, 2], r.K[1, 2], r.dist),
+                k.cal9() if k else cal9_from_model(r.K[0, 0], r.K[1, 1], r.K[0, 2], r.K[1, 2], r.dist),
                 best.tool_T_cam,
                 r.sigma_px,
+                k.mode if k else "free",
+                k.prior_sigma9() if k and k.mode == "prior" else None,
             )
         )
-    base_T_target0: Mat4 = mean_pose([B for _, B in board_guesses])
-    res = refine(problems, base_T_tcp, base_T_target0)
-    models = _models(res, cs.image_sizes)
+        guesses.setdefault(setup, []).append(best.base_T_target)
+    results = {
+        setup: refine(probs, inverted if setup == "eye_to_hand" else robot, mean_pose(guesses[setup]))
+        for setup, probs in groups.items()
+    }
+    res = _merge(list(results.values()))
+    models = _models(res, cs.image_sizes, cs.setup)
     cov = {c: CameraCovariance(_drop_skew(res.covariance[c])) for c in cams}
+    eih, eth = results.get("eye_in_hand"), results.get("eye_to_hand")
     calib = Calibration(
         cameras=models,
         covariances=cov,
-        base_T_target=res.base_T_target,
-        base_T_target_cov=res.base_T_target_cov,
+        base_T_target=eih.base_T_target if eih else None,
+        base_T_target_cov=eih.base_T_target_cov if eih else None,
         sigma_px=dict(res.sigma_px),
         rms_px={c: _rms(res, c) for c in cams},
-        info={"capture": str(cs.root), "views": len(cs.views), "target": cs.target.to_dict()},
+        info={
+            "capture": str(cs.root),
+            "views": len(cs.views),
+            "target": cs.target.to_dict(),
+            "setup": {c: cs.setup.get(c, "eye_in_hand") for c in cams},
+            "intrinsics": {c: known[c].describe() if c in known else "estimated" for c in cams},
+        },
+        tool_T_target=eth.base_T_target if eth else None,
+        tool_T_target_cov=eth.base_T_target_cov if eth else None,
     )
-    return CalibrationRun(cs, dets, intr, seeds, res, calib)
+    return CalibrationRun(cs, dets, intr, seeds, res, calib, known)
+
+
+def _merge(parts: list[RefineResult]) -> RefineResult:
+    """One result over the groups (wrist and static cameras): per-camera entries joined, residuals
+    concatenated; the target pose is the first group's (the calibration keeps each group's own)."""
+    if len(parts) == 1:
+        return parts[0]
+    first = parts[0]
+    return RefineResult(
+        cal9={k: v for p in parts for k, v in p.cal9.items()},
+        tool_T_cam={k: v for p in parts for k, v in p.tool_T_cam.items()},
+        base_T_target=first.base_T_target,
+        sigma_px={k: v for p in parts for k, v in p.sigma_px.items()},
+        covariance={k: v for p in parts for k, v in p.covariance.items()},
+        base_T_target_cov=first.base_T_target_cov,
+        residuals=[r for p in parts for r in p.residuals],
+        iterations=sum(p.iterations for p in parts),
+        initial_cost=sum(p.initial_cost for p in parts),
+        final_cost=sum(p.final_cost for p in parts),
+    )
 
 
 def _rms(res: RefineResult, camera: str) -> float:

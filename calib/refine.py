@@ -36,6 +36,14 @@ class CameraProblem:
     cal9: NDArray[np.float64]  # initial fx fy s cx cy k1 k2 p1 p2
     tool_T_cam: Mat4  # initial
     sigma_px: float  # initial corner noise (per axis)
+    # free: estimated; fixed: held at cal9; prior: estimated with a Gaussian prior at cal9 of these
+    # 1-sigmas (9-vector, Cal3DS2 order; the skew's entry is ignored)
+    intrinsics: str = "free"
+    prior_sigma: NDArray[np.float64] | None = None
+
+    @property
+    def free_cal(self) -> bool:
+        return self.intrinsics != "fixed"
 
 
 @dataclass
@@ -133,15 +141,21 @@ def _graph(problems, base_T_tcp, sigmas, huber_k, values):
     kK, kX, kB = _keys([p.name for p in problems])
     graph = gtsam.NonlinearFactorGraph()
     for p in problems:
-        keys = (kK[p.name], kX[p.name], kB)
+        keys = (kK[p.name] if p.free_cal else None, kX[p.name], kB)
+        consts = (None if p.free_cal else p.cal9, None, None)
         for d in p.detections:
-            graph.add(
-                _image_factor(keys, (None, None, None), base_T_tcp[d.view_id], d, sigmas[p.name], huber_k)
-            )
-        # skew is held at 0 (its column is zeroed above); this prior only keeps the system full rank
-        cal = values.atCal3DS2(kK[p.name]).vector().copy()
+            graph.add(_image_factor(keys, consts, base_T_tcp[d.view_id], d, sigmas[p.name], huber_k))
+        if not p.free_cal:
+            continue
+        # skew is held at 0 (its column is zeroed above); without a stated prior this one only keeps the
+        # system full rank
+        if p.intrinsics == "prior":
+            cal = p.cal9.copy()
+            sig = np.asarray(p.prior_sigma, dtype=float).copy()
+        else:
+            cal = values.atCal3DS2(kK[p.name]).vector().copy()
+            sig = np.full(9, 1e6)
         cal[_SKEW] = 0.0
-        sig = np.full(9, 1e6)
         sig[_SKEW] = 1e-3
         graph.add(
             gtsam.PriorFactorCal3DS2(kK[p.name], gtsam.Cal3DS2(cal), gtsam.noiseModel.Diagonal.Sigmas(sig))
@@ -163,7 +177,8 @@ def refine(
     for p in problems:
         cal = p.cal9.copy()
         cal[_SKEW] = 0.0
-        values.insert(kK[p.name], gtsam.Cal3DS2(cal))
+        if p.free_cal:
+            values.insert(kK[p.name], gtsam.Cal3DS2(cal))
         values.insert(kX[p.name], gtsam.Pose3(p.tool_T_cam))
     values.insert(kB, gtsam.Pose3(base_T_target))
     sigmas = {p.name: max(p.sigma_px, 1e-3) for p in problems}
@@ -200,7 +215,12 @@ def refine(
     try:
         marg = gtsam.Marginals(graph, values)
         cov = {}
-        for c in names:
+        for p in problems:
+            c = p.name
+            if not p.free_cal:  # held intrinsics carry no variance of their own here
+                cov[c] = np.zeros((15, 15))
+                cov[c][9:, 9:] = marg.marginalCovariance(kX[c])
+                continue
             joint = marg.jointMarginalCovariance(gtsam.KeyVector([kK[c], kX[c]]))
             cov[c] = np.block(
                 [
@@ -216,7 +236,7 @@ def refine(
         ) from None
     residuals = _residuals(problems, base_T_tcp, values, sigmas, huber_k)
     return RefineResult(
-        cal9={c: values.atCal3DS2(kK[c]).vector().copy() for c in names},
+        cal9={p.name: _cal(p, values, kK) for p in problems},
         tool_T_cam={c: values.atPose3(kX[c]).matrix().copy() for c in names},
         base_T_target=values.atPose3(kB).matrix().copy(),
         sigma_px=sigmas,
@@ -229,12 +249,20 @@ def refine(
     )
 
 
+def _cal(p: CameraProblem, values: gtsam.Values, kK: dict[str, int]) -> NDArray[np.float64]:
+    if not p.free_cal:
+        cal = p.cal9.copy()
+        cal[_SKEW] = 0.0
+        return cal
+    return values.atCal3DS2(kK[p.name]).vector().copy()
+
+
 def _residuals(problems, base_T_tcp, values, sigmas, huber_k) -> list[ImageResidual]:
     kK, kX, kB = _keys([p.name for p in problems])
     B = values.atPose3(kB).matrix()
     out = []
     for p in problems:
-        cal9 = values.atCal3DS2(kK[p.name]).vector()
+        cal9 = _cal(p, values, kK)
         X = values.atPose3(kX[p.name]).matrix()
         for d in p.detections:
             r = project_chain(cal9, X, B, base_T_tcp[d.view_id], d.object_points).uv - d.image_points

@@ -15,7 +15,7 @@ from insertkit.atomic import atomic_write, atomic_write_json, atomic_write_text
 from insertkit.calib.handeye import ALL_METHODS, pose_error
 from insertkit.calib.pipeline import CalibrationRun
 from insertkit.calib.uncertainty import projection_uncertainty
-from insertkit.transforms import so3_log
+from insertkit.transforms import inv, make_T, so3_log
 
 # Weak-data thresholds (documented in docs/calibrate.md).
 MIN_ROTATION_SPAN_DEG = 30.0  # largest angle between two tool orientations
@@ -49,6 +49,40 @@ def _coverage(points: np.ndarray, size: tuple[int, int], cells: int = 6) -> tupl
     return occupied, float(ex), float(ey)
 
 
+def chain_vs_pnp(run: CalibrationRun, camera: str) -> dict[str, float]:
+    """Mean difference between the calibrated chain's cam_T_target and each view's own PnP pose (with
+    the calibrated intrinsics): the ROS-Industrial peer's consistency figure."""
+    import cv2
+
+    cal = run.calibration
+    cam = cal.cameras[camera]
+    eth = cam.mount == "base"
+    B = cal.tool_T_target if eth else cal.base_T_target
+    poses = {v.id: (inv(v.base_T_tcp) if eth else v.base_T_tcp) for v in run.capture.views}
+    dist = np.r_[np.asarray(cam.dist, dtype=float), 0.0]
+    mm, deg = [], []
+    for r in run.refined.residuals:
+        if r.camera != camera:
+            continue
+        d = next(x for x in run.intrinsics[camera].detections if x.view_id == r.view_id)
+        ok, rv, tv = cv2.solvePnP(d.object_points, d.image_points, cam.K, dist, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            continue
+        rv, tv = cv2.solvePnPRefineLM(d.object_points, d.image_points, cam.K, dist, rv, tv)
+        pnp = make_T(cv2.Rodrigues(rv)[0], np.ravel(tv))
+        chain = inv(poses[r.view_id] @ cam.tool_T_cam) @ B
+        a, b = pose_error(chain, pnp)
+        mm.append(a)
+        deg.append(b)
+    return {
+        "mean_mm": float(np.mean(mm)),
+        "mean_deg": float(np.mean(deg)),
+        "max_mm": float(np.max(mm)),
+        "max_deg": float(np.max(deg)),
+        "views": len(mm),
+    }
+
+
 def build_report(run: CalibrationRun) -> dict[str, Any]:
     cal, res, cs = run.calibration, run.refined, run.capture
     warnings: list[str] = []
@@ -73,9 +107,14 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
         ok = [v for v in seeds.values() if "failed" not in v]
         spread_mm = max((v["vs_refined_mm"] for v in ok), default=float("nan"))
         Rs = [base_T_tcp[r.view_id][:3, :3] for r in rs]
+        pose_name = cam.mount_pose_name
         span_deg, second_deg = _rotation_stats(Rs)
         intr = run.intrinsics[name]
         entry = {
+            "setup": "eye_to_hand" if cam.mount == "base" else "eye_in_hand",
+            "intrinsics_source": cal.info.get("intrinsics", {}).get(name, "estimated"),
+            pose_name: {"xyz_m": cam.tool_T_cam[:3, 3].tolist()},
+            "chain_vs_pnp": chain_vs_pnp(run, name),
             "image_size": [cam.width, cam.height],
             "views_used": len(rs),
             "views_skipped": [
@@ -104,8 +143,9 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
                 "fy_px": sig["fy"],
                 "cx_px": sig["cx"],
                 "cy_px": sig["cy"],
-                "tool_T_cam_rot_deg": [float(np.rad2deg(sig[k])) for k in ("rx", "ry", "rz")],
-                "tool_T_cam_trans_mm": [sig[k] * 1000 for k in ("x", "y", "z")],
+                "mount_pose": pose_name,
+                "mount_rot_deg": [float(np.rad2deg(sig[k])) for k in ("rx", "ry", "rz")],
+                "mount_trans_mm": [sig[k] * 1000 for k in ("x", "y", "z")],
             },
             "projection_uncertainty": unc,
             "per_view": {r.view_id: {"rms_px": r.rms_px, "corners": len(r.ids)} for r in rs},
@@ -153,9 +193,13 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
         "views": len(cs.views),
         "target": cs.target.to_dict(),
         "cameras": cams,
-        "base_T_target_sigma": {
-            "rot_deg": [float(np.rad2deg(np.sqrt(v))) for v in np.diag(cal.base_T_target_cov)[:3]],
-            "trans_mm": [float(np.sqrt(v) * 1000) for v in np.diag(cal.base_T_target_cov)[3:]],
+        **{
+            f"{key}_sigma": {
+                "rot_deg": [float(np.rad2deg(np.sqrt(v))) for v in np.diag(C)[:3]],
+                "trans_mm": [float(np.sqrt(v) * 1000) for v in np.diag(C)[3:]],
+            }
+            for key, C in (("base_T_target", cal.base_T_target_cov), ("tool_T_target", cal.tool_T_target_cov))
+            if C is not None
         },
         "refinement": {
             "iterations": res.iterations,
@@ -178,12 +222,17 @@ def report_text(rep: dict[str, Any]) -> str:
             f"{n:<8} {c['views_used']:>5} {c['corners_used']:>7} {c['rms_px']:>7.3f} {c['max_px']:>7.3f} "
             f"{i['fx']:>9.2f} {i['fy']:>9.2f} {i['cx']:>8.2f} {i['cy']:>8.2f}"
         )
-    lines += ["", "1-sigma: focal px, principal point px, tool_T_cam rotation deg / translation mm"]
+    lines += [""] + [
+        f"  {n:<8} {c['setup']}, intrinsics {c['intrinsics_source']}; chain vs per-view PnP: mean "
+        f"{c['chain_vs_pnp']['mean_mm']:.2f} mm / {c['chain_vs_pnp']['mean_deg']:.3f} deg"
+        for n, c in rep["cameras"].items()
+    ]
+    lines += ["", "1-sigma: focal px, principal point px, mount pose rotation deg / translation mm"]
     for n, c in rep["cameras"].items():
         s = c["sigmas"]
         lines.append(
-            f"  {n:<8} f {s['fx_px']:.3f}/{s['fy_px']:.3f}  pp {s['cx_px']:.3f}/{s['cy_px']:.3f}  rot "
-            f"{max(s['tool_T_cam_rot_deg']):.4f}  trans {max(s['tool_T_cam_trans_mm']):.4f}"
+            f"  {n:<8} f {s['fx_px']:.3f}/{s['fy_px']:.3f}  pp {s['cx_px']:.3f}/{s['cy_px']:.3f}  "
+            f"{s['mount_pose']} rot {max(s['mount_rot_deg']):.4f}  trans {max(s['mount_trans_mm']):.4f}"
         )
     lines += [
         "",
@@ -195,7 +244,7 @@ def report_text(rep: dict[str, Any]) -> str:
             for k, u in c["projection_uncertainty"].items()
         ]
         lines.append(f"  {n:<8} " + "; ".join(parts))
-    lines += ["", "OpenCV hand-eye seeds vs refined tool_T_cam (mm / deg; seed RMS px)"]
+    lines += ["", "OpenCV hand-eye seeds vs the refined mount pose (mm / deg; seed RMS px)"]
     for n, c in rep["cameras"].items():
         parts = []
         for m, v in c["seeds"].items():

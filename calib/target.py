@@ -1,4 +1,5 @@
-"""Calibration targets: a ChArUco board as data (its definition travels inside each capture set).
+"""Calibration targets: a ChArUco board as data (its definition travels inside each capture set);
+chessboards and circle grids are in grids.py, and `target_from_dict` reads any of them.
 
 Target frame (OpenCV's ChArUco convention): origin at the board's outer corner by marker 0's square,
 x along the squares_x direction, y along squares_y (down in the printed image), z into the board, so the
@@ -17,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.calib.errors import TargetDefinitionError
+from insertkit.calib.grids import ChessboardTarget, CircleGridTarget
 
 DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
 
@@ -55,6 +57,10 @@ class CharucoTarget:
             )
 
     # --- geometry -------------------------------------------------------------------------------
+    @property
+    def kind(self) -> str:
+        return "charuco"
+
     @property
     def n_corners(self) -> int:
         return (self.squares_x - 1) * (self.squares_y - 1)
@@ -105,3 +111,38 @@ class CharucoTarget:
                 except (TypeError, ValueError):
                     raise TargetDefinitionError(f"{where}.{key}: {fields[key]!r} is not a number") from None
         return cls(**fields)
+
+
+Target = CharucoTarget | ChessboardTarget | CircleGridTarget
+_GRID_TYPES: dict[str, type] = {"chessboard": ChessboardTarget, "circle_grid": CircleGridTarget}
+
+
+def target_from_dict(d: Any, where: str = "target") -> Target:
+    """Any target from its capture.yaml mapping (`type: charuco | chessboard | circle_grid`)."""
+    kinds = ["charuco", *_GRID_TYPES]
+    if not isinstance(d, dict):
+        raise TargetDefinitionError(f"{where}: expected a mapping with type: one of {kinds}, got {d!r}")
+    kind = d.get("type", "charuco")
+    if kind == "charuco":
+        return CharucoTarget.from_dict(d, where)
+    if kind not in _GRID_TYPES:
+        raise TargetDefinitionError(f"{where}.type {kind!r} is not known; use one of {kinds}")
+    cls = _GRID_TYPES[kind]
+    fields = {k: v for k, v in d.items() if k != "type"}
+    known = set(cls.__dataclass_fields__)
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise TargetDefinitionError(f"{where}: unknown field(s) {unknown} for {kind}; known: {sorted(known)}")
+    for key, f in cls.__dataclass_fields__.items():
+        if key not in fields:
+            continue
+        typ = {"int": int, "float": float, "bool": bool}[f.type]
+        v = fields[key]
+        if typ is bool and not isinstance(v, bool):
+            raise TargetDefinitionError(f"{where}.{key}: {v!r} is not true or false")
+        if typ is not bool:
+            try:
+                fields[key] = typ(v)
+            except (TypeError, ValueError, OverflowError):
+                raise TargetDefinitionError(f"{where}.{key}: {v!r} is not a number") from None
+    return cls(**fields)

@@ -11,7 +11,8 @@ from rich.console import Console
 from insertkit.errors import UsageError
 
 app = typer.Typer(
-    no_args_is_help=True, help="Wrist-camera calibration: intrinsics and tool_T_cam with uncertainty."
+    no_args_is_help=True,
+    help="Camera calibration: intrinsics and tool_T_cam (wrist) or base_T_cam (static) with uncertainty.",
 )
 console = Console()
 
@@ -87,12 +88,31 @@ def run(
     json_path: Annotated[
         Path | None, typer.Option("--json", help="Write the report's JSON here too.")
     ] = None,
+    intrinsics: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Known intrinsics: FILE (every camera) or CAMERA=FILE, repeatable; an insertkit "
+            "calibration, OpenCV FileStorage YAML or ROS camera_info YAML."
+        ),
+    ] = None,
+    intrinsics_mode: Annotated[
+        str, typer.Option(help="fixed: held; prior: estimated with a prior at the file's values.")
+    ] = "fixed",
+    intrinsics_sigma_px: Annotated[
+        float | None, typer.Option(help="Prior 1-sigma of fx, fy, cx, cy (px); else the file's own.")
+    ] = None,
+    intrinsics_sigma_dist: Annotated[
+        float | None, typer.Option(help="Prior 1-sigma of k1, k2, p1, p2; else the file's own.")
+    ] = None,
+    force: Annotated[bool, typer.Option(help="Write the calibration even when a sanity gate fails.")] = False,
 ) -> None:
-    """Calibrate every camera of a capture set: intrinsics, tool_T_cam, covariances, and a report."""
+    """Calibrate every camera of a capture set: intrinsics, the mount pose, covariances, and a report.
+    Exit code 1, nothing written, when a sanity gate fails (without --force)."""
     from tqdm import tqdm
 
     from insertkit.atomic import atomic_write_json
     from insertkit.calib.captureset import load_capture_set
+    from insertkit.calib.gates import check_gates
     from insertkit.calib.io import save_calibration
     from insertkit.calib.pipeline import run_calibration
     from insertkit.calib.report import build_report, report_text, write_report
@@ -101,10 +121,21 @@ def run(
         raise UsageError(f"--min-views {min_views}: need at least 3")
     cs = load_capture_set(capture_dir)
     cams = _cameras(cameras) or cs.cameras
+    known = _known_intrinsics(
+        intrinsics or [], cams, cs.image_sizes, intrinsics_mode, intrinsics_sigma_px, intrinsics_sigma_dist
+    )
     bar = tqdm(total=len(cs.views) * len(cams), desc="detect", unit="image", disable=None)
-    result = run_calibration(cs, cams, min_views, min_corners, bar.update)
+    result = run_calibration(cs, cams, min_views, min_corners, bar.update, known)
     bar.close()
     rep = build_report(result)
+    failed = check_gates(result)
+    rep["gates"] = {"failed": [f.message for f in failed], "forced": bool(force and failed)}
+    if failed and not force:
+        print(report_text(rep), end="")
+        for f in failed:
+            typer.echo(f"refused: {f.message}", err=True)
+        typer.echo(f"nothing written; fix the capture set or pass --force to write {out} anyway", err=True)
+        raise SystemExit(1)
     # everything is computed before anything is written; each file is written atomically
     stem = out.with_suffix("") if out.suffix in (".yaml", ".yml") else out
     written = write_report(result, rep, stem) if report else []
@@ -113,6 +144,75 @@ def run(
         atomic_write_json(json_path, rep)
     print(report_text(rep), end="")
     console.print(f"wrote {out}" + (f" and {len(written)} report files beside it" if written else ""))
+
+
+def _known_intrinsics(specs, cams, sizes, mode, sigma_px, sigma_dist):
+    from insertkit.calib.known_intrinsics import load_intrinsics, with_mode
+
+    by_cam: dict[str, Path] = {}
+    for spec in specs:
+        cam, sep, file = spec.partition("=")
+        if not sep:
+            file, targets = spec, cams
+        else:
+            if cam not in cams:
+                raise UsageError(
+                    f"--intrinsics {spec}: camera {cam!r} is not calibrated here; cameras: {list(cams)}"
+                )
+            targets = (cam,)
+        for c in targets:
+            if c in by_cam:
+                raise UsageError(f"--intrinsics: camera {c!r} is given twice")
+            by_cam[c] = Path(file)
+    return {
+        c: with_mode(load_intrinsics(p, c), mode, sizes[c], c, sigma_px, sigma_dist)
+        for c, p in by_cam.items()
+    }
+
+
+@app.command("import")
+def import_(
+    images: Annotated[Path, typer.Argument(help="Folder of one camera's images (png, jpg, ...).")],
+    poses: Annotated[
+        Path, typer.Option(help="Pose file (CSV/text id v1 v2 ..., YAML/JSON) or folder of <id>.yaml.")
+    ],
+    convention: Annotated[
+        str, typer.Option(help="xyz_quat_wxyz, xyz_quat_xyzw, ur_rotvec or matrix4x4 (never guessed).")
+    ],
+    target: Annotated[Path, typer.Option(help="YAML of the target (as capture.yaml's target:).")],
+    out: Annotated[Path, typer.Option(help="Capture-set folder to create.")],
+    camera: Annotated[str, typer.Option(help="Camera name in the capture set.")] = "camera",
+    setup: Annotated[
+        str, typer.Option(help="eye_in_hand (wrist camera) or eye_to_hand (static).")
+    ] = "eye_in_hand",
+    translation_unit: Annotated[str, typer.Option(help="Unit of the poses' translations: m or mm.")] = "m",
+    exclude: Annotated[
+        list[str] | None, typer.Option(help="Glob of file names to leave out (repeatable).")
+    ] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace --out if it exists.")] = False,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write a JSON summary.")] = None,
+) -> None:
+    """Make a capture set from an image folder and the robot's poses (base_T_tcp per image)."""
+    import yaml
+
+    from insertkit.atomic import atomic_write_json
+    from insertkit.calib.errors import TargetDefinitionError
+    from insertkit.calib.importer import import_capture_set
+    from insertkit.calib.target import target_from_dict
+
+    if not target.is_file():
+        raise UsageError(f"--target {target}: no such file (a YAML like capture.yaml's target:)")
+    try:
+        t = target_from_dict(yaml.safe_load(target.read_text(encoding="utf-8")), f"--target {target}")
+    except (yaml.YAMLError, UnicodeDecodeError):
+        raise TargetDefinitionError(f"--target {target}: not valid YAML") from None
+    res = import_capture_set(
+        images, poses, convention, t, out, camera, setup, translation_unit, overwrite, tuple(exclude or ())
+    )
+    w, h = res.image_size
+    console.print(f"wrote {len(res.ids)} captures of camera {res.camera!r} ({w}x{h}, {setup}) to {out}")
+    if json_path is not None:
+        atomic_write_json(json_path, {"out": str(out), "camera": res.camera, "ids": list(res.ids)})
 
 
 @app.command("check")
