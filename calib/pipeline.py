@@ -135,7 +135,7 @@ def run_calibration(
         )
         guesses.setdefault(setup, []).append(best.base_T_target)
     results = {
-        setup: refine(probs, inverted if setup == "eye_to_hand" else robot, mean_pose(guesses[setup]))
+        setup: _refine(probs, inverted if setup == "eye_to_hand" else robot, mean_pose(guesses[setup]), setup)
         for setup, probs in groups.items()
     }
     res = _merge(list(results.values()))
@@ -160,6 +160,19 @@ def run_calibration(
         tool_T_target_cov=eth.base_T_target_cov if eth else None,
     )
     return CalibrationRun(cs, dets, intr, seeds, res, calib, known)
+
+
+def _refine(problems: list[CameraProblem], poses: dict[str, Mat4], target0: Mat4, setup: str) -> RefineResult:
+    try:
+        return refine(problems, poses, target0)
+    except DegenerateDataError as exc:
+        # a static camera solved as a wrist one (or the reverse) fails this way: say which setup was used
+        other = "eye_to_hand" if setup == "eye_in_hand" else "eye_in_hand"
+        names = ", ".join(p.name for p in problems)
+        raise DegenerateDataError(
+            f"{exc} (camera(s) {names} solved as {setup}; if the set is {other}, say so with "
+            f"`setup: {other}` in capture.yaml)"
+        ) from None
 
 
 def _merge(parts: list[RefineResult]) -> RefineResult:

@@ -46,6 +46,8 @@ class CharucoPlate:
     floor_z: float
     px_per_square: int = 200
     thickness: float = 0.004
+    parent: str = ""  # a body to carry the plate (then world_T_target is relative to it), "" = the world
+    name: str = PLATE_BODY
 
     @staticmethod
     def at(target: CharucoTarget, world_T_target: Mat4, floor_z: float, **kw) -> CharucoPlate:
@@ -57,10 +59,10 @@ class CharucoPlate:
 
     def __call__(self, worldbody: ET.Element, asset: ET.Element) -> None:
         tex = texture_file(self.target, self.px_per_square)
-        ET.SubElement(asset, "texture", name="calib_target", type="2d", file=str(tex))
+        n = self.name
+        ET.SubElement(asset, "texture", name=n, type="2d", file=str(tex))
         ET.SubElement(
-            asset, "material", name="calib_target", texture="calib_target", specular="0", shininess="0",
-            reflectance="0", rgba="1 1 1 1",
+            asset, "material", name=n, texture=n, specular="0", shininess="0", reflectance="0", rgba="1 1 1 1",
         )  # fmt: skip
         W, H = self.target.size_m
         t = self.thickness
@@ -110,25 +112,32 @@ class CharucoPlate:
         ET.SubElement(
             asset,
             "mesh",
-            name="calib_target",
+            name=n,
             vertex=_fmt(verts),
             texcoord=_fmt(uv),
             face=" ".join(map(str, faces)),
         )
         T = self.pose
+        parent = worldbody
+        if self.parent:
+            parent = next((b for b in worldbody.iter("body") if b.get("name") == self.parent), None)
+            if parent is None:
+                raise ValueError(f"plate parent body {self.parent!r} is not in the world")
         body = ET.SubElement(
-            worldbody, "body", name=PLATE_BODY, pos=_fmt(T[:3, 3]), quat=_fmt(rot_to_quat_wxyz(T[:3, :3]))
+            parent, "body", name=n, pos=_fmt(T[:3, 3]), quat=_fmt(rot_to_quat_wxyz(T[:3, :3]))
         )
         ET.SubElement(
-            body, "geom", name="calib_target/plate", type="mesh", mesh="calib_target", material="calib_target",
+            body, "geom", name=f"{n}/plate", type="mesh", mesh=n, material=n,
             contype="0", conaffinity="0", group="0",
         )  # fmt: skip
+        if self.parent:
+            return  # carried by the robot: no stand
         # the stand: a post from the floor to the plate's back, under its centre
         centre = T @ np.array([W / 2, H / 2, t, 1.0])
         height = centre[2] - self.floor_z
         if height > 0.005:
             ET.SubElement(
-                worldbody, "geom", name="calib_target/stand", type="box", contype="0", conaffinity="0",
+                worldbody, "geom", name=f"{n}/stand", type="box", contype="0", conaffinity="0",
                 group="0", rgba="0.35 0.35 0.37 1", size=_fmt([0.02, 0.02, height / 2]),
                 pos=_fmt([centre[0], centre[1], self.floor_z + height / 2]),
             )  # fmt: skip
@@ -171,3 +180,19 @@ class CameraMountError:
             el.set("pos", _fmt(new[:3, 3]))
             el.set("quat", _fmt(rot_to_quat_wxyz(new[:3, :3])))
             el.set("fovy", f"{float(el.get('fovy')) * fovy_scale:.12g}")
+
+
+@dataclass(frozen=True)
+class StaticCamera:
+    """A camera fixed in the cell (eye-to-hand), its OpenCV optical frame at `world_T_cam`."""
+
+    name: str
+    world_T_cam: tuple[tuple[float, ...], ...]
+    fovy_deg: float
+
+    def __call__(self, worldbody: ET.Element, asset: ET.Element) -> None:
+        T = np.asarray(self.world_T_cam, dtype=float) @ _OPT_FLIP
+        ET.SubElement(
+            worldbody, "camera", name=self.name, fovy=f"{self.fovy_deg:.12g}", pos=_fmt(T[:3, 3]),
+            quat=_fmt(rot_to_quat_wxyz(T[:3, :3])),
+        )  # fmt: skip

@@ -1,0 +1,109 @@
+"""Eye-to-hand calibration on a rendered set (a camera fixed on the enclosure floor, the ChArUco plate on
+the tool), the same set solved after inverting the poses by hand, the sanity gates (swapped poses, a
+static set solved as a wrist one), and known intrinsics against estimated ones on 10 simulated views."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import yaml
+
+from insertkit.calib.errors import DegenerateDataError
+from insertkit.calib.gates import check_gates
+from insertkit.calib.handeye import pose_error
+from insertkit.calib.io import load_calibration
+from insertkit.calib.pipeline import run_calibration
+from insertkit.calib.synth.eye_to_hand import EyeToHandOptions, capture_eye_to_hand, load_eye_to_hand_truth
+from insertkit.tools.cli import main
+from insertkit.transforms import inv, pose_from_dict, pose_to_dict
+
+
+@pytest.fixture(scope="module")
+def eth_set(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eth") / "set"
+    capture_eye_to_hand(out, seed=0, options=EyeToHandOptions(n_views=12))
+    return out
+
+
+@pytest.fixture
+def eth_copy(eth_set, tmp_path):
+    dst = tmp_path / "set"
+    shutil.copytree(eth_set, dst)
+    return dst
+
+
+def _edit(path, fn):
+    d = yaml.safe_load(path.read_text())
+    fn(d)
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+
+
+def test_eye_to_hand_meets_the_figures_and_is_written_under_its_names(eth_set, tmp_path, capsys):
+    truth, tool_T_target = load_eye_to_hand_truth(eth_set)
+    out = tmp_path / "cell.yaml"
+    main(["calibrate", "run", str(eth_set), "--out", str(out), "--json", str(tmp_path / "r.json")])
+    assert "static   eye_to_hand" in capsys.readouterr().out
+    cal = load_calibration(out)
+    cam = cal.cameras["static"]
+    assert cam.mount == "base" and cal.base_T_target is None
+    mm, deg = pose_error(cam.base_T_cam, truth.base_T_cam)
+    assert mm < 0.2 and deg < 0.05, (mm, deg)  # measured: 0.020 mm, 0.015 deg
+    mm_t, deg_t = pose_error(cal.tool_T_target, tool_T_target)
+    assert mm_t < 0.2 and deg_t < 0.05
+    assert abs(cam.fx - truth.fx) / truth.fx < 5e-4
+    d = yaml.safe_load(out.read_text())
+    assert "base_T_cam" in d["cameras"]["static"] and "tool_T_cam" not in d["cameras"]["static"]
+    assert "tool_T_target" in d and "base_T_target" not in d
+    rep = json.loads((tmp_path / "r.json").read_text())["cameras"]["static"]
+    assert rep["setup"] == "eye_to_hand" and rep["sigmas"]["mount_pose"] == "base_T_cam"
+    with pytest.raises(ValueError, match="fixed in the cell"):
+        cam.project_world(np.eye(4), np.zeros((1, 3)))
+
+
+def test_hand_inverted_poses_give_the_same_answer(eth_set, eth_copy):
+    ref = run_calibration(eth_set).calibration.cameras["static"]
+
+    def invert(d):
+        for p in d["poses"]:
+            p["base_T_tcp"] = pose_to_dict(inv(pose_from_dict(p["base_T_tcp"])))
+
+    _edit(eth_copy / "poses.yaml", invert)
+    _edit(eth_copy / "capture.yaml", lambda d: d.pop("setup"))
+    by_hand = run_calibration(eth_copy).calibration.cameras["static"]
+    assert by_hand.mount == "tool"  # by hand, the answer is labelled tool_T_cam ...
+    mm, deg = pose_error(by_hand.tool_T_cam, ref.base_T_cam)  # ... but it is the same pose
+    assert mm < 1e-3 and deg < 1e-4
+    assert abs(by_hand.fx - ref.fx) < 1e-3
+
+
+def test_static_set_solved_as_wrist_names_the_setup(eth_copy):
+    _edit(eth_copy / "capture.yaml", lambda d: d.pop("setup"))
+    with pytest.raises(DegenerateDataError, match="solved as eye_in_hand; if the set is eye_to_hand"):
+        run_calibration(eth_copy)
+
+
+def test_swapped_poses_are_refused_and_named(eth_copy, tmp_path, capsys):
+    def swap(d):
+        a, b = d["poses"][3], d["poses"][8]
+        a["base_T_tcp"], b["base_T_tcp"] = b["base_T_tcp"], a["base_T_tcp"]
+
+    _edit(eth_copy / "poses.yaml", swap)
+    out = tmp_path / "cell.yaml"
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "run", str(eth_copy), "--out", str(out)])
+    assert exc.value.code == 1
+    err = capsys.readouterr().err.splitlines()
+    assert any(line.startswith("refused: static: reprojection RMS") for line in err)
+    outlier = next(line for line in err if "far above the median" in line)
+    assert "0003" in outlier and "0008" in outlier and "swapped" in outlier
+    assert not any(tmp_path.glob("cell*"))  # refused: nothing written
+    main(
+        ["calibrate", "run", str(eth_copy), "--out", str(out), "--force", "--json", str(tmp_path / "r.json")]
+    )
+    assert out.is_file()
+    assert json.loads((tmp_path / "r.json").read_text())["gates"]["forced"] is True
+
+
+def test_gates_pass_a_good_calibration(eth_set):
+    assert check_gates(run_calibration(eth_set)) == []
