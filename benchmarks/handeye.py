@@ -1,6 +1,11 @@
 """Hand-eye accuracy: each OpenCV method against the joint GTSAM refinement, on the same detections.
 
     python benchmarks/handeye.py [--seeds 0 1 2] [--views 30] [--scale 1.0] [--capture DIR ...] [--json PATH]
+    python benchmarks/handeye.py --eye-to-hand [--seeds 0 1 2] [--views 12]
+
+`--eye-to-hand` benchmarks simulated eye-to-hand sets instead (a camera fixed on the enclosure floor, the
+ChArUco plate on the tool, `calib/synth/eye_to_hand.py`): the pose compared is base_T_cam, and the
+OpenCV methods get the robot poses inverted, as the pipeline gives them.
 
 For each simulated capture set (render noise only; the cell's cameras carry seeded mount errors) it runs
 `calib.pipeline.run_calibration` once: the seven OpenCV solvers (calibrateHandEye: Tsai, Park, Horaud,
@@ -24,15 +29,26 @@ from insertkit.atomic import atomic_write_json
 from insertkit.calib.handeye import ALL_METHODS, pose_error
 from insertkit.calib.pipeline import run_calibration
 from insertkit.calib.synth.capture import SimCaptureOptions, capture_sim
+from insertkit.calib.synth.eye_to_hand import EyeToHandOptions, capture_eye_to_hand, load_eye_to_hand_truth
 from insertkit.calib.synth.truth import compare, load_truth
+
+
+def _truth(path: Path) -> dict:
+    """Camera name -> true model; the pose slot is tool_T_cam, or base_T_cam for the static camera."""
+    try:
+        cam, _ = load_eye_to_hand_truth(path)
+        return {cam.name: cam}
+    except ValueError:
+        return load_truth(path)[0]
 
 
 def bench_set(path: Path) -> dict:
     t0 = time.perf_counter()
     run = run_calibration(path)
     solve_s = time.perf_counter() - t0
-    truth, _ = load_truth(path)
-    out = {"capture": str(path), "solve_s": solve_s, "cameras": {}}
+    truth = _truth(path)
+    setups = {c: m.mount_pose_name for c, m in run.calibration.cameras.items()}
+    out = {"capture": str(path), "solve_s": solve_s, "pose": setups, "cameras": {}}
     for cam, seeds in run.seeds.items():
         methods = {}
         for s in seeds:
@@ -58,7 +74,8 @@ def bench_set(path: Path) -> dict:
 
 
 def print_set(res: dict) -> None:
-    print(f"\n{res['capture']}  (calibration {res['solve_s']:.1f} s)")
+    poses = ", ".join(f"{c}: {p}" for c, p in res["pose"].items())
+    print(f"\n{res['capture']}  (calibration {res['solve_s']:.1f} s; pose compared: {poses})")
     cams = list(res["cameras"])
     print(f"{'method':<12}" + "".join(f"{c + ' mm':>12}{c + ' deg':>12}" for c in cams))
     for m in ALL_METHODS:
@@ -85,7 +102,8 @@ def print_set(res: dict) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--views", type=int, default=30)
+    ap.add_argument("--views", type=int, default=None, help="captures per set (30; 12 with --eye-to-hand)")
+    ap.add_argument("--eye-to-hand", action="store_true", help="static-camera sets, the plate on the tool")
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--capture", type=Path, nargs="+", help="existing simulated capture sets instead")
     ap.add_argument("--json", type=Path)
@@ -97,9 +115,14 @@ def main(argv: list[str] | None = None) -> int:
             for s in args.seeds:
                 p = Path(tmp) / f"seed{s}"
                 t0 = time.perf_counter()
-                capture_sim(p, s, SimCaptureOptions(n_views=args.views, scale=args.scale))
+                if args.eye_to_hand:
+                    args.views = args.views or 12
+                    capture_eye_to_hand(p, s, EyeToHandOptions(n_views=args.views))
+                else:
+                    args.views = args.views or 30
+                    capture_sim(p, s, SimCaptureOptions(n_views=args.views, scale=args.scale))
                 print(
-                    f"captured seed {s}: {args.views} views at scale {args.scale} in {time.perf_counter() - t0:.1f} s",
+                    f"captured seed {s}: {args.views} views in {time.perf_counter() - t0:.1f} s",
                     file=sys.stderr,
                 )
                 sets.append(p)

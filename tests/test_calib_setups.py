@@ -107,3 +107,56 @@ def test_swapped_poses_are_refused_and_named(eth_copy, tmp_path, capsys):
 
 def test_gates_pass_a_good_calibration(eth_set):
     assert check_gates(run_calibration(eth_set)) == []
+
+
+def _truth_intrinsics(cams, mode="fixed"):
+    from dataclasses import replace
+
+    from insertkit.calib.known_intrinsics import KnownIntrinsics
+
+    out = {}
+    for c, m in cams.items():
+        k = KnownIntrinsics(m.width, m.height, m.fx, m.fy, m.cx, m.cy, tuple(m.dist), "the truth")
+        out[c] = (
+            replace(k, mode="prior", sigma=(1.0,) * 4 + (0.01,) * 4, sigma_from="options")
+            if mode == "prior"
+            else k
+        )
+    return out
+
+
+def test_known_intrinsics_fixed_and_as_prior(eth_set, tmp_path):
+    truth, _ = load_eye_to_hand_truth(eth_set)
+    fixed = run_calibration(eth_set, known_intrinsics=_truth_intrinsics({"static": truth}))
+    cam = fixed.calibration.cameras["static"]
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (truth.fx, truth.fy, truth.cx, truth.cy)
+    assert fixed.calibration.info["intrinsics"]["static"] == "fixed from the truth"
+    assert fixed.calibration.covariances["static"].sigmas()["fx"] == 0.0  # held: no variance of its own
+    mm, deg = pose_error(cam.base_T_cam, truth.base_T_cam)
+    assert mm < 0.2 and deg < 0.05
+    prior = run_calibration(eth_set, known_intrinsics=_truth_intrinsics({"static": truth}, "prior"))
+    p = prior.calibration.cameras["static"]
+    assert p.fx != truth.fx and abs(p.fx - truth.fx) < 1.0  # estimated, pulled to the prior
+    assert prior.calibration.info["intrinsics"]["static"].startswith("prior from the truth (1-sigma f 1")
+
+
+@pytest.mark.slow
+def test_known_intrinsics_against_estimated_on_ten_views(tmp_path):
+    """The issue's figure: tool_T_cam error with intrinsics fixed to the truth vs jointly estimated, on the
+    same 10 simulated views (3 wrist cameras, 576 x 512). Run: pytest -m slow tests/test_calib_setups.py -s"""
+    from insertkit.calib.synth.capture import SimCaptureOptions, capture_sim
+    from insertkit.calib.synth.truth import compare, load_truth
+
+    capture_sim(tmp_path / "s", seed=3, options=SimCaptureOptions(n_views=10, scale=0.5))
+    truth, _ = load_truth(tmp_path / "s")
+    est = compare(run_calibration(tmp_path / "s").calibration.cameras, truth)
+    fix = compare(
+        run_calibration(tmp_path / "s", known_intrinsics=_truth_intrinsics(truth)).calibration.cameras, truth
+    )
+    for c in truth:
+        print(
+            f"{c}: estimated {est[c]['tool_T_cam_err_mm']:.4f} mm {est[c]['tool_T_cam_err_deg']:.4f} deg; "
+            f"fixed to truth {fix[c]['tool_T_cam_err_mm']:.4f} mm {fix[c]['tool_T_cam_err_deg']:.4f} deg"
+        )
+        assert fix[c]["tool_T_cam_err_deg"] < est[c]["tool_T_cam_err_deg"]
+        assert fix[c]["tool_T_cam_err_mm"] < 0.05
