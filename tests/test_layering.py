@@ -50,10 +50,7 @@ MAY_IMPORT: dict[str, set[str]] = {
 
 # (importing module, imported module) -> why it is allowed for now. Each is a known debt, named here so
 # that it shows in review instead of passing silently; remove the entry with the import.
-EXCEPTIONS: dict[tuple[str, str], str] = {
-    ("insertkit.tracker.train", "insertkit.tracker.synth.dataset"): "the shard reader and sample type live "
-    "beside the renderer; issue 13 moves them to a simulator-free tracker/shards.py",
-}
+EXCEPTIONS: dict[tuple[str, str], str] = {}
 
 
 def _closure(layer: str) -> set[str]:
@@ -87,13 +84,18 @@ class Module:
 
 
 def project_modules() -> list[Module]:
-    """Every module of the installed package, named as it is imported (from pyproject's package-dir)."""
+    """Every module of the installed package, named as it is imported (from pyproject's package-dir; a
+    subfolder with an ``__init__.py`` is a subpackage even where package-dir does not name it)."""
     package_dir = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
     modules = {}
     for package, folder in package_dir.items():
-        for path in (REPO / folder).glob("*.py"):
-            name = package if path.stem == "__init__" else f"{package}.{path.stem}"
-            modules[name] = Module(name, path)
+        root = REPO / folder
+        for path in root.rglob("*.py"):
+            parts = path.relative_to(root).with_suffix("").parts
+            if not all((root / Path(*parts[:i]) / "__init__.py").is_file() for i in range(1, len(parts))):
+                continue  # a folder of scripts or data, not a subpackage
+            name = ".".join((package, *parts[:-1], *(() if parts[-1] == "__init__" else parts[-1:])))
+            modules.setdefault(name, Module(name, path))
     return sorted(modules.values(), key=lambda m: m.name)
 
 

@@ -1,4 +1,4 @@
-"""Training of the keypoint network on rendered crops (``tracker/synth/dataset.py`` shards).
+"""Training of the keypoint network on shards of crops (``tracker/shards.py``; rendered by ``tracker/synth/dataset.py``).
 
 Loss: CenterNet's penalty-reduced focal loss on per-type heatmaps (Gaussian targets, sigma 1 cell at stride
 4) plus L1 on the sub-cell offsets in the 3x3 cells around each keypoint. Photometric augmentation per sample
@@ -23,7 +23,7 @@ from insertkit.atomic import atomic_write, atomic_write_json
 from insertkit.tracker.engine import native_bf16
 from insertkit.tracker.keypoints import catalog
 from insertkit.tracker.nets import STRIDE, KeypointNet, decode, to_input
-from insertkit.tracker.synth.dataset import Sample, read_shard
+from insertkit.tracker.shards import Sample, read_shard
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ Each view gives ``crop`` x ``crop`` samples at several scales, always with the p
 * scale 1/8 (the whole view downscaled, a random window of it): what the coarse stage sees;
 * scales 1/2 and 1/4 around a random visible keypoint, so the network sees every scale in between.
 
-Samples are written as numbered ``.npz`` shards (atomic writes), so generation can be interrupted and
+Samples are written as numbered ``.npz`` shards (``tracker/shards.py``, atomic writes), so generation can be interrupted and
 resumed (``generate(..., resume=True)`` skips shards already on disk).
 """
 
@@ -26,13 +26,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from insertkit.atomic import atomic_write
 from insertkit.board.config import random_trial
 from insertkit.calib.camera import CAMERA_NAMES
 from insertkit.sim.workcell import Workcell
 from insertkit.tracker.keypoints import type_index
 from insertkit.tracker.oracle import visible_projection
 from insertkit.tracker.scene import scene_keypoints
+from insertkit.tracker.shards import Sample, read_shard, write_shard
 from insertkit.tracker.synth.scenes import go_home, jittered, make_cell, render_views, standoff_tcp, teleport
 
 COARSE_SCALE = 1 / 8
@@ -49,13 +49,6 @@ class DatasetConfig:
     lateral_sigma: float = 0.004  # m
     rot_sigma: float = 0.03  # rad
     fine_jitter_px: float = 28.0
-
-
-@dataclass
-class Sample:
-    image: NDArray[np.uint8]  # (crop, crop, 3)
-    types: NDArray[np.int16]  # (K,)
-    uv: NDArray[np.float32]  # (K, 2) crop pixels
 
 
 def randomize_appearance(cell: Workcell, rng: np.random.Generator) -> None:
@@ -158,22 +151,6 @@ def scene_samples(trial_seed: int, config: DatasetConfig) -> list[Sample]:
         cell.close()
 
 
-def write_shard(path: Path, samples: list[Sample]) -> None:
-    images = np.stack([s.image for s in samples])
-    counts = np.array([len(s.types) for s in samples], np.int32)
-    types = np.concatenate([s.types for s in samples]) if samples else np.zeros(0, np.int16)
-    uv = np.concatenate([s.uv for s in samples]) if samples else np.zeros((0, 2), np.float32)
-    atomic_write(path, lambda f: np.savez(f, images=images, counts=counts, types=types, uv=uv))
-
-
-def read_shard(path: Path) -> list[Sample]:
-    with np.load(path) as z:
-        images, counts, types, uv = z["images"], z["counts"], z["types"], z["uv"]
-    ends = np.cumsum(counts)
-    starts = ends - counts
-    return [Sample(images[i], types[a:b], uv[a:b]) for i, (a, b) in enumerate(zip(starts, ends, strict=True))]
-
-
 def generate(
     out: Path, shards: int, seed: int, config: DatasetConfig | None = None, progress=None
 ) -> list[Path]:
@@ -202,4 +179,5 @@ __all__ = [
     "randomize_appearance",
     "read_shard",
     "scene_samples",
+    "write_shard",
 ]
