@@ -1,0 +1,8 @@
+std_msgs/Header header
+geometry_msgs/Pose tcp_pose
+geometry_msgs/Twist tcp_velocity
+geometry_msgs/Pose reference_tcp_pose
+float64[6] tcp_error
+trajectory_msgs/JointTrajectoryPoint reference_joint_state
+TargetMode target_mode
+geometry_msgs/WrenchStamped fts_tare_offset

@@ -1,0 +1,5 @@
+trajectory_msgs/JointTrajectoryPoint target_state
+float64[] target_stiffness
+float64[] target_damping
+TrajectoryGenerationMode trajectory_generation_mode
+float64[] target_feedforward_torque

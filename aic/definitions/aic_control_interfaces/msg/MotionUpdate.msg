@@ -1,0 +1,8 @@
+std_msgs/Header header
+geometry_msgs/Pose pose
+geometry_msgs/Twist velocity
+float64[36] target_stiffness
+float64[36] target_damping
+geometry_msgs/Wrench feedforward_wrench_at_tip
+float64[6] wrench_feedback_gains_at_tip
+TrajectoryGenerationMode trajectory_generation_mode

@@ -1,0 +1,4 @@
+uint8 MODE_UNSPECIFIED=0
+uint8 MODE_CARTESIAN=1
+uint8 MODE_JOINT=2
+uint8 mode

@@ -1,0 +1,4 @@
+uint8 MODE_UNSPECIFIED=0
+uint8 MODE_VELOCITY=1
+uint8 MODE_POSITION=2
+uint8 mode

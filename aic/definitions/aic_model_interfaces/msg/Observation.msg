@@ -1,0 +1,9 @@
+sensor_msgs/Image left_image
+sensor_msgs/CameraInfo left_camera_info
+sensor_msgs/Image center_image
+sensor_msgs/CameraInfo center_camera_info
+sensor_msgs/Image right_image
+sensor_msgs/CameraInfo right_camera_info
+geometry_msgs/WrenchStamped wrist_wrench
+sensor_msgs/JointState joint_states
+aic_control_interfaces/ControllerState controller_state

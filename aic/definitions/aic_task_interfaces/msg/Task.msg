@@ -1,0 +1,9 @@
+string id
+string cable_type
+string cable_name
+string plug_type
+string plug_name
+string port_type
+string port_name
+string target_module_name
+uint64 time_limit
