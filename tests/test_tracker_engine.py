@@ -18,8 +18,10 @@ from insertkit.tracker.engine import (
     choose_precision,
     int8_supported,
     load_int8_ranges,
+    split_batches,
 )
 from insertkit.tracker.learned import WEIGHTS_DIR, LearnedConfig, LearnedDetector, load_net
+from insertkit.tracker.nets import to_input
 from insertkit.tracker.scene import placed_components
 from insertkit.tracker.synth.scenes import make_cell, render_views, standoff_tcp, teleport
 
@@ -75,6 +77,34 @@ def test_int8_keypoints_match_float32_on_a_rendered_view(views):
     assert len(diffs) >= 30
     # Sub-pixel agreement; the fine pass's own error is ~0.3 px per axis.
     assert np.median(diffs) < 0.1 and np.percentile(diffs, 90) < 0.3
+
+
+@pytest.mark.parametrize("precision", ["int8", "float32"])
+def test_fine_windows_split_over_threads_give_the_whole_batchs_numbers(views, precision):
+    if precision == "int8" and not int8_supported():
+        pytest.skip("no x86 int8 backend on this CPU")
+    cams, rgb, placement = views
+    det = LearnedDetector(cams, net=load_net(), config=LearnedConfig(precision=precision))
+    windows = det.fine_windows(*placement, with_groups=True)
+    size = det.config.fine_crop
+    crops = [rgb[n][w[1] : w[1] + size, w[0] : w[0] + size] for n in windows for w in windows[n]]
+    x = to_input(torch.from_numpy(np.stack(crops)))
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        assert split_batches(len(crops)) == (2 if "OpenMP" in torch.__config__.parallel_info() else 1)
+        with torch.inference_mode():
+            whole, split = det.engine(x), det.engine(x, parallel=True)
+        assert torch.get_num_threads() == 2  # the workers' single thread is theirs only
+        torch.set_num_threads(1)
+        assert split_batches(len(crops)) == 1
+    finally:
+        torch.set_num_threads(before)
+    assert len(crops) >= 4
+    if precision == "int8":
+        assert torch.equal(whole, split)  # integer kernels: bit for bit
+    else:
+        torch.testing.assert_close(split, whole, rtol=1e-4, atol=1e-4)
 
 
 def test_int8_ranges_belong_to_the_committed_weights():

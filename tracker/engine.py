@@ -27,11 +27,13 @@ PT2E flow; the pinned torch (2.13) has it, and a move is this one module.
 from __future__ import annotations
 
 import copy
+import functools
 import os
 import platform
 import warnings
 from collections.abc import Iterable
-from dataclasses import dataclass
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -53,20 +55,67 @@ class PrecisionError(CheckpointError):
 
 @dataclass(frozen=True)
 class Engine:
-    """A runnable form of the network: ``module(x)`` on a float32 NCHW batch returns the raw head map."""
+    """A runnable form of the network: ``engine(x)`` on a float32 NCHW batch returns the raw head map.
+
+    ``engine(x, parallel=True)``: with T torch threads (``torch.get_num_threads()`` in the calling
+    thread, set by the CLI's ``--threads``) the batch is cut into min(T, batch) parts that run at once,
+    each in its own thread with one intra-op thread (:func:`split_batches`). The fine pass's six small
+    windows then scale with the cores, where one OpenMP team across the batch stalls at every barrier
+    (docs/track.md, "Precision and threads"). It is for batches whose per-sample results do not depend on
+    the batch: the 96 px windows give the same numbers split or whole (int8: bit for bit; tested), but
+    the int8 kernels' results on 128-row coarse views change with the batch (up to 1.7 in a logit), so
+    the coarse pass runs whole and its results do not depend on ``--threads``.
+    """
 
     precision: str
     reason: str
     module: torch.nn.Module
+    _pool: list = field(default_factory=list, repr=False, compare=False)
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """The raw head map (float32) of a float32 NCHW batch."""
+    def __call__(self, x: torch.Tensor, parallel: bool = False) -> torch.Tensor:
+        """The raw head map (float32) of a float32 NCHW batch (``parallel``: see the class)."""
+        parts = split_batches(x.shape[0]) if parallel else 1
+        if parts < 2:
+            return self._forward(x)
+        pool = self._thread_pool(parts)
+        futures = [pool.submit(_one_thread, self._forward, chunk) for chunk in x.tensor_split(parts)]
+        return torch.cat([f.result() for f in futures])
+
+    def _forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.precision == "bfloat16":
             x = x.to(torch.bfloat16)
         return self.module(x.contiguous(memory_format=torch.channels_last)).float()
 
+    def _thread_pool(self, workers: int) -> ThreadPoolExecutor:
+        # one pool per engine (no process-wide state), [(size, pool)], grown when the thread count grows
+        if not self._pool or self._pool[0][0] < workers:
+            if self._pool:
+                self._pool.pop()[1].shutdown(wait=False)
+            self._pool.append((workers, ThreadPoolExecutor(workers, thread_name_prefix="insertkit-engine")))
+        return self._pool[0][1]
+
     def describe(self) -> dict[str, str]:
         return describe(self.precision, self.reason)
+
+
+def split_batches(batch: int) -> int:
+    """How many parts :class:`Engine` runs a batch in: one per torch thread of the calling thread, at most
+    one per sample; 1 (no split) where torch's threads are not OpenMP's, whose thread count is per
+    calling thread (elsewhere, setting one thread in a worker would set it for the whole process)."""
+    if batch < 2 or not _per_thread_counts():
+        return 1
+    return min(torch.get_num_threads(), batch)
+
+
+@functools.cache  # a fact of the torch build
+def _per_thread_counts() -> bool:
+    return "ATen parallel backend: OpenMP" in torch.__config__.parallel_info()
+
+
+def _one_thread(forward, x: torch.Tensor) -> torch.Tensor:
+    torch.set_num_threads(1)  # this worker thread's OpenMP count only
+    with torch.inference_mode():
+        return forward(x)
 
 
 def describe(precision: str, reason: str) -> dict[str, str]:

@@ -295,9 +295,11 @@ class LearnedDetector:
         )
 
     @torch.inference_mode()
-    def _run(self, batch: list[NDArray[np.uint8]], refine: str = "peak"):
-        """One forward of the whole batch (all views' windows together) and the decoded peaks."""
-        heat, off = self.net.split(self.engine(to_input(torch.from_numpy(np.stack(batch)))))
+    def _run(self, batch: list[NDArray[np.uint8]], refine: str = "peak", parallel: bool = False):
+        """One forward of the whole batch (all views' windows together) and the decoded peaks
+        (``parallel``: the batch split over the threads, ``Engine``)."""
+        x = to_input(torch.from_numpy(np.stack(batch)))
+        heat, off = self.net.split(self.engine(x, parallel=parallel))
         return decode(heat, off, self.config.threshold, refine=refine)
 
     def coarse(self, images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Detection]:
@@ -361,7 +363,7 @@ class LearnedDetector:
         for n, w in jobs:
             owned.setdefault(n, set()).update(w[2] if len(w) > 2 else ())
         per_cam: dict[str, tuple[list, list]] = {}
-        for (n, w), dets in zip(jobs, self._run(crops, c.fine_refine), strict=True):
+        for (n, w), dets in zip(jobs, self._run(crops, c.fine_refine, parallel=True), strict=True):
             x0, y0 = w[0], w[1]
             mine = w[2] if len(w) > 2 else frozenset()
             dets = [dt for dt in dets if dt[0] in mine or dt[0] not in owned[n]]
