@@ -1,13 +1,18 @@
 """The tracker: detections (or images) from the wrist cameras in, board + port poses with covariance out.
 
 ``Tracker(cameras, config).update(observation, world_T_tcp) -> TrackResult`` once per frame. The first
-frame with enough detections solves the association (``association.py``) and a batch Levenberg-Marquardt
+frame with enough detections solves the association (``association/``) and a batch Levenberg-Marquardt
 fit with re-association by projection and residual gating; it then seeds an ``ISAM2`` instance, and every
 later frame associates its detections by projecting the current estimate, discovers components not seen
 before, and adds its projection factors incrementally (the board is static, so every frame's factors stay:
 the estimate is the fixed-interval smoothing of all frames). ``TrackResult.port(module, port)`` returns that
 port's ``world_T_port`` and 6x6 covariance; a module not found raises :class:`UnknownTargetError` rather
 than returning a neighbour.
+
+The file is one idea, the tracker's state over frames (the first frame, the increments, the parts found
+later); what it composes has a file each: ``result.py`` (the answer and its marginals),
+``reassociation.py`` (association by projection), ``solver.py`` (LM, iSAM2, the QR fallback) and
+``inputs.py`` (the checks against the calibration).
 """
 
 from __future__ import annotations
