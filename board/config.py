@@ -35,6 +35,7 @@ from __future__ import annotations
 from .generator import random_trial, random_trial_set
 from .limits import (
     BOARD_PITCH,
+    BOARD_POSE_ACCEPTED,
     BOARD_ROLL,
     BOARD_X_RANGE,
     BOARD_Y_RANGE,
@@ -82,6 +83,7 @@ __all__ = [
     "ALL_MODULES",
     "ALL_RAILS",
     "BOARD_PITCH",
+    "BOARD_POSE_ACCEPTED",
     "BOARD_ROLL",
     "BOARD_X_RANGE",
     "BOARD_YAW_RANGE",

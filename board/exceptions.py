@@ -13,7 +13,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from insertkit.errors import InsertkitError
+from insertkit.errors import InsertkitError, quoted
 
 __all__ = [
     "ConfigSyntaxError",
@@ -79,7 +79,7 @@ class ConfigTypeError(InsertkitConfigError):
         self.value = value
         self.expected = expected
         super().__init__(
-            f"got {value!r} ({type(value).__name__}), expected {expected}", path=path, source=source
+            f"got {quoted(value)} ({type(value).__name__}), expected {expected}", path=path, source=source
         )
         self._init_args = ((path, value, expected), {"source": source})
 
@@ -91,7 +91,7 @@ class UnknownNameError(InsertkitConfigError):
         self.value = value
         self.allowed = tuple(allowed)
         names = ", ".join(self.allowed) if self.allowed else "(none)"
-        super().__init__(f"unknown name {value!r}; allowed: {names}", path=path, source=source)
+        super().__init__(f"unknown name {quoted(value)}; allowed: {names}", path=path, source=source)
         self._init_args = ((path, value, allowed), {"source": source})
 
 
@@ -117,7 +117,7 @@ class OutOfRangeError(InsertkitConfigError):
         rng = f"[{low:.6g}, {high:.6g}] {unit}"
         if unit == "rad":
             rng += f" ([{math.degrees(low):.4g}, {math.degrees(high):.4g}] deg)"
-        detail = f"value {value!r} {unit} is outside the allowed range {rng}"
+        detail = f"value {quoted(value)} {unit} is outside the allowed range {rng}"
         super().__init__(f"{detail}; {note}" if note else detail, path=path, source=source)
         self._init_args = ((path, value, low, high, unit), {"note": note, "source": source})
 
@@ -128,5 +128,5 @@ class InconsistentTaskError(InsertkitConfigError):
     def __init__(self, path: str, value: Any, expected: str, *, source: str | None = None) -> None:
         self.value = value
         self.expected = expected
-        super().__init__(f"inconsistent value {value!r}: {expected}", path=path, source=source)
+        super().__init__(f"inconsistent value {quoted(value)}: {expected}", path=path, source=source)
         self._init_args = ((path, value, expected), {"source": source})

@@ -13,6 +13,7 @@ from .names import RailKind, rail_kind
 
 __all__ = [
     "BOARD_PITCH",
+    "BOARD_POSE_ACCEPTED",
     "BOARD_ROLL",
     "BOARD_X_RANGE",
     "BOARD_YAW_RANGE",
@@ -46,6 +47,17 @@ BOARD_YAW_RANGE: Final[tuple[float, float]] = (2.9, 3.3)
 BOARD_Z: Final[float] = 1.14
 BOARD_ROLL: Final[float] = 0.0
 BOARD_PITCH: Final[float] = 0.0
+#: Board pose a trial config may give (m / rad): the board lies flat on the table, within 0.1 m of the
+#: eval's x / y range (a board further out is not where the cell's arm and cameras work: x = 50 m was
+#: accepted before), z within 5 cm of the table, roll and pitch within 0.1 rad, any yaw in [-2 pi, 2 pi].
+BOARD_POSE_ACCEPTED: Final[dict[str, tuple[float, float]]] = {
+    "x": (BOARD_X_RANGE[0] - 0.1, BOARD_X_RANGE[1] + 0.1),
+    "y": (BOARD_Y_RANGE[0] - 0.1, BOARD_Y_RANGE[1] + 0.1),
+    "z": (BOARD_Z - 0.05, BOARD_Z + 0.05),
+    "roll": (-0.1, 0.1),
+    "pitch": (-0.1, 0.1),
+    "yaw": (-2 * math.pi, 2 * math.pi),
+}
 
 #: Nominal cable spawn offset from the TCP (world frame, unrotated), m, per plug type held in the gripper.
 NOMINAL_GRIPPER_OFFSET: Final[dict[str, tuple[float, float, float]]] = {

@@ -8,12 +8,24 @@ import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
+from insertkit.errors import QUOTE_LIMIT, quoted
+
 from .exceptions import ConfigTypeError, MissingFieldError, OutOfRangeError, UnknownNameError
 from .limits import _TOL
 
 
 def _join(path: str, key: object) -> str:
-    return f"{path}.{key}" if path else str(key)
+    """The dotted path to `key`; a key that is not a short string is quoted, capped (a path names the
+    user's keys, and a key can be a 400-digit number or a megabyte of text)."""
+    name = key if isinstance(key, str) and len(key) <= QUOTE_LIMIT else quoted(key)
+    return f"{path}.{name}" if path else name
+
+
+def _finite(value: int | float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer beyond float's range (a 400-digit number)
+        return False
 
 
 class _FieldReader:
@@ -39,7 +51,7 @@ class _FieldReader:
 
     def number(self, node: Mapping[Any, Any], key: str, path: str, unit: str) -> float:
         value = self.get(node, key, path, f"a number in {unit}")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
             raise ConfigTypeError(_join(path, key), value, f"a finite number in {unit}", source=self.source)
         return float(value)
 

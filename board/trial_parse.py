@@ -7,13 +7,16 @@ from __future__ import annotations
 import copy
 import math
 import os
+from collections import Counter
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from .engine_yaml import _Loader
+from insertkit.errors import quoted
+
+from .engine_yaml import DocumentTooLargeError, load_bounded
 from .exceptions import (
     ConfigSyntaxError,
     ConfigTypeError,
@@ -23,6 +26,7 @@ from .exceptions import (
 )
 from .limits import (
     _TOL,
+    BOARD_POSE_ACCEPTED,
     ENGINE_FALLBACK_LIMITS,
     GRIPPER_OFFSET_TOLERANCE,
     GRIPPER_RPY_TOLERANCE,
@@ -74,13 +78,31 @@ class _Parser(_FieldReader):
         )
         if not trials_node:
             raise MissingFieldError("trials.<trial_name>", "at least one trial", source=self.source)
-        trials = tuple(self.trial(str(name), node, limits) for name, node in trials_node.items())
+        names = [self.key_name(key) for key in trials_node]
+        dup = next((n for n, count in Counter(names).items() if count > 1), None)
+        if dup is not None:  # keys 1 and '1' are two keys of the mapping but one trial name
+            keys = " and ".join(quoted(k) for k in trials_node if self.key_name(k) == dup)
+            raise InconsistentTaskError(
+                _join("trials", dup), dup, f"keys {keys} name the same trial; rename one", source=self.source
+            )
+        trials = tuple(
+            self.trial(name, node, limits) for name, node in zip(names, trials_node.values(), strict=True)
+        )
         extra = {
-            str(k): copy.deepcopy(v)
+            self.key_name(k, ""): copy.deepcopy(v)
             for k, v in root.items()
             if k not in ("task_board_limits", "robot", "trials")
         }
         return TrialSet(limits=limits, trials=trials, home_joint_positions=home, extra=extra)
+
+    def key_name(self, key: Any, path: str = "trials") -> str:
+        """A key (a trial's: its name) as text: a string, or a plain number or bool (YAML reads `1:` as an
+        int); anything else (a 400-digit number) is a ConfigTypeError."""
+        if isinstance(key, str):
+            return key
+        if isinstance(key, bool | float | None) or (isinstance(key, int) and key.bit_length() < 64):
+            return str(key)
+        raise ConfigTypeError(_join(path, key), key, "a name (a string)", source=self.source)
 
     def limits(self, node: Any) -> BoardLimits:
         path = "task_board_limits"
@@ -143,6 +165,10 @@ class _Parser(_FieldReader):
         pose = Pose6(
             *(self.number(pnode, k, ppath, "rad" if k in ("roll", "pitch", "yaw") else "m") for k in keys)
         )
+        for k in keys:
+            lo, hi = BOARD_POSE_ACCEPTED[k]
+            unit = "rad" if k in ("roll", "pitch", "yaw") else "m"
+            self.in_range(getattr(pose, k), _join(ppath, k), lo, hi, unit, "the board lies on the table")
 
         missing = [r for r in (*NIC_RAILS, *SC_RAILS) if r not in node]
         if missing:
@@ -374,7 +400,17 @@ def parse_trials(text: str, source: str = "<string>", *, strict_limits: bool = F
     engine's sample loads unmodified.
     """
     try:
-        root = yaml.load(text, Loader=_Loader)  # _Loader is a safe loader
+        root = load_bounded(text)  # a safe loader, within a budget of nodes and depth
+    except DocumentTooLargeError as exc:
+        mark = exc.mark
+        raise ConfigSyntaxError(
+            exc.problem,
+            line=mark.line + 1 if mark else None,
+            column=mark.column + 1 if mark else None,
+            source=source,
+        ) from None
+    except RecursionError:  # deep nesting can exhaust the composer before the budget is checked
+        raise ConfigSyntaxError("nested too deeply", line=None, column=None, source=source) from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         problem = ": ".join(p for p in (exc.context, exc.problem) if p) or str(exc)
@@ -390,6 +426,23 @@ def parse_trials(text: str, source: str = "<string>", *, strict_limits: bool = F
 
 
 def load_trials(path: str | os.PathLike[str], *, strict_limits: bool = False) -> TrialSet:
-    """Read and validate an engine trial config file (see :func:`parse_trials`)."""
+    """Read and validate an engine trial config file (see :func:`parse_trials`); a file that cannot be
+    read or is not UTF-8 text is a ConfigSyntaxError too."""
     p = Path(path)
-    return parse_trials(p.read_text(encoding="utf-8"), source=str(p), strict_limits=strict_limits)
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise ConfigSyntaxError(
+            f"cannot read the file ({e.strerror or e})", line=None, column=None, source=str(p)
+        ) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigSyntaxError(
+            f"not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); a trial config is a YAML "
+            "text file",
+            line=None,
+            column=None,
+            source=str(p),
+        ) from None
+    return parse_trials(text, source=str(p), strict_limits=strict_limits)

@@ -20,7 +20,11 @@ def quoted(value: object, limit: int = QUOTE_LIMIT) -> str:
     import reprlib
 
     if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 3 * limit:
-        return f"<an integer of about {int(value.bit_length() * 0.30103) + 1} digits>"
+        try:
+            digits = f"{len(str(abs(value)))}"
+        except ValueError:  # past Python's 4300-digit limit for str()
+            digits = f"about {int(value.bit_length() * 0.30103) + 1}"
+        return f"<an integer of {digits} digits>"
     short = reprlib.Repr()  # attributes, not keywords: Python 3.11's Repr takes none
     short.maxlevel, short.maxstring, short.maxother = 3, limit, limit
     short.maxdict = short.maxlist = short.maxtuple = short.maxset = short.maxfrozenset = 6

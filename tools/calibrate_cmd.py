@@ -9,6 +9,7 @@ import typer
 from rich.console import Console
 
 from insertkit.errors import UsageError
+from insertkit.tools.options import check_writable
 
 app = typer.Typer(
     no_args_is_help=True,
@@ -57,6 +58,9 @@ def capture(
         raise UsageError(f"--views {views}: need at least 3 captures")
     if not 0.1 <= scale <= 1.0:
         raise UsageError(f"--scale {scale}: use a value in [0.1, 1.0]")
+    check_writable(out, "--out", folder=True)  # before the captures, not after them
+    if json_path is not None:
+        check_writable(json_path, "--json")
     bar = tqdm(total=views, desc="capture", unit="view", disable=None)
     res = capture_sim(
         out,
@@ -119,6 +123,9 @@ def run(
 
     if min_views < 3:
         raise UsageError(f"--min-views {min_views}: need at least 3")
+    check_writable(out, "--out")  # before the solve, and before any report is written beside it
+    if json_path is not None:
+        check_writable(json_path, "--json")
     cs = load_capture_set(capture_dir)
     cams = _cameras(cameras) or cs.cameras
     known = _known_intrinsics(
@@ -232,7 +239,14 @@ def check(
     from insertkit.calib.check import check_calibration, check_text
     from insertkit.calib.io import load_calibration
 
-    cal = load_calibration(calibration)
+    try:
+        cal = load_calibration(calibration)
+    except UnicodeDecodeError:  # binary garbage: the loader reads text
+        raise UsageError(
+            f"{calibration}: not UTF-8 text; pass the calibration YAML `insertkit calibrate run` wrote"
+        ) from None
+    if json_path is not None:
+        check_writable(json_path, "--json")
     res = check_calibration(
         cal, capture_dir, rms_factor=rms_factor, max_shift_mm=max_shift_mm, max_rot_deg=max_rot_deg
     )

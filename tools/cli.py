@@ -150,8 +150,23 @@ def _staged_options(
     return out
 
 
+# Options the staged pipeline alone reads (an episode policy such as the teacher ignores them), and those
+# that only shape random trials (a --config's trials are the file's).
+STAGED_ONLY = ("handoff", "estimator", "plug_pose", "port_noise_mm", "port_noise_deg", "tracker_detector")
+STAGED_ONLY += ("time_cap", "retrack")
+RANDOM_ONLY = ("trials", "plug")
+
+
+def _given(ctx: typer.Context, names: tuple[str, ...]) -> list[str]:
+    """The options among `names` the user passed (not left at their defaults), as flags. Sources are
+    compared by name: typer's click and the installed click each have their own `ParameterSource`."""
+    sources = {n: getattr(ctx.get_parameter_source(n), "name", "DEFAULT") for n in names}
+    return ["--" + n.replace("_", "-") for n in names if sources[n] not in ("DEFAULT", "DEFAULT_MAP")]
+
+
 @app.command()
 def episode(
+    ctx: typer.Context,
     policy: Annotated[
         str,
         typer.Option(
@@ -284,6 +299,18 @@ def episode(
         raise UsageError(f"--trial-timeout {trial_timeout}: use a finite time > 0 s of wall time")
     share_threads(workers)
     staged = kind(policy) == "lastmile"
+    ignored = _given(ctx, STAGED_ONLY) if not staged else []
+    if ignored:
+        raise UsageError(
+            f"{ignored[0]} applies to last-mile policies run staged; {policy!r} is an episode policy "
+            f"(drop {', '.join(ignored)})"
+        )
+    ignored = _given(ctx, RANDOM_ONLY) if config is not None else []
+    if ignored:
+        raise UsageError(
+            f"{ignored[0]} shapes random trials; --config {config} runs the file's trials "
+            f"(drop {', '.join(ignored)})"
+        )
     options = (
         _staged_options(
             handoff, estimator, plug_pose, port_noise_mm, port_noise_deg, time_cap, tracker_detector, retrack
@@ -310,10 +337,17 @@ def episode(
     if staged:
         from insertkit.lastmile import registry
 
-        try:  # a missing artifact or an unknown option fails here
+        try:  # a missing artifact or an unknown option fails here, not in every trial
             made = registry.create(policy, **options.get("lastmile_options", {}))
+        except InsertkitError:
+            raise
         except TypeError as e:
             raise UsageError(f"--lastmile-option: {e}") from None
+        except Exception as e:  # a plugin raising in __init__, a garbage policy.json, an empty actor.pt
+            where = f" from --policy-path {policy_path}" if policy_path is not None else ""
+            raise UsageError(
+                f"--policy {policy}: the plugin cannot be built{where}: {type(e).__name__}: {e}"
+            ) from None
         if lastmile_option:  # a wrong-typed value would otherwise fail in every trial, not here
             check_option_types(
                 made, parse_key_values(lastmile_option, "--lastmile-option"), "--lastmile-option"
@@ -506,13 +540,20 @@ def _add_sub_apps() -> None:
 _add_sub_apps()
 
 
+def one_line(message: str, limit: int = 600) -> str:
+    """A message as one line of at most about `limit` characters: bad input is one line on stderr even
+    when a library's message spans lines (yaml's marks) or quotes a large value."""
+    text = " ".join(message.split())
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."
+
+
 def main(argv: list[str] | None = None) -> None:
     from insertkit.episodes.policies import UnknownPolicyError
 
     try:
         code = app(args=argv, standalone_mode=False)
     except (InsertkitConfigError, InsertkitError, UnknownPolicyError) as exc:
-        print(f"insertkit: error: {exc}", file=sys.stderr)
+        print(f"insertkit: error: {one_line(str(exc))}", file=sys.stderr)
         raise SystemExit(2) from None
     except typer.Abort:
         raise SystemExit(130) from None

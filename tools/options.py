@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 from insertkit.errors import UsageError
@@ -55,3 +56,21 @@ def _kind(value: Any) -> str | None:
     if isinstance(value, str):
         return "string"
     return None
+
+
+def check_writable(path: Path, flag: str, folder: bool = False) -> None:
+    """UsageError (one line) unless `path` (a file, or with `folder` a folder) can be written, checked
+    before any work and without writing anything: it is not the wrong kind of thing, and the nearest
+    existing folder above it is a folder this process may write in."""
+    import os
+
+    if path.exists() and path.is_dir() != folder:
+        kind = "a folder" if path.is_dir() else "a file"
+        raise UsageError(f"{flag} {path}: is {kind}; pass {'a folder' if folder else 'a file'} path")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {path}: {parent} is not a folder; pass a path under a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {path}: {parent} is not writable; pass a path you may write")
