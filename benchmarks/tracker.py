@@ -17,10 +17,18 @@ It prints the target port's position and yaw errors of both, and ours / peer (be
     python benchmarks/tracker.py --fine-bias 240 --seed 5000 --write-bias tracker/weights/fine_bias.json
     python benchmarks/tracker.py --int8-calibration 24 --seed 5000 --write-int8 tracker/weights/keypoint_int8.pt
     python benchmarks/tracker.py --precisions --n 20 --seed 2026   # latency and accuracy per precision
+    python benchmarks/tracker.py --fine-split --n 5 --threads 2    # fine windows: split vs one batch
 
 ``--precisions`` runs ``insertkit track diagnose``'s loop once per detector precision (float32, bfloat16,
 int8 and what ``auto`` picks here) on the same configurations, one torch thread, and prints each one's
 median latency per update, first update, accuracy, and its time / float32's.
+
+``--fine-split`` times the fine pass's forward (the six 96 px windows of rendered standoff scenes, the
+auto precision) both ways ``Engine`` can run it with ``--threads`` threads, alternating, on the same
+windows: the peer is one batch on one OpenMP team of that many threads, ours the batch split over that
+many worker threads with one intra-op thread each (``Engine(x, parallel=True)``). It prints both medians
+and split / whole (below 1: the split is faster). On a loaded machine the one-team forward stalls at its
+barriers, so the ratio there flatters the split; quote it from an idle machine.
 """
 
 from __future__ import annotations
@@ -291,6 +299,54 @@ def precision_rows(vset, cameras, weights) -> list[dict]:
     return rows
 
 
+def fine_split_rows(vset, cameras, weights, threads: int, repeats: int = 30) -> dict:
+    """Median fine-forward time, one batch vs split over ``threads`` threads (module docstring)."""
+    import torch
+
+    from insertkit.tracker.learned import LearnedDetector
+    from insertkit.tracker.nets import to_input
+
+    det = LearnedDetector(cameras, weights)
+    size = det.config.fine_crop
+    batches = []
+    for i, trial in enumerate(random_trial_set(vset.seed, vset.n, None).trials):
+        cell = make_cell(trial, seed=vset.seed + i, camera_scale=vset.camera_scale)
+        try:
+            world_T_tcp = teleport(cell, standoff_tcp(cell, vset.standoff_m))
+            rgb = render_views(cell).rgb
+            module, port = trial.task.target_module_name, trial.task.port_name
+            world_T_comp = trial.board.pose.to_matrix() @ placed_components(trial.board)[module][2]
+            windows = det.fine_windows(world_T_tcp, world_T_comp, module, port)
+            crops = [rgb[n][y : y + size, x : x + size] for n in windows for x, y in windows[n]]
+            batches.append(to_input(torch.from_numpy(np.stack(crops))))
+        finally:
+            cell.close()
+    torch.set_num_threads(threads)
+    times: dict[str, list[float]] = {"whole": [], "split": []}
+    with torch.inference_mode():
+        for x in batches:  # warm both paths
+            det.engine(x), det.engine(x, parallel=True)
+        for _ in range(repeats):
+            for x in batches:
+                for name, parallel in (("whole", False), ("split", True)):
+                    t = time.perf_counter()
+                    det.engine(x, parallel=parallel)
+                    times[name].append(time.perf_counter() - t)
+    row = {
+        "precision": det.engine.precision,
+        "threads": threads,
+        "windows": [int(x.shape[0]) for x in batches],
+        "whole_ms": float(np.median(times["whole"]) * 1e3),
+        "split_ms": float(np.median(times["split"]) * 1e3),
+    }
+    row["split_over_whole"] = row["split_ms"] / row["whole_ms"]
+    print(
+        f"fine forward ({row['precision']}, {threads} threads, windows {row['windows']}): one batch "
+        f"{row['whole_ms']:.1f} ms, split {row['split_ms']:.1f} ms, split / whole {row['split_over_whole']:.2f}"
+    )
+    return row
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=30)
@@ -327,9 +383,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--precisions", action="store_true", help="instead: latency and accuracy per detector precision"
     )
+    ap.add_argument("--fine-split", action="store_true", help="instead: the fine forward, split vs one batch")
+    ap.add_argument("--threads", type=int, default=2, help="with --fine-split: torch threads")
     a = ap.parse_args(argv)
     vset = load_set(SET).with_(n=a.n, seed=a.seed, frames=a.frames)
     cameras = tracker_cameras(scale=vset.camera_scale)
+    if a.fine_split:
+        row = fine_split_rows(vset, cameras, a.weights, a.threads)
+        if a.json:
+            atomic_write_json(a.json, {"set": vset.name, "seed": vset.seed, **row})
+        return 0
     if a.precisions:
         rows = precision_rows(vset, cameras, a.weights)
         if a.json:
