@@ -47,7 +47,10 @@ def make_node(bridge: CellBridge, logger: PolicyLogger, ground_truth: bool) -> A
     so no attribute of the node leads to the simulator; the buffer has frames only with ground truth."""
 
     def now_s() -> float:
-        return bridge.now()
+        bridge.enter()  # reading the clock is a call: the computation before it is charged
+        t = bridge.now()
+        bridge.leave()
+        return t
 
     def sleep(seconds: float) -> None:
         bridge.enter()

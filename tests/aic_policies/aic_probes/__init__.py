@@ -1,0 +1,1 @@
+"""Small challenge policies the AIC bridge tests load by dotted name (like a participant's package)."""
