@@ -23,7 +23,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from insertkit.aic import convert
@@ -89,6 +88,8 @@ class CellBridge:
         self.controller.hold(cell.data.qpos[:6].copy())
         self.node_mode = TargetMode.UNSPECIFIED  # the node's idea of the mode, as aic_model keeps it
         cell.torque_law = self._torque
+        import mujoco  # after insertkit.sim, which chooses MuJoCo's GL backend before its first import
+
         self._render_data = mujoco.MjData(cell.model)
         self._snapshot: Snapshot | None = None
         self._observation: Any = None
@@ -175,6 +176,8 @@ class CellBridge:
         snap = self._snapshot
         if self._observation is not None and self._observed_t == snap.t:
             return self._observation
+        import mujoco
+
         d = self._render_data
         d.qpos[:], d.qvel[:] = snap.qpos, snap.qvel
         mujoco.mj_forward(self.cell.model, d)

@@ -131,6 +131,14 @@ class AicController:
     _w_ff: NDArray[np.float64] = field(default_factory=lambda: np.zeros(6), init=False)
     _joint_law: JointImpedance | None = field(default=None, init=False)
     last_error: NDArray[np.float64] = field(default_factory=lambda: np.zeros(6), init=False)
+    last_wrench: NDArray[np.float64] = field(
+        default_factory=lambda: np.zeros(6), init=False
+    )  # saturated, base
+
+    @property
+    def feedforward_wrench(self) -> NDArray[np.float64]:
+        """The feedforward wrench in force now (TCP axes): the command's, clamped and rate-limited."""
+        return self._w_ff.copy()
 
     def __post_init__(self) -> None:
         self._joint_law = JointImpedance(self.kin)
@@ -196,4 +204,5 @@ class AicController:
         R = base_T_tcp[:3, :3]
         wrench = self._K @ err + self._D @ d_err + np.concatenate([R @ tcp_wrench[:3], R @ tcp_wrench[3:]])
         wrench = saturate(wrench, np.asarray(self.max_wrench, dtype=float))
+        self.last_wrench = wrench
         return J.T @ wrench + self.kin.gravity(q)

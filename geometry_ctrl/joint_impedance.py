@@ -51,6 +51,11 @@ class JointImpedance:
     _D: NDArray[np.float64] | None = field(default=None, init=False)
     _tau_ff: NDArray[np.float64] = field(default_factory=lambda: np.zeros(N_JOINTS), init=False)
 
+    @property
+    def feedforward_torque(self) -> NDArray[np.float64]:
+        """The feedforward torque in force now: the target's, clamped and rate-limited."""
+        return self._tau_ff.copy()
+
     def reset(self) -> None:
         self._K = self._D = None
         self._tau_ff = np.zeros(N_JOINTS)
