@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 from insertkit.episodes.faults import live_cameras
 from insertkit.episodes.privileged import PLUG_TRUTH, PORT_TRUTH, ordered
 from insertkit.errors import InsertkitError
+from insertkit.robot_io import Oracle, RobotIO, oracle_of
 from insertkit.transforms import Mat4, make_T, so3_exp
 
 
@@ -55,18 +56,32 @@ class UnknownEstimatorError(InsertkitError, KeyError):
 
 
 class PortEstimator(Protocol):
+    """A deployable estimator reads the cell as `RobotIO`; a privileged one (`privileged` non-empty) reads
+    the truth through `oracle_of(cell)` and refuses a cell that has none."""
+
     name: str
 
-    def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]: ...
+    def estimate(self, cell: RobotIO) -> tuple[Mat4, NDArray[np.float64]]: ...
 
 
 class PlugPoseEstimator(Protocol):
     name: str
 
-    def estimate(self, cell: Any) -> Mat4: ...
+    def estimate(self, cell: RobotIO) -> Mat4: ...
 
 
-def trial_stream(cell: Any, key: int) -> np.random.Generator:
+def truth_of(cell: RobotIO, who: str) -> Oracle:
+    """The cell's ground truth for a privileged estimator, or an error saying that this cell has none."""
+    oracle = oracle_of(cell)
+    if oracle is None:
+        raise EstimatorUnavailableError(
+            f"{who} reads ground truth, which this cell does not give (it is a RobotIO without an Oracle); "
+            "use the deployable estimators: --estimator tracker --plug-pose vision (or nominal)"
+        )
+    return oracle
+
+
+def trial_stream(cell: RobotIO, key: int) -> np.random.Generator:
     """A generator for one estimator in one trial: seeded by the cell's seed and `key`, independent of
     the cell's own stream (sensor noise), so adding an estimator changes nothing else."""
     entropy = cell.rng.bit_generator.seed_seq.entropy
@@ -86,8 +101,8 @@ class TruthPortEstimator:
     name: str = "truth"
     privileged: ClassVar[tuple[str, ...]] = (PORT_TRUTH,)
 
-    def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]:
-        return cell.port().world_T_port.copy(), np.zeros((6, 6))
+    def estimate(self, cell: RobotIO) -> tuple[Mat4, NDArray[np.float64]]:
+        return truth_of(cell, "port estimator 'truth'").port().world_T_port.copy(), np.zeros((6, 6))
 
 
 @dataclass(frozen=True)
@@ -104,8 +119,9 @@ class NoisyPortEstimator:
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"NoisyPortEstimator.{f} must be finite and >= 0, got {v!r}")
 
-    def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]:
-        T = perturb(cell.port().world_T_port, trial_stream(cell, self.stream), self.pos_sigma, self.rot_sigma)
+    def estimate(self, cell: RobotIO) -> tuple[Mat4, NDArray[np.float64]]:
+        true_port = truth_of(cell, "port estimator 'noisy'").port().world_T_port
+        T = perturb(true_port, trial_stream(cell, self.stream), self.pos_sigma, self.rot_sigma)
         cov = np.diag([self.pos_sigma**2] * 3 + [self.rot_sigma**2] * 3)
         return T, cov
 
@@ -164,14 +180,14 @@ class TrackerPortEstimator:
 
         return detector_precision(self._net, LearnedConfig().precision)  # reported, not built here
 
-    def cameras(self, cell: Any) -> dict[str, Any]:
-        return {n: c.scaled(self.scale / cell.options.camera_scale) for n, c in cell.spec.cameras.items()}
+    def cameras(self, cell: RobotIO) -> dict[str, Any]:
+        return dict(cell.calibration(self.scale))
 
-    def session(self, cell: Any) -> TrackerSession:
+    def session(self, cell: RobotIO) -> TrackerSession:
         """A fresh tracker for this trial, focused on the task's target (see `TrackerSession`)."""
         return TrackerSession(self, cell)
 
-    def estimate(self, cell: Any) -> tuple[Mat4, NDArray[np.float64]]:
+    def estimate(self, cell: RobotIO) -> tuple[Mat4, NDArray[np.float64]]:
         s = self.session(cell)
         s.observe(cell, self.frames)
         return s.port()
@@ -185,7 +201,7 @@ class TrackerSession:
     [translation; rotation]) or raises the tracker's `UnknownTargetError` while the target is not found.
     The staged pipeline uses it to look around from other poses and to re-track at a hover pose."""
 
-    def __init__(self, est: TrackerPortEstimator, cell: Any) -> None:
+    def __init__(self, est: TrackerPortEstimator, cell: RobotIO) -> None:
         self.est = est
         self.cams = cams = est.cameras(cell)
         self.module, self.port_name = cell.task.target_module_name, cell.task.port_name
@@ -212,14 +228,15 @@ class TrackerSession:
         self.tracker.reset()
         self.result = None
 
-    def observe(self, cell: Any, frames: int = 1) -> Any:
+    def observe(self, cell: RobotIO, frames: int = 1) -> Any:
         for _ in range(max(1, int(frames))):
             world_T_tcp = cell.world_T_tcp()
             live = live_cameras(cell, self.cams)  # a dropped camera's view is left out
             if self._oracle is None:
                 obs = {n: cell.render(n, self.cams[n].width, self.cams[n].height) for n in live}
             else:
-                obs = self._oracle.detect(cell.trial.board, world_T_tcp, self._rng)
+                board = truth_of(cell, "tracker detector 'oracle'").trial.board
+                obs = self._oracle.detect(board, world_T_tcp, self._rng)
                 obs = {n: v for n, v in obs.items() if n in live}
             if not obs:  # no usable view (tracking loss): nothing to update with
                 self.blind_updates += 1
@@ -254,7 +271,7 @@ class NominalPlugPose:
     name: str = "nominal"
     privileged: ClassVar[tuple[str, ...]] = ()  # the trial's configured grasp: known from the task
 
-    def estimate(self, cell: Any) -> Mat4:
+    def estimate(self, cell: RobotIO) -> Mat4:
         return np.asarray(cell.tcp_T_tip_nominal, float).copy()
 
 
@@ -263,35 +280,14 @@ class TruthPlugPose:
     name: str = "truth"
     privileged: ClassVar[tuple[str, ...]] = (PLUG_TRUTH,)
 
-    def estimate(self, cell: Any) -> Mat4:
-        return np.asarray(cell.tcp_T_tip_true, float).copy()
+    def estimate(self, cell: RobotIO) -> Mat4:
+        return np.asarray(truth_of(cell, "plug-pose estimator 'truth'").tcp_T_tip_true, float).copy()
 
 
-def gripper_occluders(cell: Any) -> list[Any]:
-    """The gripper's CAD (F/T body, hand, fingers) as convex parts in the TCP frame: what can hide the
-    plug from a wrist camera. Read from the cell's model, the way a real cell reads its hand's CAD."""
-    import mujoco
-
-    from insertkit.geometry_ctrl.inhand import box_vertices, convex_part
-    from insertkit.transforms import inv
-
-    m, d = cell.model, cell.data
-    tcp_T_world = inv(cell.world_T_tcp())
-    parts = []
-    for g in range(m.ngeom):
-        name = m.geom(g).name
-        if not (name.startswith("gripper/") or name.startswith("ft/")):
-            continue
-        world_T_geom = make_T(d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g])
-        size = m.geom_size[g]
-        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
-            full = 2 * size
-        elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER:
-            full = np.array([2 * size[0], 2 * size[0], 2 * size[1]])
-        else:
-            continue
-        parts.append(convex_part(name, box_vertices(full, tcp_T_world @ world_T_geom)))
-    return parts
+def gripper_occluders(cell: RobotIO) -> list[Any]:
+    """The gripper's CAD as convex parts in the TCP frame: what can hide the plug from a wrist camera
+    (the cell's `gripper_occluders`, `sim.hand` on the workcell)."""
+    return cell.gripper_occluders()
 
 
 @dataclass(frozen=True)
@@ -306,17 +302,17 @@ class VisionPlugPose:
     name: str = "vision"
     privileged: ClassVar[tuple[str, ...]] = ()  # images, the configured grasp and the hand's CAD
 
-    def estimate(self, cell: Any) -> Mat4:
+    def estimate(self, cell: RobotIO) -> Mat4:
         fit = self.fit(cell)
         return fit.tcp_T_tip if fit is not None and fit.converged else cell.tcp_T_tip_nominal.copy()
 
-    def fit(self, cell: Any) -> Any:
+    def fit(self, cell: RobotIO) -> Any:
         """The in-hand fit, or None when no camera delivers an image (an injected fault)."""
         from insertkit.geometry_ctrl.inhand import fit_inhand_pose
 
-        cams = {
-            name: cell.spec.cameras[name].scaled(self.scale / cell.options.camera_scale)
-            for name in live_cameras(cell, cell.spec.cameras)  # a dropped camera's view is left out
+        calibration = cell.calibration(self.scale)
+        cams = {  # a dropped camera's view is left out
+            name: calibration[name] for name in live_cameras(cell, calibration)
         }
         if not cams:
             return None

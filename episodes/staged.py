@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from insertkit.board.config import Trial
-from insertkit.episodes.estimators import plug_pose_estimator, port_estimator, privileged_inputs
+from insertkit.episodes.estimators import plug_pose_estimator, port_estimator, privileged_inputs, truth_of
 from insertkit.episodes.interrupt import Interrupted, worker_signals
 from insertkit.episodes.privileged import PORT_TRUTH, ordered
 from insertkit.episodes.record import EpisodeRecord
@@ -53,6 +53,7 @@ from insertkit.geometry_ctrl.standoff import (
 )
 from insertkit.lastmile import registry
 from insertkit.lastmile.interface import DEFAULT_GAINS, Handoff, LastMileExecutor
+from insertkit.robot_io import RobotIO, oracle_of
 from insertkit.transforms import inv, so3_log
 
 
@@ -188,8 +189,12 @@ class StagedPolicy:
         self.privileged: tuple[str, ...] = tuple(c.privileged(self.lastmile))
         self.diagnostics: dict[str, Any] = {}
 
-    def insert(self, cell: Any) -> bool:
+    def insert(self, cell: RobotIO) -> bool:
+        """One episode on `cell`. Everything that moves the arm reads `cell` as `RobotIO`; the truth (the
+        cell's `Oracle`, when it has one: the simulated cell, not `robot_view` of it nor a real cell)
+        feeds only the diagnostics, and a privileged estimator or last mile."""
         c, diag = self.config, self.diagnostics
+        truth = oracle_of(cell)
         diag.clear()
         diag["pipeline"] = {**c.describe(), "privileged": list(self.privileged)}
         wall: dict[str, float] = {}
@@ -209,9 +214,11 @@ class StagedPolicy:
                 diag["wall_s"] = {"estimate": time.perf_counter() - w0}
                 return False
             world_T_port, cov = session.port()
-        true_port, E = cell.port().world_T_port, cell.entrance_depth()
-        diag["port_estimate"] = _port_error(world_T_port, true_port)
-        diag["plug_estimate"] = _pose_error(tcp_T_tip, cell.tcp_T_tip_true)
+        E = cell.entrance_depth()
+        true_port = truth.port().world_T_port if truth is not None else None
+        if truth is not None:
+            diag["port_estimate"] = _port_error(world_T_port, true_port)
+            diag["plug_estimate"] = _pose_error(tcp_T_tip, truth.tcp_T_tip_true)
         wall["estimate"] = time.perf_counter() - w0
 
         w0 = time.perf_counter()
@@ -228,11 +235,12 @@ class StagedPolicy:
         )
         legs = [plan]
         self._follow(cell, plan, "approach")
-        if retrack and cell.event is None:
+        if retrack and not cell.done:
             w1 = time.perf_counter()
             cell.mark_stage("retrack")
             world_T_port, cov = self._retrack(cell, session, world_T_port, cov, true_port)
-            diag["port_estimate"] = _port_error(world_T_port, true_port)
+            if true_port is not None:
+                diag["port_estimate"] = _port_error(world_T_port, true_port)
             handoff_T = standoff_tcp_target(world_T_port, tcp_T_tip, E, c.handoff)
             plan = plan_move(
                 plan.world_T_tcp_handoff, handoff_T, c.approach, "retrack", min_time=c.correction_min_time
@@ -245,13 +253,14 @@ class StagedPolicy:
             "path_length_m": float(sum(p.path_length for p in legs)),
         }
         settled = 0.0
-        while cell.event is None and settled < c.max_settle and not self._tracking(cell, plan):
+        while not cell.done and settled < c.max_settle and not self._tracking(cell, plan):
             cell.move(plan.world_T_tcp_handoff, c.travel_gains, c.policy_dt)
             settled += c.policy_dt
         diag["plan"]["settle_s"] = settled
         wall["approach"] = time.perf_counter() - w0
-        diag["handoff_true"] = _offset_dict(cell.world_T_tip(), true_port, E)
-        if cell.event is not None:
+        if truth is not None:
+            diag["handoff_true"] = _offset_dict(truth.world_T_tip(), true_port, E)
+        if cell.done:
             diag["wall_s"] = wall
             return True
 
@@ -270,11 +279,13 @@ class StagedPolicy:
             time_cap=c.time_cap,
         )
         self.lastmile.reset(cell.task, handoff)
-        if PORT_TRUTH in getattr(self.lastmile, "privileged", ()):
-            self.lastmile.set_port_truth(true_port)  # privileged by design (labelled in `privileged`)
+        if PORT_TRUTH in getattr(self.lastmile, "privileged", ()):  # privileged by design, and labelled
+            self.lastmile.set_port_truth(
+                truth_of(cell, f"last mile {self.lastmile.name!r}").port().world_T_port
+            )
         executor = LastMileExecutor(cell, handoff, c.image_size)
         t0 = cell.time
-        while cell.event is None and cell.time - t0 < c.time_cap:
+        while not cell.done and cell.time - t0 < c.time_cap:
             executor.step(self.lastmile.act(executor.observe()))
         wall["lastmile"] = time.perf_counter() - w0
         diag["lastmile"] = {
@@ -282,7 +293,7 @@ class StagedPolicy:
             "duration_s": cell.time - t0,
             "clipped_actions": executor.clipped_actions,
             "clipped_gains": executor.clipped_gains,
-            "capped": cell.event is None,
+            "capped": not cell.done,
         }
         log = getattr(self.lastmile, "log", None)
         if log:
@@ -290,14 +301,14 @@ class StagedPolicy:
         diag["wall_s"] = wall
         return True
 
-    def _session(self, cell: Any) -> Any:
+    def _session(self, cell: RobotIO) -> Any:
         """A tracking session when the estimator has one and a re-track or look-around is on."""
         c = self.config
         if not (c.retrack or c.look_around) or not hasattr(self.port_estimator, "session"):
             return None
         return self.port_estimator.session(cell)
 
-    def _follow(self, cell: Any, plan: Any, stage: str) -> None:
+    def _follow(self, cell: RobotIO, plan: Any, stage: str) -> None:
         """Track a plan's targets every `policy_dt`, marking each new segment's stage."""
         c = self.config
         for seg_name, target in plan.targets(c.policy_dt):
@@ -305,10 +316,10 @@ class StagedPolicy:
                 stage = seg_name
                 cell.mark_stage(stage)
             cell.move(target, c.travel_gains, c.policy_dt)
-            if cell.event is not None:
+            if cell.done:
                 break
 
-    def _look_around(self, cell: Any, session: Any) -> None:
+    def _look_around(self, cell: RobotIO, session: Any) -> None:
         """Views over where the target should be (`episodes.viewing`) until the tracker finds it. Each
         view first updates the running tracker (it discovers components it had not seen); if that does not
         find the target, a fresh tracker tries the same view (the first frames may have settled on a
@@ -324,7 +335,7 @@ class StagedPolicy:
             plan = plan_move(commanded, pose, c.approach, "look")
             self._follow(cell, plan, "look")
             commanded, length, duration = pose, length + plan.path_length, duration + plan.duration
-            if cell.event is not None:
+            if cell.done:
                 break
             session.observe(cell, c.look_frames)
             how = "running"
@@ -359,7 +370,7 @@ class StagedPolicy:
         )
 
     def _retrack(
-        self, cell: Any, session: Any, world_T_port: Any, cov: Any, true_port: Any
+        self, cell: RobotIO, session: Any, world_T_port: Any, cov: Any, true_port: Any
     ) -> tuple[Any, Any]:
         """Track at the hover pose; return the refined estimate, or the first one when the tracker does
         not find the target there or the refined one jumps further than `retrack_gate` from it."""
@@ -367,7 +378,9 @@ class StagedPolicy:
         if c.retrack_fresh:
             session.restart()
         session.observe(cell, c.retrack_frames)
-        info: dict[str, Any] = {"first": _port_error(world_T_port, true_port), "fresh": c.retrack_fresh}
+        info: dict[str, Any] = {"fresh": c.retrack_fresh}
+        if true_port is not None:  # the diagnostics' truth, when the cell has an oracle
+            info = {"first": _port_error(world_T_port, true_port), **info}
         self.diagnostics["retrack"] = info
         if not session.found:
             info["used"], info["why"] = False, "target not found at the hover pose"
@@ -375,7 +388,8 @@ class StagedPolicy:
         T2, cov2 = session.port()
         d = inv(world_T_port) @ T2
         jump = (float(np.linalg.norm(d[:3, 3])), float(np.linalg.norm(so3_log(d[:3, :3]))))
-        info["refined"] = _port_error(T2, true_port)
+        if true_port is not None:
+            info["refined"] = _port_error(T2, true_port)
         info["jump_mm_deg"] = [jump[0] * 1e3, float(np.rad2deg(jump[1]))]
         if jump[0] > c.retrack_gate[0] or jump[1] > c.retrack_gate[1]:
             info["used"], info["why"] = False, "refined estimate beyond retrack_gate of the first"
@@ -383,7 +397,7 @@ class StagedPolicy:
         info["used"] = True
         return T2, cov2
 
-    def _tracking(self, cell: Any, plan: Any) -> bool:
+    def _tracking(self, cell: RobotIO, plan: Any) -> bool:
         """True once the measured TCP is within `settle_tol` of the handoff target (proprioception)."""
         d = inv(plan.world_T_tcp_handoff) @ cell.world_T_tcp()
         lin, rot = self.config.settle_tol

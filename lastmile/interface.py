@@ -13,9 +13,9 @@ for, and stiffness and damping stay within what the control law keeps stable. Cl
 (`LastMileExecutor.clipped_actions`, `clipped_gains`), never an error. A non-finite action is an error
 (`InvalidActionError`).
 
-`cell` is duck-typed (`ft_tared()`, `world_T_tcp()`, `tcp_twist_world()`, `plug_type`, `render(camera,
-w, h)`, `move(target, gains, duration)`), so this module imports no simulator: the executor runs on a
-simulated `Workcell` or on any real cell with the same methods.
+`cell` is a `RobotIO` (`insertkit.robot_io`; this module reads `ft_tared()`, `world_T_tcp()`,
+`tcp_twist_world()`, `plug_type`, `render(camera, w, h)` and calls `move(target, gains, duration)`), so
+it imports no simulator: the executor runs on a simulated `Workcell` or on any real cell.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ from insertkit.api import (
     state_observation,
 )
 from insertkit.geometry_ctrl.actions import apply_delta, clip_gains
+from insertkit.robot_io import RobotIO
 from insertkit.transforms import Mat4
 
 
@@ -52,7 +53,7 @@ class Observation(Mapping):
     """The deploy observation of a cell (`insertkit.api.OBSERVATION_FIELDS`, as `sim.env.LastMileEnv`
     observes it), with images rendered on first access."""
 
-    def __init__(self, cell: Any, image_size: int, ft: NDArray[np.float64] | None = None) -> None:
+    def __init__(self, cell: RobotIO, image_size: int, ft: NDArray[np.float64] | None = None) -> None:
         self._cell, self._n = cell, int(image_size)
         raw = cell.ft_tared() if ft is None else ft
         self._data, self.sensor_fault = state_observation(
@@ -83,7 +84,7 @@ class LastMileExecutor:
     """Runs a last-mile policy's actions on a cell: accumulates the deltas on the commanded target,
     clips actions and gains, and executes each over `handoff.policy_dt` with the compliant law."""
 
-    cell: Any
+    cell: RobotIO
     handoff: Handoff
     image_size: int = IMAGE_SIZE
     world_T_cmd: Mat4 = field(init=False)

@@ -1,6 +1,10 @@
 """The simulated cell at run time: physics, the 500 Hz impedance loop, sensors, events and the record.
 
-One `Workcell` is one trial. A policy drives it with `move(world_T_tcp_target, gains, duration)` at its
+One `Workcell` is one trial. It implements both `insertkit.robot_io.RobotIO` (what a real cell gives a
+deployable policy) and `Oracle` (the ground truth only privileged code is handed); the file stays one
+because both are views of the same MuJoCo state and stepping, which a split would have to share.
+
+A policy drives it with `move(world_T_tcp_target, gains, duration)` at its
 own rate (10-20 Hz); the target is interpolated to the 500 Hz control loop, which runs two 1 ms physics
 steps per cycle. Every step is checked for MuJoCo warnings: an unstable step raises `SimulationUnstableError`
 and the episode is aborted with that reason, never scored.
@@ -19,9 +23,11 @@ from insertkit.board.config import HOME_JOINT_POSITIONS as HOME_Q
 from insertkit.board.config import Trial
 from insertkit.board.depths import ENTRANCE_DEPTH
 from insertkit.board.grasp import configured_tcp_T_tip, noisy_tcp_T_tip
+from insertkit.calib.camera import CameraModel
 from insertkit.geometry_ctrl.impedance import CartesianImpedance, ImpedanceGains, TargetInterpolator
 from insertkit.geometry_ctrl.kinematics import ArmKinematics, Payload
 from insertkit.sim.assets import ur5e_mjcf_path
+from insertkit.sim.hand import gripper_occluders
 from insertkit.sim.world import (
     BASE_LINK_T_MENAGERIE_BASE,
     FLANGE_T_TCP,
@@ -227,6 +233,20 @@ class Workcell:
     def time(self) -> float:
         return float(self.data.time - getattr(self, "t0", 0.0))
 
+    @property
+    def done(self) -> bool:
+        """The cell ended the trial: the insertion event fired (the engine stops a task there)."""
+        return self.event is not None
+
+    def calibration(self, scale: float = 1.0) -> dict[str, CameraModel]:
+        """The wrist cameras' models at `scale` of the full 1152 x 1024: the rig the views are rendered
+        with, which is the calibration a perfect `insertkit calibrate` would give."""
+        return {n: c.scaled(scale / self.options.camera_scale) for n, c in self.spec.cameras.items()}
+
+    def gripper_occluders(self) -> list:
+        """The hand's CAD as convex parts in the TCP frame (`sim.hand`)."""
+        return gripper_occluders(self.model, self.data, self.world_T_tcp())
+
     def world_T_tcp(self) -> Mat4:
         return make_T(self.data.site_xmat[self.tcp_site].reshape(3, 3), self.data.site_xpos[self.tcp_site])
 
@@ -391,7 +411,9 @@ class Workcell:
         self.stage_times[name] = self.time
 
     def board_top_z(self) -> float:
-        """World z of the highest point of the task board and its parts (privileged geometry)."""
+        """World z of the highest point of the task board and its parts. The randomization moves the board
+        in x, y and yaw only and every layout holds a NIC card, so this is the cell's fixed geometry (the
+        same to 2e-16 m on every trial), which a real cell gives from its configuration."""
         m, d = self.model, self.data
         board = m.body("task_board").id
         top = -np.inf
