@@ -1,5 +1,12 @@
 """Target detection over a capture set (OpenCV's CharucoDetector, findChessboardCornersSB,
-findCirclesGrid); views without the board are skipped and listed with the reason."""
+findCirclesGrid); views without the board are skipped and listed with the reason.
+
+ChArUco is detected with settings tuned for a partly seen board: OpenCV's defaults interpolate a corner
+only between two detected markers, so a board cut by the image edge loses the corners along the cut;
+the tuned detector takes a corner beside one marker and re-finds missed markers from the board layout.
+Its corners are used for the views OpenCV's defaults leave with too few corners; each image's count
+with both is kept for the report (before / after).
+"""
 
 from __future__ import annotations
 
@@ -16,6 +23,8 @@ from insertkit.calib.grids import ChessboardTarget, CircleGridTarget, detect_che
 from insertkit.calib.target import CharucoTarget, Target
 
 MIN_CORNERS = 12  # a view with fewer detected corners is skipped
+FIT_TOL_PX = 1.0  # nearby markers' corners about their homography (a corner beside one marker)
+AGREE_TOL_PX = 1.0  # such a corner about where that homography puts it
 
 
 @dataclass(frozen=True)
@@ -38,15 +47,22 @@ class Skipped:
 class Detections:
     by_camera: dict[str, list[Detection]] = field(default_factory=dict)
     skipped: list[Skipped] = field(default_factory=list)
+    # (camera, view id) -> (corners with OpenCV's default ChArUco settings, corners with the tuned ones)
+    corner_counts: dict[tuple[str, str], tuple[int, int]] = field(default_factory=dict)
 
     def count(self, camera: str) -> int:
         return len(self.by_camera.get(camera, []))
 
 
-def make_detector(target: CharucoTarget) -> cv2.aruco.CharucoDetector:
+def make_detector(target: CharucoTarget, tuned: bool = True) -> cv2.aruco.CharucoDetector:
+    """OpenCV's CharucoDetector; `tuned` for partly seen boards (module docstring), else its defaults."""
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    return cv2.aruco.CharucoDetector(target.board(), cv2.aruco.CharucoParameters(), params)
+    charuco = cv2.aruco.CharucoParameters()
+    if tuned:
+        charuco.minMarkers = 1  # a corner beside one detected marker (default: between two)
+        charuco.tryRefineMarkers = True  # re-find markers the first pass missed, from the board layout
+    return cv2.aruco.CharucoDetector(target.board(), charuco, params)
 
 
 def detect_image(
@@ -64,10 +80,47 @@ def detect_image(
             return np.zeros(0, np.int32), np.zeros((0, 2))
         return np.arange(len(pts), dtype=np.int32), pts
     det = detector or make_detector(target)
-    corners, ids, _, _ = det.detectBoard(gray)
+    corners, ids, m_corners, m_ids = det.detectBoard(gray)
     if ids is None or len(ids) == 0:
         return np.zeros(0, np.int32), np.zeros((0, 2))
-    return ids.reshape(-1).astype(np.int32), corners.reshape(-1, 2).astype(np.float64)
+    ids, pts = ids.reshape(-1).astype(np.int32), corners.reshape(-1, 2).astype(np.float64)
+    if det.getCharucoParameters().minMarkers < 2:
+        keep = _consistent_with_markers(ids, pts, m_corners, m_ids, target)
+        ids, pts = ids[keep], pts[keep]
+    return ids, pts
+
+
+def _consistent_with_markers(ids, pts, m_corners, m_ids, target: CharucoTarget) -> NDArray[np.bool_]:
+    """Which corners to keep. A corner beside two detected markers is what OpenCV's defaults give and is
+    kept; one beside a single marker is kept only where the homography of the markers within 1.6
+    squares (at least two, fitting their own corners within 1 px) puts it within 1 px of its
+    sub-pixel position. Without this check about 1 % of such corners were 2-5 px off on rendered boards
+    cut by the image edge (refinement pulled onto a marker edge, or one poorly seen marker)."""
+    keep = np.zeros(len(ids), bool)
+    if m_ids is None or len(m_ids) == 0:
+        return keep
+    obj = np.asarray(target.board().getObjPoints(), dtype=np.float64)[m_ids.reshape(-1)][
+        :, :, :2
+    ]  # (M, 4, 2)
+    img = np.asarray(m_corners, dtype=np.float64).reshape(-1, 4, 2)
+    centres = obj.mean(1)
+    sq = target.square_length
+    for k, (cid, uv) in enumerate(zip(ids, pts, strict=True)):
+        d = np.linalg.norm(centres - target.corners[cid, :2], axis=1)
+        if (d < 0.9 * sq).sum() >= 2:  # the squares touching a corner have centres 0.71 squares away
+            keep[k] = True
+            continue
+        near = d < 1.6 * sq
+        if near.sum() < 2:
+            continue
+        src, dst = obj[near].reshape(-1, 2), img[near].reshape(-1, 2)
+        H, _ = cv2.findHomography(src, dst, 0)
+        if H is None:
+            continue
+        fit = cv2.perspectiveTransform(src[None], H)[0]
+        p = cv2.perspectiveTransform(target.corners[cid, :2][None, None], H)[0, 0]
+        keep[k] = bool(np.abs(fit - dst).max() <= FIT_TOL_PX and np.linalg.norm(p - uv) <= AGREE_TOL_PX)
+    return keep
 
 
 def detect_capture_set(
@@ -77,7 +130,9 @@ def detect_capture_set(
     progress: Callable[[int], None] | None = None,
 ) -> Detections:
     """Detect the board in every image; a view with fewer than `min_corners` corners is skipped."""
-    detector = make_detector(cs.target) if isinstance(cs.target, CharucoTarget) else None
+    charuco = isinstance(cs.target, CharucoTarget)
+    tuned = make_detector(cs.target) if charuco else None
+    default = make_detector(cs.target, tuned=False) if charuco else None
     out = Detections()
     for cam in cameras or cs.cameras:
         out.by_camera[cam] = []
@@ -92,7 +147,14 @@ def detect_capture_set(
                     f"{path}: image is {img.shape[1]}x{img.shape[0]} but capture.yaml says camera "
                     f"{cam!r} is {w}x{h}"
                 )
-            ids, pts = detect_image(img, cs.target, detector)
+            ids, pts = detect_image(img, cs.target, default)
+            if tuned is not None:
+                # the tuned corners are used where OpenCV's defaults leave the view unusable (a board
+                # partly seen); a whole board keeps the default corners, which are the most precise
+                t_ids, t_pts = detect_image(img, cs.target, tuned)
+                out.corner_counts[(cam, view.id)] = (len(ids), len(t_ids))
+                if len(ids) < min_corners:
+                    ids, pts = t_ids, t_pts
             if progress is not None:
                 progress(1)
             if len(ids) == 0:

@@ -39,6 +39,7 @@ class CalibrationRun:
     refined: RefineResult  # the groups' results merged (residuals of every camera)
     calibration: Calibration
     known: dict[str, KnownIntrinsics] = field(default_factory=dict)
+    min_corners: int = MIN_CORNERS
 
 
 def _models(
@@ -159,7 +160,7 @@ def run_calibration(
         tool_T_target=eth.base_T_target if eth else None,
         tool_T_target_cov=eth.base_T_target_cov if eth else None,
     )
-    return CalibrationRun(cs, dets, intr, seeds, res, calib, known)
+    return CalibrationRun(cs, dets, intr, seeds, res, calib, known, min_corners)
 
 
 def _refine(problems: list[CameraProblem], poses: dict[str, Mat4], target0: Mat4, setup: str) -> RefineResult:

@@ -149,6 +149,12 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
             },
             "projection_uncertainty": unc,
             "per_view": {r.view_id: {"rms_px": r.rms_px, "corners": len(r.ids)} for r in rs},
+            # ChArUco: corners per image with OpenCV's default settings and with the tuned detector
+            "corners_default_vs_tuned": {
+                v: {"default": a, "tuned": b}
+                for (c, v), (a, b) in run.detections.corner_counts.items()
+                if c == name
+            },
             "coverage": {"grid_6x6_fraction": occupied, "extent_x": ex, "extent_y": ey},
             "rotation": {"span_deg": span_deg, "second_axis_deg": second_deg},
             "seeds": seeds,
@@ -192,6 +198,7 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
         "capture": str(cs.root),
         "views": len(cs.views),
         "target": cs.target.to_dict(),
+        "min_corners": run.min_corners,
         "cameras": cams,
         **{
             f"{key}_sigma": {
@@ -227,6 +234,35 @@ def report_text(rep: dict[str, Any]) -> str:
         f"{c['chain_vs_pnp']['mean_mm']:.2f} mm / {c['chain_vs_pnp']['mean_deg']:.3f} deg"
         for n, c in rep["cameras"].items()
     ]
+    counts = [
+        (n, c["corners_default_vs_tuned"]) for n, c in rep["cameras"].items() if c["corners_default_vs_tuned"]
+    ]
+    if counts:
+        lines += [
+            "",
+            "ChArUco corners over all images, OpenCV's default settings -> tuned for partly seen boards",
+        ]
+        for n, per in counts:
+            a = sum(v["default"] for v in per.values())
+            b = sum(v["tuned"] for v in per.values())
+            more = sum(v["tuned"] > v["default"] for v in per.values())
+            saved = sum(v["default"] < rep["min_corners"] <= v["tuned"] for v in per.values())
+            lines.append(
+                f"  {n:<8} {a} -> {b} corners; {more} of {len(per)} images gave more; {saved} image(s) "
+                f"usable only with the tuned detector (< {rep['min_corners']} corners before)"
+            )
+    studies = [(n, c["distortion_models"]) for n, c in rep["cameras"].items() if "distortion_models" in c]
+    if studies:
+        lines += [
+            "",
+            "distortion models by held-out reprojection RMS px (k-fold over views; fit RMS in brackets)",
+        ]
+        for n, d in studies:
+            parts = [f"{m} {v:.4f} ({d['fit_rms_px'][m]:.4f})" for m, v in d["held_out_rms_px"].items()]
+            note = (
+                "" if d["winner"] == d["used"] else f"; the file holds {d['used']} only, so it is not applied"
+            )
+            lines.append(f"  {n:<8} " + ", ".join(parts) + f"; winner {d['winner']}{note}")
     lines += ["", "1-sigma: focal px, principal point px, mount pose rotation deg / translation mm"]
     for n, c in rep["cameras"].items():
         s = c["sigmas"]

@@ -160,3 +160,73 @@ def test_known_intrinsics_against_estimated_on_ten_views(tmp_path):
         )
         assert fix[c]["tool_T_cam_err_deg"] < est[c]["tool_T_cam_err_deg"]
         assert fix[c]["tool_T_cam_err_mm"] < 0.05
+
+
+def test_tuned_charuco_detection_keeps_the_corners_of_a_partly_seen_board(eth_set):
+    """Each rendered image cut through the middle of the board (as the image edge cuts a board partly out
+    of view): the tuned detector gives more corners than OpenCV's defaults, and they sit where the truth
+    projects them."""
+    import cv2
+
+    from insertkit.calib.captureset import load_capture_set
+    from insertkit.calib.detect import detect_image, make_detector
+
+    cs = load_capture_set(eth_set)
+    truth, tool_T_target = load_eye_to_hand_truth(eth_set)
+    tuned, default = make_detector(cs.target), make_detector(cs.target, tuned=False)
+    n_default, n_tuned, errs = 0, 0, []
+    for v in cs.views:
+        img = cv2.imread(str(cs.image_path("static", v.id)), cv2.IMREAD_GRAYSCALE)
+        _, full = detect_image(img, cs.target, tuned)
+        cut = np.ascontiguousarray(img[:, : int(np.median(full[:, 0]))])
+        n_default += len(detect_image(cut, cs.target, default)[0])
+        ids, pts = detect_image(cut, cs.target, tuned)
+        n_tuned += len(ids)
+        cam_T_target = inv(truth.base_T_cam) @ v.base_T_tcp @ tool_T_target
+        pc = cs.target.corners[ids] @ cam_T_target[:3, :3].T + cam_T_target[:3, 3]
+        errs.append(np.linalg.norm(truth.project(pc) - pts, axis=1))
+    e = np.concatenate(errs)
+    assert n_tuned >= 1.3 * n_default, (n_default, n_tuned)
+    assert np.median(e) < 0.1 and np.percentile(e, 95) < 0.5
+
+
+def test_partly_hidden_boards_are_used_with_the_tuned_detector(eth_copy):
+    """Half the board hidden in every other image: OpenCV's defaults leave some of those views with too
+    few corners; the tuned detector's corners keep them, and the result still meets the figures."""
+    import cv2
+
+    from insertkit.calib.captureset import load_capture_set
+    from insertkit.calib.detect import detect_image, make_detector
+    from insertkit.calib.report import build_report, report_text
+
+    cs = load_capture_set(eth_copy)
+    for v in cs.views[::2]:
+        p = cs.image_path("static", v.id)
+        img = cv2.imread(str(p))
+        _, full = detect_image(img, cs.target, make_detector(cs.target, tuned=False))
+        img[:, int(np.median(full[:, 0])) :] = 110
+        cv2.imwrite(str(p), img)
+    run = run_calibration(eth_copy)
+    counts = run.detections.corner_counts
+    rescued = [v for (c, v), (a, b) in counts.items() if a < 12 <= b]
+    assert len(rescued) >= 2 and run.detections.skipped == []
+    assert run.detections.count("static") == 12
+    truth, _ = load_eye_to_hand_truth(eth_copy)
+    mm, deg = pose_error(run.calibration.cameras["static"].base_T_cam, truth.base_T_cam)
+    assert mm < 0.2 and deg < 0.05  # measured: 0.028 mm, 0.020 deg
+    text = report_text(build_report(run))
+    assert f"{len(rescued)} image(s) usable only with the tuned detector" in text
+
+
+def test_distortion_model_chosen_by_held_out_reprojection(eth_set):
+    """The renderer has no lens distortion: held out, k3 and the rational model fit the noise and lose,
+    though their own fit residual is lower."""
+    from insertkit.calib.captureset import load_capture_set
+    from insertkit.calib.detect import detect_capture_set
+    from insertkit.calib.distortion import choose_distortion
+
+    cs = load_capture_set(eth_set)
+    ch = choose_distortion(detect_capture_set(cs).by_camera["static"], cs.image_sizes["static"], folds=3)
+    assert ch.winner == "k1k2p1p2"
+    assert ch.fit_rms_px["rational"] <= ch.fit_rms_px["k1k2p1p2"]
+    assert ch.held_out_rms_px["rational"] > ch.fit_rms_px["rational"]

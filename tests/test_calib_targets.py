@@ -207,7 +207,10 @@ def ric_set(tmp_path_factory):
 def test_real_circle_grid_set_end_to_end(ric_set, capsys):
     """The peer's figures on its own real set: estimated intrinsics and the nominal ones held fixed."""
     out = {}
-    for label, extra in (("estimated", []), ("fixed", ["--intrinsics", str(ric_set / "nominal.yaml")])):
+    for label, extra in (
+        ("estimated", ["--compare-distortion"]),
+        ("fixed", ["--intrinsics", str(ric_set / "nominal.yaml")]),
+    ):
         js = ric_set / f"{label}.json"
         main(["calibrate", "run", str(ric_set / "set"), "--out", str(ric_set / f"{label}.yaml"), "--json", str(js),
               *extra])  # fmt: skip
@@ -222,5 +225,8 @@ def test_real_circle_grid_set_end_to_end(ric_set, capsys):
     assert est["rms_px"] < 1.7 and fix["rms_px"] < 2.5
     assert est["chain_vs_pnp"]["mean_mm"] < 20 and est["chain_vs_pnp"]["mean_deg"] < 3
     assert fix["chain_vs_pnp"]["mean_mm"] < 20 and fix["chain_vs_pnp"]["mean_deg"] < 3
+    # a real lens: held out, the rational model beats k1 k2 p1 p2 (measured 0.225 vs 0.247 px); not applied
+    d = est["distortion_models"]
+    assert d["winner"] == "rational" and d["used"] == "k1k2p1p2"
     # the estimated camera is near the nominal one (a wrong grid spacing or origin would not be)
     assert abs(est["intrinsics"]["fx"] - 550) < 30 and abs(est["intrinsics"]["cx"] - 320) < 15

@@ -109,6 +109,9 @@ def run(
         float | None, typer.Option(help="Prior 1-sigma of k1, k2, p1, p2; else the file's own.")
     ] = None,
     force: Annotated[bool, typer.Option(help="Write the calibration even when a sanity gate fails.")] = False,
+    compare_distortion: Annotated[
+        bool, typer.Option(help="Also judge k1k2p1p2, +k3 and rational distortion by held-out reprojection.")
+    ] = False,
 ) -> None:
     """Calibrate every camera of a capture set: intrinsics, the mount pose, covariances, and a report.
     Exit code 1, nothing written, when a sanity gate fails (without --force)."""
@@ -135,6 +138,19 @@ def run(
     result = run_calibration(cs, cams, min_views, min_corners, bar.update, known)
     bar.close()
     rep = build_report(result)
+    if compare_distortion:
+        from insertkit.calib.distortion import choose_distortion
+
+        for c in cams:
+            # all detected corners: the intrinsics step's inliers were chosen under k1k2p1p2 and favour it
+            ch = choose_distortion(result.detections.by_camera[c], cs.image_sizes[c])
+            rep["cameras"][c]["distortion_models"] = {
+                "held_out_rms_px": ch.held_out_rms_px,
+                "fit_rms_px": ch.fit_rms_px,
+                "winner": ch.winner,
+                "folds": ch.folds,
+                "used": "k1k2p1p2",  # the refinement and the file hold k1 k2 p1 p2 only
+            }
     failed = check_gates(result)
     rep["gates"] = {"failed": [f.message for f in failed], "forced": bool(force and failed)}
     if failed and not force:
