@@ -27,6 +27,7 @@ import yaml
 
 from insertkit.calib.errors import CaptureSetError, OutputExistsError, PoseImageMismatchError
 from insertkit.calib.target import Target, target_from_dict
+from insertkit.errors import quoted
 from insertkit.transforms import Mat4, pose_from_dict, pose_to_dict
 
 FORMAT = "insertkit-capture/1"
@@ -102,7 +103,7 @@ def load_capture_set(root: str | os.PathLike[str]) -> CaptureSet:
     unknown = sorted(str(k) for k in meta if k not in META_KEYS)
     if unknown:
         raise CaptureSetError(
-            f"{root / 'capture.yaml'}: unknown key(s) {unknown}; known: {list(META_KEYS)} (docs/calibrate.md)"
+            f"{root / 'capture.yaml'}: unknown key(s) {quoted(unknown)}; known: {list(META_KEYS)} (docs/calibrate.md)"
         )
     target = target_from_dict(meta.get("target"), "capture.yaml target")
     cams = meta.get("cameras")
@@ -159,12 +160,14 @@ def _parse_setup(value: Any, sizes: dict[str, tuple[int, int]], where: Path) -> 
     per_cam = value if isinstance(value, dict) else dict.fromkeys(sizes, value)
     extra = sorted(str(c) for c in per_cam if c not in sizes)
     if extra:
-        raise CaptureSetError(f"{where}: setup names camera(s) {extra} that are not in cameras {list(sizes)}")
+        raise CaptureSetError(
+            f"{where}: setup names camera(s) {quoted(extra)} that are not in cameras {list(sizes)}"
+        )
     out = {}
     for cam in sizes:
         v = per_cam.get(cam, "eye_in_hand")
         if v not in SETUPS:
-            raise CaptureSetError(f"{where}: setup {v!r} for camera {cam!r}; use one of {list(SETUPS)}")
+            raise CaptureSetError(f"{where}: setup {quoted(v)} for camera {cam!r}; use one of {list(SETUPS)}")
         out[cam] = v
     return out
 

@@ -23,6 +23,7 @@ import yaml
 from insertkit.calib.captureset import SETUPS, CaptureWriter, staged_output_dir
 from insertkit.calib.errors import CaptureSetError, PoseImageMismatchError
 from insertkit.calib.target import Target
+from insertkit.errors import quoted
 from insertkit.transforms import Mat4, make_T, quat_wxyz_to_rot, so3_exp
 
 # convention -> the value names, in order
@@ -52,21 +53,21 @@ def _natural(s: str) -> list:
 def pose_from_values(values: Any, convention: str, where: str, unit: float = 1.0) -> Mat4:
     """base_T_tcp from one pose's values in `convention` (a flat list or a mapping of its key names)."""
     if convention not in CONVENTIONS:
-        raise CaptureSetError(f"--convention {convention!r}: use one of {list(CONVENTIONS)}")
+        raise CaptureSetError(f"--convention {quoted(convention)}: use one of {list(CONVENTIONS)}")
     names = CONVENTIONS[convention]
     if isinstance(values, dict):
         missing = [k for k in names if k not in values]
         extra = sorted(str(k) for k in values if k not in names)
         if missing or extra:
             raise CaptureSetError(
-                f"{where}: keys {sorted(map(str, values))} do not match --convention {convention} "
+                f"{where}: keys {quoted(sorted(map(str, values)))} do not match --convention {convention} "
                 f"(needs {list(names)}; missing {missing}, unexpected {extra})"
             )
         values = [values[k] for k in names]
     try:
         v = np.asarray(values, dtype=float).reshape(-1)
     except (TypeError, ValueError, OverflowError):
-        raise CaptureSetError(f"{where}: pose values {str(values)[:80]!r} are not numbers") from None
+        raise CaptureSetError(f"{where}: pose values {quoted(values)} are not numbers") from None
     if v.size != len(names):
         raise CaptureSetError(
             f"{where}: {v.size} value(s), but --convention {convention} has {len(names)} ({' '.join(names)})"
@@ -175,11 +176,11 @@ def import_capture_set(
     (glob patterns of file names) leaves out other files of the folders, e.g. a config beside the poses."""
     images, poses = Path(images), Path(poses)
     if convention not in CONVENTIONS:
-        raise CaptureSetError(f"--convention {convention!r}: use one of {list(CONVENTIONS)}")
+        raise CaptureSetError(f"--convention {quoted(convention)}: use one of {list(CONVENTIONS)}")
     if setup not in SETUPS:
-        raise CaptureSetError(f"--setup {setup!r}: use one of {list(SETUPS)}")
+        raise CaptureSetError(f"--setup {quoted(setup)}: use one of {list(SETUPS)}")
     if translation_unit not in UNITS:
-        raise CaptureSetError(f"--translation-unit {translation_unit!r}: use one of {list(UNITS)}")
+        raise CaptureSetError(f"--translation-unit {quoted(translation_unit)}: use one of {list(UNITS)}")
     if not images.is_dir():
         raise CaptureSetError(f"{images}: no such image folder")
     files = {

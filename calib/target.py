@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from insertkit.calib.errors import TargetDefinitionError
 from insertkit.calib.grids import ChessboardTarget, CircleGridTarget
+from insertkit.errors import quoted
 
 DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
 
@@ -121,28 +122,30 @@ def target_from_dict(d: Any, where: str = "target") -> Target:
     """Any target from its capture.yaml mapping (`type: charuco | chessboard | circle_grid`)."""
     kinds = ["charuco", *_GRID_TYPES]
     if not isinstance(d, dict):
-        raise TargetDefinitionError(f"{where}: expected a mapping with type: one of {kinds}, got {d!r}")
+        raise TargetDefinitionError(f"{where}: expected a mapping with type: one of {kinds}, got {quoted(d)}")
     kind = d.get("type", "charuco")
     if kind == "charuco":
         return CharucoTarget.from_dict(d, where)
     if kind not in _GRID_TYPES:
-        raise TargetDefinitionError(f"{where}.type {kind!r} is not known; use one of {kinds}")
+        raise TargetDefinitionError(f"{where}.type {quoted(kind)} is not known; use one of {kinds}")
     cls = _GRID_TYPES[kind]
     fields = {k: v for k, v in d.items() if k != "type"}
     known = set(cls.__dataclass_fields__)
     unknown = sorted(set(fields) - known)
     if unknown:
-        raise TargetDefinitionError(f"{where}: unknown field(s) {unknown} for {kind}; known: {sorted(known)}")
+        raise TargetDefinitionError(
+            f"{where}: unknown field(s) {quoted(unknown)} for {kind}; known: {sorted(known)}"
+        )
     for key, f in cls.__dataclass_fields__.items():
         if key not in fields:
             continue
         typ = {"int": int, "float": float, "bool": bool}[f.type]
         v = fields[key]
         if typ is bool and not isinstance(v, bool):
-            raise TargetDefinitionError(f"{where}.{key}: {v!r} is not true or false")
+            raise TargetDefinitionError(f"{where}.{key}: {quoted(v)} is not true or false")
         if typ is not bool:
             try:
                 fields[key] = typ(v)
             except (TypeError, ValueError, OverflowError):
-                raise TargetDefinitionError(f"{where}.{key}: {v!r} is not a number") from None
+                raise TargetDefinitionError(f"{where}.{key}: {quoted(v)} is not a number") from None
     return cls(**fields)
