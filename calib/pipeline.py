@@ -193,6 +193,7 @@ def _merge(parts: list[RefineResult]) -> RefineResult:
         iterations=sum(p.iterations for p in parts),
         initial_cost=sum(p.initial_cost for p in parts),
         final_cost=sum(p.final_cost for p in parts),
+        converged=all(p.converged for p in parts),
     )
 
 

@@ -73,6 +73,7 @@ class RefineResult:
     iterations: int = 0
     initial_cost: float = 0.0
     final_cost: float = 0.0
+    converged: bool = True  # every Levenberg-Marquardt solve stopped on its tolerances, not the cap
 
 
 def _keys(cameras: list[str]) -> tuple[dict[str, int], dict[str, int], int]:
@@ -182,7 +183,7 @@ def refine(
         values.insert(kX[p.name], gtsam.Pose3(p.tool_T_cam))
     values.insert(kB, gtsam.Pose3(base_T_target))
     sigmas = {p.name: max(p.sigma_px, 1e-3) for p in problems}
-    iterations, initial_cost = 0, None
+    iterations, initial_cost, converged = 0, None, True
     for _ in range(max(1, sigma_rounds)):
         graph = _graph(problems, base_T_tcp, sigmas, huber_k, values)
         params = gtsam.LevenbergMarquardtParams()
@@ -200,6 +201,7 @@ def refine(
                 "more rotation (tilts up to ~45 deg about different axes) and the board filling the image"
             ) from None
         iterations += opt.iterations()
+        converged = converged and opt.iterations() < max_iterations
         residuals = _residuals(problems, base_T_tcp, values, sigmas, huber_k)
         sigmas = {
             c: max(
@@ -246,6 +248,7 @@ def refine(
         iterations=iterations,
         initial_cost=float(initial_cost),
         final_cost=float(final_cost),
+        converged=converged,
     )
 
 

@@ -210,6 +210,7 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
         },
         "refinement": {
             "iterations": res.iterations,
+            "converged": res.converged,
             "initial_cost": res.initial_cost,
             "final_cost": res.final_cost,
             "loss": "huber",
@@ -298,6 +299,11 @@ def report_text(rep: dict[str, Any]) -> str:
         lines += ["", "views rejected as outliers:"] + [
             f"  {n}/{v['view']}: {v['reason']}" for n, v in rejected
         ]
+    r = rep["refinement"]
+    lines += [
+        "",
+        f"refinement: {'converged' if r['converged'] else 'NOT converged'} in {r['iterations']} iterations",
+    ]
     lines += ["", "warnings:" if rep["warnings"] else "warnings: none"]
     lines += [f"  - {w}" for w in rep["warnings"]]
     return "\n".join(lines) + "\n"

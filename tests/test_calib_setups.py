@@ -105,8 +105,17 @@ def test_swapped_poses_are_refused_and_named(eth_copy, tmp_path, capsys):
     assert json.loads((tmp_path / "r.json").read_text())["gates"]["forced"] is True
 
 
-def test_gates_pass_a_good_calibration(eth_set):
-    assert check_gates(run_calibration(eth_set)) == []
+def test_gates_pass_a_good_calibration_and_name_each_implausible_value(eth_set):
+    from dataclasses import replace
+
+    run = run_calibration(eth_set)
+    assert check_gates(run) == []
+    cam = run.calibration.cameras["static"]
+    # issue 14's broken calibration had cx = -482 px; a focal of 30 px is a fish-eye this image is not
+    run.calibration.cameras["static"] = replace(cam, cx=-482.0, fx=30.0, fy=30.0)
+    failed = {f.gate: f.message for f in check_gates(run)}
+    assert set(failed) == {"principal_point", "focal"}
+    assert "principal point (-482.0, 239.4) px is outside the 640x480 image" in failed["principal_point"]
 
 
 def _truth_intrinsics(cams, mode="fixed"):

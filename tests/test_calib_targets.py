@@ -214,7 +214,9 @@ def test_real_circle_grid_set_end_to_end(ric_set, capsys):
         js = ric_set / f"{label}.json"
         main(["calibrate", "run", str(ric_set / "set"), "--out", str(ric_set / f"{label}.yaml"), "--json", str(js),
               *extra])  # fmt: skip
-        out[label] = json.loads(js.read_text())["cameras"]["wrist"]
+        doc = json.loads(js.read_text())
+        assert doc["refinement"]["converged"]
+        out[label] = doc["cameras"]["wrist"]
     capsys.readouterr()
     est, fix = out["estimated"], out["fixed"]
     assert est["views_used"] == 15 and fix["views_used"] == 15  # the large dot oriented every image
