@@ -18,7 +18,7 @@ import numpy as np
 
 from insertkit.calib.captureset import CaptureSet, load_capture_set
 from insertkit.calib.detect import MIN_CORNERS, detect_capture_set
-from insertkit.calib.errors import ImageSizeMismatchError, TooFewViewsError
+from insertkit.calib.errors import CalibrationFileError, ImageSizeMismatchError, TooFewViewsError
 from insertkit.calib.handeye import mean_pose, pose_error
 from insertkit.calib.io import Calibration
 from insertkit.calib.projection import cal9_from_model
@@ -92,6 +92,13 @@ def check_calibration(
     if not cams:
         raise TooFewViewsError(
             f"{cs.root}: none of its cameras {list(cs.cameras)} is in the calibration ({sorted(cal.cameras)})"
+        )
+    static = [c for c in cams if cal.cameras[c].mount != "tool"]
+    if static:
+        # the drift re-solve holds a base_T_target and frees tool_T_cam: the wrist chain only
+        raise CalibrationFileError(
+            f"camera(s) {static} are static (base_T_cam): `calibrate check` checks wrist cameras only; "
+            "recalibrate a static camera with `calibrate run` and compare its base_T_cam"
         )
     for c in cams:
         m = cal.cameras[c]

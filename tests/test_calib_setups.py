@@ -59,6 +59,9 @@ def test_eye_to_hand_meets_the_figures_and_is_written_under_its_names(eth_set, t
     assert rep["setup"] == "eye_to_hand" and rep["sigmas"]["mount_pose"] == "base_T_cam"
     with pytest.raises(ValueError, match="fixed in the cell"):
         cam.project_world(np.eye(4), np.zeros((1, 3)))
+    with pytest.raises(SystemExit) as exc:  # the drift check is for wrist cameras: said, not guessed
+        main(["calibrate", "check", str(out), str(eth_set)])
+    assert exc.value.code == 2 and "checks wrist cameras only" in capsys.readouterr().err
 
 
 def test_hand_inverted_poses_give_the_same_answer(eth_set, eth_copy):
