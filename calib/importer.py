@@ -132,7 +132,7 @@ def read_pose_values(path: Path, exclude: tuple[str, ...] = ()) -> dict[str, Any
             for i, e in enumerate(d):
                 if not isinstance(e, dict) or "id" not in e or "pose" not in e:
                     raise CaptureSetError(f"{path}: entry [{i}] must be {{id: <image name>, pose: [...]}}")
-                out[str(e["id"])] = e["pose"]
+                _once(out, str(e["id"]), e["pose"], f"{path} entry [{i}]")
             return out
         if isinstance(d, dict):
             return {str(k): v for k, v in d.items()}
@@ -148,8 +148,14 @@ def read_pose_values(path: Path, exclude: tuple[str, ...] = ()) -> dict[str, Any
             continue
         if n == 1 and not _is_number(parts[1] if len(parts) > 1 else "x"):
             continue  # a header line
-        out[parts[0]] = parts[1:]
+        _once(out, parts[0], parts[1:], f"{path} line {n}")
     return out
+
+
+def _once(out: dict[str, Any], key: str, value: Any, where: str) -> None:
+    if key in out:
+        raise CaptureSetError(f"{where}: pose id {quoted(key)} appears twice; one pose per image")
+    out[key] = value
 
 
 def _is_number(s: str) -> bool:
@@ -183,11 +189,15 @@ def import_capture_set(
         raise CaptureSetError(f"--translation-unit {quoted(translation_unit)}: use one of {list(UNITS)}")
     if not images.is_dir():
         raise CaptureSetError(f"{images}: no such image folder")
-    files = {
-        p.stem: p
-        for p in images.iterdir()
-        if p.suffix.lower() in IMAGE_SUFFIXES and not _excluded(p.name, exclude)
-    }
+    files: dict[str, Path] = {}
+    for p in sorted(images.iterdir()):
+        if p.suffix.lower() not in IMAGE_SUFFIXES or _excluded(p.name, exclude):
+            continue
+        if p.stem in files:
+            raise CaptureSetError(
+                f"{images}: {files[p.stem].name} and {p.name} are both image {quoted(p.stem)}; keep one"
+            )
+        files[p.stem] = p
     if not files:
         raise CaptureSetError(f"{images}: no images ({', '.join(IMAGE_SUFFIXES)})")
     raw = read_pose_values(poses, exclude)
