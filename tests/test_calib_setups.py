@@ -242,3 +242,29 @@ def test_distortion_model_chosen_by_held_out_reprojection(eth_set):
     assert ch.winner == "k1k2p1p2"
     assert ch.fit_rms_px["rational"] <= ch.fit_rms_px["k1k2p1p2"]
     assert ch.held_out_rms_px["rational"] > ch.fit_rms_px["rational"]
+
+
+def test_bad_intrinsics_options_are_one_line_and_exit_2(eth_set, tmp_path, capsys):
+    ros = {
+        "image_width": 640,
+        "image_height": 480,
+        "camera_matrix": {"rows": 3, "cols": 3, "data": [500.0, 0, 319.5, 0, 500.0, 239.5, 0, 0, 1]},
+        "distortion_model": "plumb_bob",
+        "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0.0] * 5},
+    }
+    (tmp_path / "ros.yaml").write_text(yaml.safe_dump(ros))
+    run = ["calibrate", "run", str(eth_set), "--out", str(tmp_path / "cell.yaml")]
+    for extra, msg in (
+        (["--intrinsics", str(tmp_path / "none.yaml")], "no such intrinsics file"),
+        (["--intrinsics", f"left={tmp_path / 'ros.yaml'}"], "camera 'left' is not calibrated here"),
+        (["--intrinsics", str(tmp_path / "ros.yaml"), "--intrinsics-mode", "prior"], "states no uncertainty"),
+        (
+            ["--intrinsics", str(tmp_path / "ros.yaml"), "--intrinsics-mode", "guess"],
+            "use one of ['fixed', 'prior']",
+        ),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            main([*run, *extra])
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and msg in err and len(err.strip().splitlines()) == 1, (extra, err)
+    assert not any(tmp_path.glob("cell*"))
