@@ -32,6 +32,7 @@ from insertkit.sim.world import WORLD_T_ROBOT_BASE
 from insertkit.transforms import Mat4, inv
 
 OBSERVATION_RATE_HZ = 20.0
+STAGE_FEEDBACK = "stage "  # feedback that names a stage (insertkit.aic.StagedPolicy sends it)
 TICK_CYCLES = round(1.0 / (OBSERVATION_RATE_HZ * CONTROL_DT))  # control cycles per observation (25)
 
 
@@ -67,7 +68,8 @@ class Snapshot:
 @dataclass
 class BridgeStats:
     charged_wall_s: float = 0.0  # simulated seconds charged for the policy's own computation
-    observations: int = 0  # distinct observations rendered
+    observations: int = 0  # distinct observations the policy received
+    images_rendered: int = 0  # wrist images it read (rendered on first read)
     motion_updates: int = 0
     joint_motion_updates: int = 0
     dropped_commands: int = 0
@@ -94,6 +96,7 @@ class CellBridge:
         self._snapshot: Snapshot | None = None
         self._observation: Any = None
         self._observed_t: float | None = None
+        self._rendered_t: float | None = None
         self._left_at: float | None = None
         self._last_tcp_stamp: Any = None
         self._cycles = 0  # control cycles since the goal was sent
@@ -172,20 +175,28 @@ class CellBridge:
         )
 
     def observation(self) -> Any:
-        """The latest 20 Hz Observation (the same object until the next tick, as the node keeps it)."""
+        """The latest 20 Hz Observation (the same object until the next tick, as the node keeps it); its
+        images are rendered from the tick's stored state when the policy first reads them."""
         snap = self._snapshot
         if self._observation is not None and self._observed_t == snap.t:
             return self._observation
-        import mujoco
-
-        d = self._render_data
-        d.qpos[:], d.qvel[:] = snap.qpos, snap.qvel
-        mujoco.mj_forward(self.cell.model, d)
-        images = {name: self.cell.render(name, data=d) for name in convert.CAMERAS}
-        self._observation = convert.observation(snap, images, self.cell.spec.cameras)
+        self._observation = convert.observation(
+            snap, lambda name: self._render(snap, name), self.cell.spec.cameras
+        )
         self._observed_t = snap.t
         self.stats.observations += 1
         return self._observation
+
+    def _render(self, snap: Snapshot, camera: str) -> np.ndarray:
+        import mujoco
+
+        d = self._render_data
+        if self._rendered_t != snap.t:
+            d.qpos[:], d.qvel[:] = snap.qpos, snap.qvel
+            mujoco.mj_forward(self.cell.model, d)
+            self._rendered_t = snap.t
+        self.stats.images_rendered += 1
+        return self.cell.render(camera, data=d)
 
     # --- commands ---------------------------------------------------------------------------------
     def move_robot(self, motion_update: Any = None, joint_motion_update: Any = None) -> bool:
@@ -230,7 +241,12 @@ class CellBridge:
         return self.controller.torque(q, dq, -self.cell.ft_tared())
 
     def send_feedback(self, message: str) -> None:
-        self.stats.feedback.append(str(message))
+        text = str(message)
+        self.stats.feedback.append(text)
+        if text.startswith(
+            STAGE_FEEDBACK
+        ):  # insertkit's StagedPolicy names its stages: the record keeps them
+            self.cell.mark_stage(text[len(STAGE_FEEDBACK) :].strip())
 
     # --- ground truth -----------------------------------------------------------------------------
     def ground_truth_frames(self) -> dict[str, Callable[[], Mat4]]:

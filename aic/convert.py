@@ -82,6 +82,46 @@ def image_msg(rgb: np.ndarray, stamp: Any, frame_id: str) -> Any:
     )
 
 
+def _lazy_image_class(image_cls: type) -> type:
+    """`sensor_msgs/Image` whose `data` is rendered when first read: a policy that never looks at an
+    image costs no rendering (the challenge renders in the simulator, beside the policy)."""
+    base = image_cls.data
+
+    class Image(image_cls):  # same name and module: the policy sees a sensor_msgs/Image
+        __slots__ = ("_render",)
+
+        @property
+        def data(self) -> Any:
+            render = getattr(self, "_render", None)
+            if render is not None:
+                self._render = None
+                base.fset(self, np.ascontiguousarray(render(), dtype=np.uint8).tobytes())
+            return base.fget(self)
+
+        @data.setter
+        def data(self, value: Any) -> None:
+            self._render = None
+            base.fset(self, value)
+
+    Image.__qualname__ = image_cls.__qualname__
+    return Image
+
+
+def lazy_image_msg(render: Callable[[], np.ndarray], size: tuple[int, int], stamp: Any, frame_id: str) -> Any:
+    """An Image of `size` (width, height) whose pixels `render()` gives when `data` is first read."""
+    import sensor_msgs.msg as sensor_msgs
+    from std_msgs.msg import Header
+
+    cls = getattr(sensor_msgs, "_LazyImage", None)
+    if cls is None:  # one class per run's stand-in module
+        cls = _lazy_image_class(sensor_msgs.Image)
+        sensor_msgs._LazyImage = cls
+    w, h = size
+    img = cls(header=Header(stamp=stamp, frame_id=frame_id), height=h, width=w, encoding="rgb8", step=3 * w)
+    img._render = render
+    return img
+
+
 def camera_info_msg(cam: Any, stamp: Any, frame_id: str) -> Any:
     from sensor_msgs.msg import CameraInfo
     from std_msgs.msg import Header
@@ -100,8 +140,9 @@ def camera_info_msg(cam: Any, stamp: Any, frame_id: str) -> Any:
     )
 
 
-def observation(snap: Any, images: dict[str, np.ndarray], cameras: dict[str, Any]) -> Any:
-    """The Observation of one 20 Hz tick (`bridge.Snapshot`) with its rendered wrist images."""
+def observation(snap: Any, render: Callable[[str], np.ndarray], cameras: dict[str, Any]) -> Any:
+    """The Observation of one 20 Hz tick (`bridge.Snapshot`); `render(name)` gives a wrist image of the
+    tick's state, called when the policy first reads that image's `data`."""
     from aic_control_interfaces.msg import ControllerState, TargetMode
     from aic_model_interfaces.msg import Observation
     from geometry_msgs.msg import Twist
@@ -113,7 +154,10 @@ def observation(snap: Any, images: dict[str, np.ndarray], cameras: dict[str, Any
     parts: dict[str, Any] = {}
     for name in CAMERAS:
         frame = f"{name}_camera/optical"
-        parts[f"{name}_image"] = image_msg(images[name], stamp, frame)
+        cam = cameras[name]
+        parts[f"{name}_image"] = lazy_image_msg(
+            lambda name=name: render(name), (int(cam.width), int(cam.height)), stamp, frame
+        )
         parts[f"{name}_camera_info"] = camera_info_msg(cameras[name], stamp, frame)
     q, dq = snap.qpos[:N_ARM], snap.qvel[:N_ARM]
     state = ControllerState(
