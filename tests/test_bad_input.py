@@ -125,6 +125,12 @@ def test_the_board_pose_range():
         (["--config", "aic_sample", "--plug", "sc"], "(drop --plug)"),
         (["--trials", "1", "--trial-timeout", "0"], "--trial-timeout 0.0: use a finite time > 0 s"),
         (["--trials", "1", "--trial-timeout", "inf"], "--trial-timeout inf"),
+        # typer parses with its own copy of click: its parse errors were tracebacks (exit 1).
+        (["--handoff", "abc"], "Invalid value for '--handoff'"),
+        (["--bogus"], "No such option: --bogus"),
+        (["--trials", "9" * 23], "use 1 to 100000 trials"),  # was: generating 1e23 trials
+        (["--trials", "1", "--seed", "-1"], "--seed -1: use a seed >= 0"),
+        (["--trials", "1", "--workers", "100000"], "--workers 100000: use 1 to"),
     ],
 )
 def test_options_that_would_be_ignored_or_are_out_of_range(args, needle, tmp_path, capsys):

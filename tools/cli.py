@@ -84,9 +84,18 @@ def _trials(config: str | None, n: int, seed: int, plug: str):
         return load_trials(path).trials
     if plug not in ("sfp", "sc", "mixed"):
         raise UsageError(f"--plug {plug!r} is not known; use sfp, sc or mixed")
-    if n < 1:
-        raise UsageError(f"--trials {n}: need at least 1 trial")
+    _check_trials_and_seed(n, seed)
     return random_trial_set(seed, n, None if plug == "mixed" else plug).trials
+
+
+MAX_TRIALS = 100_000  # a batch's journal holds a line per trial; more is a typo, not a batch
+
+
+def _check_trials_and_seed(n: int, seed: int) -> None:
+    if not 1 <= n <= MAX_TRIALS:
+        raise UsageError(f"--trials {n}: use 1 to {MAX_TRIALS} trials")
+    if seed < 0:  # numpy's generators take seeds >= 0 (trial i gets seed + i)
+        raise UsageError(f"--seed {seed}: use a seed >= 0")
 
 
 def _episode_trials(config: str | None, n: int, seed: int, plug: str):
@@ -98,8 +107,7 @@ def _episode_trials(config: str | None, n: int, seed: int, plug: str):
 
     from insertkit.board.config import random_trial
 
-    if n < 1:
-        raise UsageError(f"--trials {n}: need at least 1 trial")
+    _check_trials_and_seed(n, seed)
     rng = np.random.default_rng(seed)
     return [random_trial(rng, ("sfp", "sc")[i % 2], name=f"trial_{i + 1}") for i in range(n)]
 
@@ -290,8 +298,10 @@ def episode(
     from insertkit.episodes.staged import run_staged_batch
     from insertkit.episodes.summary import stage_table, summarize, summary_table
 
-    if workers < 1:
-        raise UsageError(f"--workers {workers}: need at least 1")
+    if not 1 <= workers <= max(64, os.cpu_count() or 1):
+        raise UsageError(f"--workers {workers}: use 1 to {max(64, os.cpu_count() or 1)} processes")
+    if seed < 0:  # with --config too: trial i's noise is seeded seed + i
+        raise UsageError(f"--seed {seed}: use a seed >= 0")
     if resume and json_path is None:
         raise UsageError("--resume needs --json PATH: the batch's journal is beside it (r.json -> r.jsonl)")
     faults = tuple(parse_fault(f) for f in inject or ())
@@ -560,8 +570,10 @@ def main(argv: list[str] | None = None) -> None:
     except Exception as exc:
         import click
 
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
+        # typer >= 0.20 parses with its own copy of click: its errors are not click's classes.
+        parse_errors = (click.exceptions.ClickException, typer.exceptions.TyperException)
+        if isinstance(exc, parse_errors) and hasattr(exc, "format_message"):
+            print(f"insertkit: error: {one_line(exc.format_message())} (see --help)", file=sys.stderr)
             raise SystemExit(2) from None
         raise
     # Outside standalone mode typer returns an exit code instead of exiting (130 for a Ctrl-C in any verb).
