@@ -6,7 +6,7 @@
 Both learners see state-only inputs (obs `--obs-dim` floats, 6-D action), 256x256 MLPs for actor and
 critics, batch 256, and `torch.set_num_threads(--threads)`. Buffers are filled with random transitions
 first; only updates are timed, sampling from the buffers included.
-- ours: `insertkit.lastmile.sac.train_step` (symmetric 50/50 sampler, plug-type strata) with `--critics`
+- ours: `insertkit.lastmile.rl.sac.train_step` (symmetric 50/50 sampler, plug-type strata) with `--critics`
   LayerNorm critics as one batched module, subset-2 targets, and `--utd` critic updates per actor update
   (the recipe's default, 8), and again with one critic update per actor update (SB3's cadence).
 - peer: `stable_baselines3.SAC("MlpPolicy")`, 2 critics (no LayerNorm), `net_arch=[256, 256]`,
@@ -28,10 +28,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from insertkit.lastmile.nets import StateEncoder, StateKey
-from insertkit.lastmile.replay import FieldSpec, ReplayBuffer
-from insertkit.lastmile.sac import SACAgent, SACConfig, train_step
-from insertkit.lastmile.samplers import SamplerConfig, SymmetricSampler
+from insertkit.lastmile.rl.nets import StateEncoder, StateKey
+from insertkit.lastmile.rl.replay import FieldSpec, ReplayBuffer
+from insertkit.lastmile.rl.sac import SACAgent, SACConfig, train_step
+from insertkit.lastmile.rl.samplers import SamplerConfig, SymmetricSampler
 
 GOAL_RATIO = 3.0
 ACTION_DIM = 6

@@ -51,8 +51,8 @@ from insertkit.board.config import Task
 from insertkit.errors import InsertkitError
 from insertkit.geometry_ctrl.actions import apply_delta, delta_action
 from insertkit.geometry_ctrl.standoff import DescentProfile, descent_standoffs
-from insertkit.lastmile.bc import pose7_to_T, relative_features
 from insertkit.lastmile.interface import Handoff
+from insertkit.lastmile.rl.bc import pose7_to_T, relative_features
 from insertkit.transforms import Mat4, inv, make_T, so3_exp, so3_log
 
 DEPLOY_FORMAT = "insertkit.lastmile-actor/1"

@@ -46,7 +46,21 @@ from insertkit.transforms import Mat4, inv, make_T, so3_exp
 
 ENV_ID = "insertkit/LastMile-v0"
 HANDOFF_ATTEMPTS = 20  # trials redrawn when the handoff pose is out of reach
-RESET_OPTIONS = ("trial", "inject_ft_nan")
+RESET_OPTIONS = ("trial", "inject_ft_nan", "start")
+
+
+@dataclass(frozen=True)
+class StartOffset:
+    """A start off the nominal handoff (reset option "start"; the training harness's failure scenarios,
+    `lastmile.training.scenarios`). `lateral` (m, port x y) replaces the drawn handoff error; `standoff`
+    (m) the config's; after the tare the command is driven `press` (m) past the mouth plane along the port
+    axis (hard contact on the face when off the axis); `grasp_offset` (tip_T_tip': the plug misoriented
+    in the grasp) is applied to the true grasp, and the arm is placed by the grasp without it."""
+
+    lateral: tuple[float, float] | None = None
+    standoff: float | None = None
+    press: float = 0.0
+    grasp_offset: Mat4 | None = None
 
 
 class HandoffUnreachableError(ValueError):
@@ -196,6 +210,8 @@ class LastMileEnv(gym.Env):
         self._last_obs: dict[str, Any] | None = None
         self._last_info: dict[str, Any] = {}
         self._handoff_lateral = np.zeros(2)
+        self._placed_tcp_T_tip = np.eye(4)
+        self._start_standoff = cfg.handoff
 
     # --- gymnasium API ----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -210,6 +226,11 @@ class LastMileEnv(gym.Env):
                 f"options['trial'] must be an insertkit.board.config.Trial, got {type(given).__name__}"
             )
         self._inject_ft_nan = bool(options.get("inject_ft_nan", False))
+        start = options.get("start") or StartOffset()
+        if not isinstance(start, StartOffset):
+            raise TypeError(
+                f"options['start'] must be an insertkit.sim.env.StartOffset, got {type(start).__name__}"
+            )
         self._close_cell()
         cfg, rng = self.config, self.np_random
         last_error: Exception | None = None
@@ -217,9 +238,17 @@ class LastMileEnv(gym.Env):
             trial = given if given is not None else random_trial(rng, cfg.plug_type)
             cell_seed = int(rng.integers(2**31))
             lateral = rng.normal(0.0, cfg.handoff_noise, 2) if cfg.handoff_noise > 0 else np.zeros(2)
-            cell = Workcell(trial, cell_seed, self._world_options, grasp_noise=cfg.grasp_noise)
+            if start.lateral is not None:
+                lateral = np.asarray(start.lateral, float)
+            cell = Workcell(
+                trial,
+                cell_seed,
+                self._world_options,
+                grasp_noise=cfg.grasp_noise,
+                grasp_offset=start.grasp_offset,
+            )
             try:
-                self._place_at_handoff(cell, lateral)
+                self._place_at_handoff(cell, lateral, start)
             except HandoffUnreachableError as e:
                 cell.close()
                 last_error = e
@@ -231,6 +260,9 @@ class LastMileEnv(gym.Env):
                 f"no reachable handoff pose after {1 if given is not None else HANDOFF_ATTEMPTS} trial(s): {last_error}"
             )
         self._target = WORLD_T_ROBOT_BASE @ self._cell.interp.current
+        self._start_standoff = cfg.handoff if start.standoff is None else float(start.standoff)
+        if start.press > 0:
+            self._press(start.press)
         self._steps = 0
         self._aborted = None
         obs, info = self._observe()
@@ -292,6 +324,17 @@ class LastMileEnv(gym.Env):
         return self._cell
 
     @property
+    def placed_tcp_T_tip(self) -> Mat4 | None:
+        """The grasp the arm was placed by: the true one, less a start's `grasp_offset` (what an in-hand
+        estimate that does not know the misorientation believes)."""
+        return None if self._cell is None else self._placed_tcp_T_tip.copy()
+
+    @property
+    def start_standoff(self) -> float:
+        """The commanded tip-to-mouth standoff along the true axis at the episode's start (m)."""
+        return self._start_standoff
+
+    @property
     def commanded_world_T_tcp(self) -> Mat4 | None:
         """The commanded TCP target the next action is a delta of."""
         return None if self._target is None else self._target.copy()
@@ -302,11 +345,21 @@ class LastMileEnv(gym.Env):
             self._cell.close()
         self._cell, self._target, self._last_obs = None, None, None
 
-    def _place_at_handoff(self, cell: Workcell, lateral: NDArray[np.float64]) -> None:
+    def _place_at_handoff(
+        self, cell: Workcell, lateral: NDArray[np.float64], start: StartOffset | None = None
+    ) -> None:
         """Teleport the arm to the handoff joints and hold them there: `Workcell.reset()` puts the arm at
         `home_q`, resets the controller, the interpolator (holding that pose), events and trace, settles
         and tares, so the handoff joints become this cell's home."""
-        target = handoff_tcp_target(cell, self.config.handoff, lateral)
+        start = start or StartOffset()
+        standoff = self.config.handoff if start.standoff is None else float(start.standoff)
+        self._placed_tcp_T_tip = cell.tcp_T_tip_true.copy()
+        if start.grasp_offset is not None:
+            self._placed_tcp_T_tip = cell.tcp_T_tip_true @ inv(start.grasp_offset)
+        dx, dy = float(lateral[0]), float(lateral[1])
+        target = standoff_tcp_target(
+            cell.port().world_T_port, self._placed_tcp_T_tip, cell.entrance_depth(), standoff, (dx, dy)
+        )
         try:
             q = cell.kin.ik(inv(WORLD_T_ROBOT_BASE) @ target, cell.home_q)
         except ValueError as e:
@@ -319,6 +372,21 @@ class LastMileEnv(gym.Env):
             )
         cell.home_q = q
         cell.reset(settle_s=self.config.settle_s)
+
+    def _press(self, press: float, duration: float = 0.4, hold: float = 0.2) -> None:
+        """Drive the command from the placed standoff to `press` past the mouth plane along the true port
+        axis (F/T tared before, so it reads the contact), then hold."""
+        cell = self._cell
+        axis = cell.port().world_T_port[:3, 2]
+        start = self._target.copy()
+        n = max(1, round(duration / self.config.policy_dt))
+        for k in range(1, n + 1):
+            target = start.copy()
+            target[:3, 3] += axis * (self._start_standoff + press) * k / n
+            cell.move(target, self.config.gains, self.config.policy_dt)
+        cell.run(hold)
+        self._target = target
+        self._start_standoff = -press
 
     def _insertion(self) -> str:
         return insertion_of(self._cell.event, self._cell.task).value

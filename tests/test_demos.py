@@ -9,7 +9,7 @@ import pytest
 
 from insertkit.board.config import random_trial
 from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
-from insertkit.lastmile.demos import (
+from insertkit.lastmile.training.demos import (
     FIELDS,
     MANIFEST,
     DemoConfig,

@@ -88,7 +88,8 @@ def test_nominal_camera_has_square_pixels_at_any_scale():
 
 
 @pytest.mark.parametrize(
-    "module", ["insertkit.sim.workcell", "insertkit.tracker.synth.scenes", "insertkit.lastmile.demos"]
+    "module",
+    ["insertkit.sim.workcell", "insertkit.tracker.synth.scenes", "insertkit.lastmile.training.demos"],
 )
 def test_mujoco_is_first_imported_with_the_headless_backend_chosen(module):
     """MuJoCo reads MUJOCO_GL once, at its first import; `insertkit.sim` sets it (the one place), so the

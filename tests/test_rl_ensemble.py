@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from insertkit.lastmile.ensemble import CriticEnsemble, ema_update, sample_subset, subset_min
-from insertkit.lastmile.nets import StateEncoder, StateKey
-from insertkit.lastmile.sac import SACAgent, SACConfig, to_torch
+from insertkit.lastmile.rl.ensemble import CriticEnsemble, ema_update, sample_subset, subset_min
+from insertkit.lastmile.rl.nets import StateEncoder, StateKey
+from insertkit.lastmile.rl.sac import SACAgent, SACConfig, to_torch
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

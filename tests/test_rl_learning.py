@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from insertkit.lastmile.nets import StateEncoder, StateKey
-from insertkit.lastmile.replay import FieldSpec, ReplayBuffer
-from insertkit.lastmile.sac import SACAgent, SACConfig, train_step
-from insertkit.lastmile.samplers import SamplerConfig, SymmetricSampler
+from insertkit.lastmile.rl.nets import StateEncoder, StateKey
+from insertkit.lastmile.rl.replay import FieldSpec, ReplayBuffer
+from insertkit.lastmile.rl.sac import SACAgent, SACConfig, train_step
+from insertkit.lastmile.rl.samplers import SamplerConfig, SymmetricSampler
 
 HORIZON, STEP = 10, 0.25
 SPECS = {"s": FieldSpec((4,), "float32"), "plug_type": FieldSpec((), "int64")}

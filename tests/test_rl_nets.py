@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from insertkit.lastmile.nets import (
+from insertkit.lastmile.rl.nets import (
     ObservationEncoder,
     StateEncoder,
     StateKey,
@@ -12,7 +12,7 @@ from insertkit.lastmile.nets import (
     VisualEncoder,
     trunk_output_shape,
 )
-from insertkit.lastmile.sac import SACAgent, SACConfig, to_torch
+from insertkit.lastmile.rl.sac import SACAgent, SACConfig, to_torch
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from insertkit.lastmile.replay import FieldSpec, ReplayBuffer, ReplayFormatError, specs_from_space
-from insertkit.lastmile.samplers import EmptyBufferError, SamplerConfig, SymmetricSampler, split_counts
+from insertkit.lastmile.rl.replay import FieldSpec, ReplayBuffer, ReplayFormatError, specs_from_space
+from insertkit.lastmile.rl.samplers import EmptyBufferError, SamplerConfig, SymmetricSampler, split_counts
 
 SPECS = {
     "images": FieldSpec((3, 8, 8, 3), "uint8"),
@@ -124,7 +124,7 @@ def test_each_batch_is_exactly_half_prior_with_equal_plug_types():
         assert (src == 0).sum() == 128 and (src == 1).sum() == 128
         plug = batch["obs"]["plug_type"][g][src == 0]
         assert (plug == 0).sum() == 64 and (plug == 1).sum() == 64
-    pidx, oidx = sampler.sample_indices(50)
+    pidx, oidx, _ = sampler.sample_indices(50)
     assert pidx.max() < len(prior) and oidx.max() < len(online)
     sc_rows = np.unique(pidx[:, 64:])
     assert np.all(prior.column("obs/plug_type")[sc_rows] == 1) and sc_rows.size > 90  # covers the SC stratum
@@ -152,3 +152,42 @@ def test_sampler_errors_and_state_round_trip():
     b = SymmetricSampler(prior, online, SamplerConfig(), seed=123)
     b.load_state_dict(a.state_dict())
     assert all(np.array_equal(x, y) for x, y in zip(a.sample_indices(4), b.sample_indices(4), strict=True))
+
+
+@pytest.mark.parametrize(("batch", "expected"), [(10, (4, 4, 2)), (256, (102, 103, 51)), (50, (20, 20, 10))])
+def test_demo_rl_recovery_is_exactly_4_4_2_with_the_plug_strata_kept(batch, expected):
+    rng = np.random.default_rng(3)
+    prior, online = _buffers(rng)
+    recovery = ReplayBuffer(SPECS, 6, 100)
+    _fill(recovery, rng, 40, np.r_[np.zeros(35), np.ones(5)])
+    cfg = SamplerConfig(batch_size=batch, prior_fraction=0.4, recovery_fraction=0.2)
+    assert cfg.counts() == (expected[0], expected[1], expected[2])
+    s = SymmetricSampler(prior, online, cfg, seed=4, recovery=recovery)
+    b = s.sample(6)
+    p_idx, o_idx, r_idx = s.sample_indices(6)
+    assert p_idx.shape[1] == expected[0] and o_idx.shape[1] == expected[1] and r_idx.shape[1] == expected[2]
+    assert r_idx.max() < len(recovery)
+    half = expected[0] // 2
+    for g in range(6):
+        src = b["source"][g]
+        assert [(src == k).sum() for k in (0, 1, 2)] == list(expected)
+        plug = b["obs"]["plug_type"][g][src == 0]  # 900 SFP vs 100 SC demos, still an exact split
+        assert (plug == 0).sum() == expected[0] - half and (plug == 1).sum() == half
+    assert s.sizes()["recovery_size"] == 40
+
+
+def test_an_empty_recovery_buffer_lends_its_share_to_online_and_none_draws_as_before():
+    rng = np.random.default_rng(5)
+    prior, online = _buffers(rng)
+    empty = ReplayBuffer(SPECS, 6, 10)
+    s = SymmetricSampler(
+        prior, online, SamplerConfig(batch_size=10, prior_fraction=0.4, recovery_fraction=0.2), 1, empty
+    )
+    src = s.sample(2)["source"]
+    assert [(src[0] == k).sum() for k in (0, 1, 2)] == [4, 6, 0]
+    # Without recovery the draws are the two-buffer sampler's, bit for bit.
+    a = SymmetricSampler(prior, online, SamplerConfig(batch_size=12), 9)
+    b = SymmetricSampler(prior, online, SamplerConfig(batch_size=12), 9, ReplayBuffer(SPECS, 6, 4))
+    assert all(np.array_equal(x, y) for x, y in zip(a.sample_indices(3), b.sample_indices(3), strict=True))
+    with pytest.raises(ValueError, match="recovery_fraction"):
+        SamplerConfig(prior_fraction=0.5, recovery_fraction=0.6)

@@ -6,18 +6,17 @@ import numpy as np
 import pytest
 import torch
 
-from insertkit.lastmile.nets import ObservationEncoder, StateEncoder, StateKey, TinyConvTrunk, VisualEncoder
-from insertkit.lastmile.replay import FieldSpec, ReplayBuffer
-from insertkit.lastmile.sac import (
-    CheckpointError,
-    SACAgent,
-    SACConfig,
-    latest_checkpoint,
-    load_checkpoint,
-    save_checkpoint,
-    train_step,
+from insertkit.lastmile.rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from insertkit.lastmile.rl.nets import (
+    ObservationEncoder,
+    StateEncoder,
+    StateKey,
+    TinyConvTrunk,
+    VisualEncoder,
 )
-from insertkit.lastmile.samplers import SamplerConfig, SymmetricSampler
+from insertkit.lastmile.rl.replay import FieldSpec, ReplayBuffer
+from insertkit.lastmile.rl.sac import CheckpointError, SACAgent, SACConfig, train_step
+from insertkit.lastmile.rl.samplers import SamplerConfig, SymmetricSampler
 
 CFG = SACConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), num_critics=4, num_min_critics=2, utd_ratio=3)
 SPECS = {
@@ -153,3 +152,85 @@ def test_checkpoint_folder_pointer_pruning_and_config_mismatch(tmp_path):
     )
     with pytest.raises(CheckpointError, match="num_critics"):
         load_checkpoint(root, other)
+
+
+def _two_checkpoints(tmp_path):
+    """Checkpoints at critic updates 1 and 2 of a tiny agent (online rows 1 and 2), and a fresh agent."""
+    agent = make_agent(False, seed=0)
+    online = ReplayBuffer(SPECS, 2, 10)
+    root = tmp_path / "ckpt"
+    rng = np.random.default_rng(0)
+    for step in (1, 2):
+        online.add(toy_obs(rng, np.zeros(4), 0), np.zeros(2), 0.0, toy_obs(rng, np.zeros(4), 0), False, False)
+        agent.critic_updates = step
+        save_checkpoint(root, agent, {"online": online}, extra={"episode": step}, keep=2)
+    return root, make_agent(False, seed=1)
+
+
+def test_each_checkpoint_file_is_checksummed_in_its_manifest(tmp_path):
+    root, _ = _two_checkpoints(tmp_path)
+    manifest = json.loads((root / "step-000000002" / "manifest.json").read_text())
+    assert set(manifest["files"]) == {"agent.pt", "state.json", "online.npz"}
+    import hashlib
+
+    for name, digest in manifest["files"].items():
+        assert hashlib.sha256((root / "step-000000002" / name).read_bytes()).hexdigest() == digest
+
+
+@pytest.mark.parametrize(
+    ("damage", "needle"),
+    [
+        ("truncate:agent.pt", "agent.pt does not match its sha256"),
+        ("empty:agent.pt", "agent.pt does not match its sha256"),
+        ("truncate:online.npz", "online.npz does not match its sha256"),
+        ("truncate:state.json", "state.json does not match its sha256"),
+        ("delete:agent.pt", "agent.pt is missing"),
+    ],
+)
+def test_a_damaged_latest_checkpoint_falls_back_to_the_previous_with_one_note(tmp_path, damage, needle):
+    root, agent = _two_checkpoints(tmp_path)
+    how, name = damage.split(":")
+    path = root / "step-000000002" / name
+    if how == "delete":
+        path.unlink()
+    else:
+        data = path.read_bytes()
+        path.write_bytes(b"" if how == "empty" else data[: len(data) // 2])
+    assert latest_checkpoint(root).name == "step-000000001"
+    ck = load_checkpoint(root, agent)
+    assert ck.path.name == "step-000000001" and ck.extra["episode"] == 1 and len(ck.buffers["online"]) == 1
+    assert agent.critic_updates == 1
+    assert len(ck.notes) == 1 and needle in ck.notes[0] and "resumed from step-000000001" in ck.notes[0]
+    assert "\n" not in ck.notes[0]
+
+
+@pytest.mark.parametrize(
+    "content", [b"", b'{"checkpoint": "step-0000', b"\xff\xfe garbage", b'{"checkpoint": "step-9"}']
+)
+def test_a_damaged_latest_json_still_finds_the_newest_intact_checkpoint(tmp_path, content):
+    root, agent = _two_checkpoints(tmp_path)
+    (root / "latest.json").write_bytes(content)
+    ck = load_checkpoint(root, agent)
+    assert ck.path.name == "step-000000002" and len(ck.notes) == 1 and "latest.json" in ck.notes[0]
+
+
+def test_no_intact_checkpoint_is_one_error_naming_each_and_the_fix(tmp_path):
+    root, agent = _two_checkpoints(tmp_path)
+    for step in ("step-000000001", "step-000000002"):
+        (root / step / "agent.pt").write_bytes(b"")
+    with pytest.raises(
+        CheckpointError, match=r"no intact checkpoint .*step-000000002: agent.pt.*fresh --logdir"
+    ):
+        load_checkpoint(root, agent)
+    with pytest.raises(CheckpointError, match="no intact checkpoint"):
+        latest_checkpoint(root)
+
+
+def test_a_checkpoint_without_manifest_loads_if_it_reads_and_is_skipped_if_not(tmp_path):
+    root, agent = _two_checkpoints(tmp_path)
+    for step in ("step-000000001", "step-000000002"):
+        (root / step / "manifest.json").unlink()  # written before checksums existed
+    assert load_checkpoint(root, agent).path.name == "step-000000002"
+    (root / "step-000000002" / "agent.pt").write_bytes(b"\0" * 10)
+    ck = load_checkpoint(root, make_agent(False, seed=2))
+    assert ck.path.name == "step-000000001" and "unreadable" in ck.notes[0]

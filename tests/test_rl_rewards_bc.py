@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from insertkit.lastmile.bc import (
+from insertkit.lastmile.rl.bc import (
     BCConfig,
     GaussianBCPolicy,
     bc_loss,
@@ -15,8 +15,13 @@ from insertkit.lastmile.bc import (
     relative_features,
     relative_pose,
 )
-from insertkit.lastmile.nets import StateEncoder, StateKey
-from insertkit.lastmile.rewards import label_episode, label_transitions, shaped_rewards, terminal_bonus
+from insertkit.lastmile.rl.nets import StateEncoder, StateKey
+from insertkit.lastmile.training.rewards import (
+    label_episode,
+    label_transitions,
+    shaped_rewards,
+    terminal_bonus,
+)
 from insertkit.sim.env import LastMileConfig, LastMileEnv
 from insertkit.transforms import make_T, rot_to_quat_wxyz, rpy_to_rot, so3_exp
 
@@ -102,8 +107,8 @@ def test_actor_bc_weight_pulls_the_actor_toward_the_prior_actions():
     deterministic action toward c; without it (RLPD), they do not."""
     import torch
 
-    from insertkit.lastmile.nets import StateEncoder, StateKey
-    from insertkit.lastmile.sac import SACAgent, SACConfig
+    from insertkit.lastmile.rl.nets import StateEncoder, StateKey
+    from insertkit.lastmile.rl.sac import SACAgent, SACConfig
 
     rng = np.random.default_rng(0)
     c = np.array([0.6, -0.4], np.float32)
@@ -133,8 +138,8 @@ def test_anchor_weight_holds_the_actor_near_its_anchor_on_every_row():
     state_dict round trip."""
     import torch
 
-    from insertkit.lastmile.nets import StateEncoder, StateKey
-    from insertkit.lastmile.sac import SACAgent, SACConfig
+    from insertkit.lastmile.rl.nets import StateEncoder, StateKey
+    from insertkit.lastmile.rl.sac import SACAgent, SACConfig
 
     rng = np.random.default_rng(1)
     B = 64
@@ -167,8 +172,8 @@ def test_anchor_log_std_holds_the_exploration_width_too():
     log-std stays near the anchor's instead of drifting to it."""
     import torch
 
-    from insertkit.lastmile.nets import StateEncoder, StateKey
-    from insertkit.lastmile.sac import SACAgent, SACConfig
+    from insertkit.lastmile.rl.nets import StateEncoder, StateKey
+    from insertkit.lastmile.rl.sac import SACAgent, SACConfig
 
     rng = np.random.default_rng(2)
     B = 64

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from insertkit.lastmile.nets import TanhGaussianActor, squashed_log_prob, tanh_log_det_jacobian, unsquash
+from insertkit.lastmile.rl.nets import TanhGaussianActor, squashed_log_prob, tanh_log_det_jacobian, unsquash
 
 
 def test_stable_log_det_matches_direct_form_and_stays_finite():

@@ -12,7 +12,6 @@ import pytest
 import torch
 
 from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
-from insertkit.lastmile.demos import DemoConfig, record_demos
 from insertkit.lastmile.learned import (
     KINDS,
     STATE_DIM,
@@ -22,12 +21,13 @@ from insertkit.lastmile.learned import (
     PolicyArtifactError,
     ResidualSACPolicy,
 )
-from insertkit.lastmile.nets import TinyConvTrunk
-from insertkit.lastmile.prior import prior_from_demos
-from insertkit.lastmile.rewards import label_transitions
-from insertkit.lastmile.rollout import Rollout, tier3_of
-from insertkit.lastmile.sac import SACConfig
-from insertkit.lastmile.train import TrainConfig, Trainer, TrainingError
+from insertkit.lastmile.rl.nets import TinyConvTrunk
+from insertkit.lastmile.rl.sac import SACConfig
+from insertkit.lastmile.training.demos import DemoConfig, record_demos
+from insertkit.lastmile.training.prior import prior_from_demos
+from insertkit.lastmile.training.rewards import label_transitions
+from insertkit.lastmile.training.rollout import Rollout, tier3_of
+from insertkit.lastmile.training.train import TrainConfig, Trainer, TrainingError
 from insertkit.sim.workcell import Workcell
 from insertkit.tools.cli import main
 
@@ -180,7 +180,7 @@ class _InterruptError(Exception):
 
 def _interrupt_after(monkeypatch, episodes):
     """Make the trainer stop (as a Ctrl-C would) right after its checkpoint of episode `episodes`."""
-    import insertkit.lastmile.train as train_mod
+    import insertkit.lastmile.training.train as train_mod
 
     real = train_mod.save_checkpoint
 
@@ -298,7 +298,7 @@ def demos(tmp_path_factory):
 
 
 def test_prior_from_demonstrations_keeps_every_transition_labelled(demos):
-    from insertkit.lastmile.demos import DemoSet
+    from insertkit.lastmile.training.demos import DemoSet
 
     ds = DemoSet(demos)
     cfg = tiny("gt_pose")
@@ -380,7 +380,7 @@ def test_a_run_folder_refuses_other_settings(tmp_path):
 
 
 def _prior_mse(agent, prior):
-    from insertkit.lastmile.sac import to_torch
+    from insertkit.lastmile.rl.sac import to_torch
 
     b = to_torch(prior.gather(np.arange(len(prior))))
     with torch.no_grad():
@@ -389,7 +389,7 @@ def _prior_mse(agent, prior):
 
 
 def _prior_q(agent, prior):
-    from insertkit.lastmile.sac import to_torch
+    from insertkit.lastmile.rl.sac import to_torch
 
     b = to_torch(prior.gather(np.arange(len(prior))))
     with torch.no_grad():
@@ -399,7 +399,7 @@ def _prior_q(agent, prior):
 
 
 def test_warm_start_clones_the_prior_into_the_actor_and_fits_the_critic(demos, tmp_path):
-    from insertkit.lastmile.warmstart import WarmStartConfig, warm_start
+    from insertkit.lastmile.training.warmstart import WarmStartConfig, warm_start
 
     ws = WarmStartConfig(actor_steps=300, critic_steps=1000)
     # alpha 0.01 as in real runs: at 1.0 the entropy backup of a cloned, narrow actor swamps the rewards
@@ -467,7 +467,7 @@ def test_a_plugin_prior_is_what_an_actor_output_reproduces(tmp_path):
     actions = prior.column("action")
     assert prior.column("terminated").sum() == 1 and np.all(np.abs(actions) <= 1.0)
     assert np.abs(actions[:, :2]).max() > 0  # it corrected laterally, not only the base descent
-    from insertkit.lastmile.train import EXPERT_SEED_OFFSET
+    from insertkit.lastmile.training.train import EXPERT_SEED_OFFSET
 
     replay = iter(actions)
     res = trainer.rollout.episode(
@@ -480,8 +480,8 @@ def test_a_plugin_prior_is_what_an_actor_output_reproduces(tmp_path):
 
 def test_a_plugin_rung_runs_on_the_ladder_trials_and_gains_must_be_the_envs(tmp_path):
     from insertkit.geometry_ctrl.impedance import ImpedanceGains
-    from insertkit.lastmile.rollout import PluginTakeover
     from insertkit.lastmile.search import SpiralSearch
+    from insertkit.lastmile.training.rollout import PluginTakeover
 
     cfg = tiny(max_episode_steps=160, eval_episodes=1, ladder_rungs=("axial_base", "search"))
     trainer = Trainer(cfg, tmp_path / "rungs")
@@ -503,8 +503,8 @@ def test_a_teacher_in_shadow_labels_the_learners_states(tmp_path):
     """Driven along the teacher's own episode, the shadow teacher labels every step with exactly the
     action it took there (it is told the executed command); driven by the bare base, its labels are
     its corrections, not what was executed."""
-    from insertkit.lastmile.rollout import PluginTakeover
     from insertkit.lastmile.search import SpiralSearch
+    from insertkit.lastmile.training.rollout import PluginTakeover
 
     base = BaseConfig(residual_scale=1.0)
     ro = Rollout(dataclasses.replace(tiny().env_config(), max_steps=160), (0.0003, 0.005))
@@ -530,7 +530,7 @@ def test_a_teacher_in_shadow_labels_the_learners_states(tmp_path):
 
 
 def test_dagger_rounds_label_the_clone_and_leave_the_prior_alone(tmp_path):
-    from insertkit.lastmile.dagger import DaggerConfig, DaggerError, aggregate
+    from insertkit.lastmile.training.dagger import DaggerConfig, DaggerError, aggregate
 
     cfg = tiny(
         expert_prior=1,
@@ -573,8 +573,8 @@ def test_dagger_rounds_label_the_clone_and_leave_the_prior_alone(tmp_path):
 def test_a_resume_with_other_steps_keeps_the_ring_and_the_anneal_and_says_so(tmp_path):
     """--steps sized the online ring and drives the intervention anneal: a run resumed with other steps
     keeps both as the run started them (and says so) instead of re-annealing from a new horizon."""
-    from insertkit.lastmile.replay import ReplayBuffer
-    from insertkit.lastmile.sac import latest_checkpoint
+    from insertkit.lastmile.rl.checkpoint import latest_checkpoint
+    from insertkit.lastmile.rl.replay import ReplayBuffer
 
     cfg = tiny(intervene=0.5, intervene_final=0.1, steps=30, eval_episodes=0)
     Trainer(cfg, tmp_path / "run").run()
@@ -597,7 +597,7 @@ def test_the_cached_prior_is_keyed_by_its_inputs(demos, tmp_path, monkeypatch):
     seed or other trunk weights rebuild it (a copy of the same folder does not)."""
     import shutil
 
-    import insertkit.lastmile.train as train_mod
+    import insertkit.lastmile.training.train as train_mod
 
     built = []
     real = train_mod.prior_from_demos
@@ -629,12 +629,12 @@ def test_the_cached_prior_is_keyed_by_its_inputs(demos, tmp_path, monkeypatch):
 
 def test_the_ladder_names_the_axial_base_and_runs_the_geometric_plugin(tmp_path, monkeypatch):
     """The rung that runs the residual's base descent alone is `axial_base`; `geometric` is the plugin."""
-    import insertkit.lastmile.train as train_mod
+    import insertkit.lastmile.training.train as train_mod
 
     made = []
-    real = train_mod._takeover
+    real = train_mod.plugin_takeover
     monkeypatch.setattr(
-        train_mod, "_takeover", lambda name, options=(): made.append(name) or real(name, options)
+        train_mod, "plugin_takeover", lambda name, options=(): made.append(name) or real(name, options)
     )
     assert TrainConfig().ladder_rungs == ("axial_base", "initial", "trained")
     lad = Trainer(

@@ -43,7 +43,7 @@ def record(
 
     from insertkit.episodes.policies import factory, kind
     from insertkit.geometry_ctrl.teacher import PrivilegedTeacher, TeacherConfig
-    from insertkit.lastmile.demos import DemoConfig, record_demos
+    from insertkit.lastmile.training.demos import DemoConfig, record_demos
     from insertkit.tools.cli import _episode_trials
 
     if n < 1:

@@ -23,7 +23,7 @@ TRUNK_POOL = 2
 
 def tracker_trunk():
     """The tracker's frozen ResNet18-GN trunk (its committed weights), as (B, 3, H, W) -> (B, 256, 2, 2)."""
-    from insertkit.lastmile.nets import TrunkLevel
+    from insertkit.lastmile.rl.nets import TrunkLevel
     from insertkit.tracker.learned import TRUNK_FILE, WEIGHTS_DIR
     from insertkit.tracker.nets import ResNet18GN, load_trunk
 
@@ -124,6 +124,28 @@ def train(
     threads: Annotated[
         int | None, typer.Option(help="torch threads (default: insertkit --threads, the CLI's default).")
     ] = None,
+    pessimism: Annotated[
+        float, typer.Option(help="Actor objective: the critics' mean Q minus this x their spread (0: mean).")
+    ] = 0.0,
+    select_episodes: Annotated[
+        int,
+        typer.Option(
+            help="Held-out trials per checkpoint; the best actor is kept in deploy_best/ (0: none)."
+        ),
+    ] = 0,
+    recovery_fraction: Annotated[
+        float,
+        typer.Option(
+            help="Recovery Buffer share of each batch (0.2: Demo : RL : Recovery = 4 : 4 : 2; 0: none)."
+        ),
+    ] = 0.0,
+    intervened_to_prior: Annotated[
+        bool, typer.Option(help="Transitions a takeover executed go to the prior too (HIL-SERL's rule).")
+    ] = False,
+    teleop: Annotated[
+        str | None,
+        typer.Option(help="spacemouse: an operator may take over online episodes (a 3D mouse over hidapi)."),
+    ] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
     evaluate the axial base vs the initial vs the trained actor on fresh trials (privileged: the ladder's
@@ -132,10 +154,10 @@ def train(
 
     from tqdm import tqdm
 
-    from insertkit.lastmile.dagger import DaggerConfig, DaggerError
     from insertkit.lastmile.learned import KINDS
-    from insertkit.lastmile.train import TrainConfig, Trainer, TrainingError
-    from insertkit.lastmile.warmstart import WarmStartConfig
+    from insertkit.lastmile.training.dagger import DaggerConfig, DaggerError
+    from insertkit.lastmile.training.train import TrainConfig, Trainer, TrainingError
+    from insertkit.lastmile.training.warmstart import WarmStartConfig
 
     if policy not in KINDS:
         raise UsageError(f"--policy {policy!r} is not a learned policy; use one of {', '.join(KINDS)}")
@@ -150,11 +172,15 @@ def train(
         or anchor_weight < 0
         or not residual_scale > 0
         or anchor_log_std < 0
+        or not pessimism >= 0
+        or select_episodes < 0
     ):
         raise UsageError(
             "--utd must be >= 1, --critics >= 2, --batch >= 2, --init-temperature > 0, --residual-scale > 0, "
-            "--actor-bc-weight, --anchor-weight and --anchor-log-std >= 0"
+            "--actor-bc-weight, --anchor-weight, --anchor-log-std, --pessimism and --select-episodes >= 0"
         )
+    if teleop not in (None, "spacemouse"):
+        raise UsageError(f"--teleop {teleop!r}: use spacemouse (the keyboard source needs a key-event hook)")
     sac = dataclasses.replace(
         TrainConfig().sac,
         utd_ratio=utd,
@@ -164,6 +190,7 @@ def train(
         target_entropy=target_entropy,
         anchor_weight=anchor_weight,
         anchor_log_std_weight=anchor_log_std,
+        pessimism=pessimism,
     )
     try:
         if threads is not None:  # the CLI, not the trainer, sets the process's thread count
@@ -192,6 +219,9 @@ def train(
             prior_options=tuple(parse_key_values(prior_option or [], "--prior-option").items()),
             ladder_rungs=tuple(r.strip() for r in rungs.split(",") if r.strip()),
             base=dataclasses.replace(TrainConfig().base, residual_scale=residual_scale),
+            select_episodes=select_episodes,
+            recovery_fraction=recovery_fraction,
+            intervened_to_prior=intervened_to_prior,
         )
     except (TrainingError, DaggerError, ValueError) as e:
         raise UsageError(str(e)) from None
@@ -234,15 +264,38 @@ def train(
                 f"dagger round {data['round']:.0f}: clone {data['full']:.0f}/{data['episodes']:.0f} full, "
                 f"mean Tier 3 {data['mean_tier3']:.1f}; {data['labels']:.0f} labels, BC mse {data['bc_mse']:.4f}"
             )
+        elif event == "checkpoint":
+            console.print(f"checkpoint: {data['note']}")
+        elif event == "health":
+            console.print(f"learner health: {data['message']}")
+        elif event == "select":
+            console.print(
+                f"held-out at episode {data['episode']}: {data['full']}/{data['n']} full, mean Tier 3 "
+                f"{data['mean_tier3']:.1f}" + (" (best so far)" if data["selected"] else "")
+            )
         elif event == "eval":
             console.print(
                 f"ladder {data['rung']:>9}: {data['full']}/{data['n']} full, {data['partial']} partial, "
                 f"mean Tier 3 {data['mean_tier3']:.1f}"
             )
 
+    operator = None
+    if teleop == "spacemouse":
+        from insertkit.lastmile.training.spacemouse import SpaceMouseError, SpaceMouseSource, hid_reader
+
+        try:
+            operator = SpaceMouseSource(hid_reader())
+        except SpaceMouseError as e:
+            raise UsageError(str(e)) from None
     try:
         trainer = Trainer(
-            config, run_dir, prior=prior, trunk=trunk, trunk_channels=channels, progress=progress
+            config,
+            run_dir,
+            prior=prior,
+            trunk=trunk,
+            trunk_channels=channels,
+            progress=progress,
+            operator=operator,
         )
         summary = trainer.run()
     except TrainingError as e:

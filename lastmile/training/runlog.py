@@ -4,10 +4,12 @@ differ) and TensorBoard scalars."""
 from __future__ import annotations
 
 import csv
-from collections.abc import Mapping
+import io
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from insertkit.atomic import atomic_write
 from insertkit.errors import InsertkitError
 
 
@@ -18,6 +20,27 @@ class RunLogError(InsertkitError, ValueError):
 def truncate(path: Path) -> None:
     if path.exists():
         path.unlink()
+
+
+def truncate_rows(path: Path, keep: Callable[[Mapping[str, str]], bool]) -> int:
+    """Rewrite the CSV `path` with the leading rows `keep` accepts (up to the first it refuses, and a
+    torn last line dropped): a resumed run's log ends where its checkpoint does. Returns rows kept."""
+    if not path.exists():
+        return 0
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        header = reader.fieldnames or []
+        rows = []
+        for row in reader:
+            if None in row or any(v is None for v in row.values()) or not keep(row):
+                break
+            rows.append(row)
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=header, lineterminator="\r\n")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write(path, lambda f: f.write(out.getvalue().encode()))
+    return len(rows)
 
 
 def append_csv(path: Path, row: Mapping[str, Any]) -> None:
@@ -34,12 +57,13 @@ def append_csv(path: Path, row: Mapping[str, Any]) -> None:
         w.writerow(row)
 
 
-def tensorboard_writer(logdir: Path):
+def tensorboard_writer(logdir: Path, purge_step: int | None = None):
+    """TensorBoard's writer; `purge_step`: a resumed run drops the events it logged at or after that step."""
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:  # tensorboard is a dependency; a broken install only loses the TB logs
         return None
-    return SummaryWriter(str(logdir / "tb"))
+    return SummaryWriter(str(logdir / "tb"), purge_step=purge_step)
 
 
 def log_scalars(writer, step: int, row: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
@@ -54,4 +78,4 @@ def log_scalars(writer, step: int, row: Mapping[str, Any], metrics: Mapping[str,
         writer.add_scalar(f"learner/{k}", v, step)
 
 
-__all__ = ["RunLogError", "append_csv", "log_scalars", "tensorboard_writer", "truncate"]
+__all__ = ["RunLogError", "append_csv", "log_scalars", "tensorboard_writer", "truncate", "truncate_rows"]

@@ -22,11 +22,11 @@ import numpy as np
 
 from insertkit.errors import InsertkitError
 from insertkit.lastmile.learned import Featurizer
-from insertkit.lastmile.prior import add_transitions
-from insertkit.lastmile.replay import ReplayBuffer
-from insertkit.lastmile.rollout import Rollout, Takeover
-from insertkit.lastmile.sac import SACAgent
-from insertkit.lastmile.warmstart import WarmStartConfig, prior_updates
+from insertkit.lastmile.rl.replay import ReplayBuffer
+from insertkit.lastmile.rl.sac import SACAgent
+from insertkit.lastmile.training.prior import add_transitions
+from insertkit.lastmile.training.rollout import Rollout, Takeover
+from insertkit.lastmile.training.warmstart import WarmStartConfig, prior_updates
 
 
 class DaggerError(InsertkitError, ValueError):

@@ -4,7 +4,7 @@ Relative frame (the seed's Experiment 5, SERL's `RelativeFrame`):
 - TCP pose relative to the pose at the start of the last mile: start_T_tcp as (xyz, rotation vector);
 - TCP twist in the body (TCP) frame: R^T v, R^T w of the world twist;
 - actions as end-effector-frame deltas of the commanded target, in env units (what
-  `geometry_ctrl.actions.action_from_targets` computes and `lastmile.demos` records): the inverse of
+  `geometry_ctrl.actions.action_from_targets` computes and `lastmile.training.demos` records): the inverse of
   `LastMileEnv.step`, which applies target <- target @ (so3_exp(rot a[3:]), lin a[:3]).
 
 `GaussianBCPolicy` maps an encoder's latent to mean and log-std of the delta; `bc_loss` is
@@ -23,7 +23,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 from torch import Tensor, nn
 
-from insertkit.lastmile.nets import mlp
+from insertkit.lastmile.rl.nets import mlp
 from insertkit.transforms import Mat4, inv, make_T, quat_wxyz_to_rot, so3_log
 
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)

@@ -182,6 +182,16 @@ class ReplayBuffer:
             "truncated": a["truncated"][idx],
         }
 
+    def resized(self, capacity: int) -> ReplayBuffer:
+        """A copy with room for `capacity` rows (its rows in index order; e.g. a prior that will grow)."""
+        if capacity < self._size:
+            raise ValueError(f"ReplayBuffer.resized: capacity {capacity} < the {self._size} rows held")
+        out = ReplayBuffer(self.obs_specs, self.action_dim, capacity)
+        if self._size:
+            b = self.gather(np.arange(self._size))
+            out.add_batch(b["obs"], b["action"], b["reward"], b["next_obs"], b["terminated"], b["truncated"])
+        return out
+
     # --- persistence ----------------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the stored rows and the ring position to one npz, atomically (temp file + rename)."""

@@ -27,9 +27,9 @@ import torch
 from torch import nn
 
 from insertkit.errors import InsertkitError
-from insertkit.lastmile.replay import ReplayBuffer
-from insertkit.lastmile.sac import SACAgent, index_batch, to_torch
-from insertkit.lastmile.samplers import SamplerConfig, SymmetricSampler
+from insertkit.lastmile.rl.replay import ReplayBuffer
+from insertkit.lastmile.rl.sac import SACAgent, index_batch, to_torch
+from insertkit.lastmile.rl.samplers import SamplerConfig, SymmetricSampler
 
 # Demonstrated actions on the +-1 bound would put the log-likelihood at atanh(1): keep them inside.
 ACTION_MARGIN = 1e-3
@@ -134,7 +134,7 @@ def warm_start(
     seed: int,
     after_cloning: Callable[[], list[dict[str, float]]] | None = None,
 ) -> dict[str, list[dict[str, float]]]:
-    """Actor BC, then `after_cloning()` if given (DAgger rounds, `lastmile.dagger`: more cloning on the
+    """Actor BC, then `after_cloning()` if given (DAgger rounds, `lastmile.training.dagger`: more cloning on the
     clone's own states), then critic warm-up, then the targets set to the online networks (tau = 1)."""
     if not config.enabled and after_cloning is None:
         return {}

@@ -13,36 +13,29 @@ the encoder). Temperature: mean_B alpha (-log pi - target_entropy), on log alpha
 
 All randomness of the agent (action noise, critic subsets) comes from its own `torch.Generator`, seeded
 explicitly and checkpointed with everything else (`state_dict`), so a resumed run repeats an
-uninterrupted one bit for bit. `save_checkpoint`/`load_checkpoint` bundle agent, buffers and sampler.
+uninterrupted one bit for bit. `checkpoint.py` bundles agent, buffers and sampler on disk.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
-import io
 import json
 import math
-import os
-import shutil
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from insertkit.atomic import atomic_write, atomic_write_json
 from insertkit.errors import InsertkitError
-from insertkit.lastmile.ensemble import CriticEnsemble, ema_update, sample_subset
-from insertkit.lastmile.nets import TanhGaussianActor, seeded
-from insertkit.lastmile.replay import ReplayBuffer
-from insertkit.lastmile.samplers import SymmetricSampler
+from insertkit.lastmile.rl.ensemble import CriticEnsemble, ema_update, sample_subset
+from insertkit.lastmile.rl.nets import TanhGaussianActor, seeded
+from insertkit.lastmile.rl.samplers import SymmetricSampler
 
 FORMAT = "insertkit.sac/1"
-LATEST = "latest.json"
 
 
 class CheckpointError(InsertkitError, ValueError):
@@ -83,6 +76,10 @@ class SACConfig:
     # The mean-only anchor let the exploration widen freely where the critic is flat (entropy -22 -> -2
     # in a run that held the mean), so the actor's own online episodes missed the mouth. 0: the mean only.
     anchor_log_std_weight: float = 0.0
+    # Pessimistic actor objective: the ensemble's mean Q minus this many standard deviations across its
+    # members, so the actor is not drawn to actions only some critics like (where online RL has
+    # collapsed: mean Q peaking, then falling). 0: the mean (RLPD).
+    pessimism: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_min_critics <= self.num_critics:
@@ -99,6 +96,10 @@ class SACConfig:
             )
         if self.init_temperature <= 0:
             raise ValueError(f"SACConfig.init_temperature must be > 0, got {self.init_temperature}")
+        if not (math.isfinite(self.pessimism) and self.pessimism >= 0):
+            raise ValueError(f"SACConfig.pessimism must be finite and >= 0, got {self.pessimism}")
+        if self.pessimism > 0 and self.num_critics < 2:
+            raise ValueError("SACConfig.pessimism needs num_critics >= 2 (a spread across members)")
 
 
 def _frozen_memo(module: nn.Module) -> dict[int, Any]:
@@ -266,7 +267,10 @@ class SACAgent:
         with torch.no_grad():
             z = self.encoder(obs)
         a, logp = self.actor.sample(z, self.generator)
-        q = self.critic(torch.cat([z, a], -1), detach=True).mean(0)
+        members = self.critic(torch.cat([z, a], -1), detach=True)
+        q = members.mean(0)
+        if cfg.pessimism > 0:  # the lower confidence bound of the ensemble
+            q = q - cfg.pessimism * members.std(0)
         alpha = self.log_alpha.detach().exp()
         actor_loss = (alpha * logp - q).mean()
         bc = q.new_zeros(())
@@ -350,7 +354,8 @@ class SACAgent:
         if state.get("format") != FORMAT:
             raise CheckpointError(f"agent state has format {state.get('format')!r}, expected {FORMAT!r}")
         mine = dataclasses.asdict(self.config)
-        theirs = json.loads(state["config"])
+        # Fields added since the checkpoint was written read as their defaults (which is what it ran).
+        theirs = {**dataclasses.asdict(SACConfig()), **json.loads(state["config"])}
         diff = sorted(
             k for k in set(mine) | set(theirs) if json.dumps(mine.get(k)) != json.dumps(theirs.get(k))
         )
@@ -383,77 +388,3 @@ def train_step(agent: SACAgent, sampler: SymmetricSampler) -> dict[str, float]:
     metrics = agent.update(sampler.sample(agent.config.utd_ratio))
     metrics.update({k: float(v) for k, v in sampler.sizes().items()})
     return metrics
-
-
-# --- checkpoints ------------------------------------------------------------------------------------
-@dataclass
-class Checkpoint:
-    path: Path
-    buffers: dict[str, ReplayBuffer]
-    sampler_state: dict[str, str] | None
-    extra: dict[str, Any] = field(default_factory=dict)
-
-
-def save_checkpoint(
-    directory: str | os.PathLike[str],
-    agent: SACAgent,
-    buffers: Mapping[str, ReplayBuffer],
-    sampler: SymmetricSampler | None = None,
-    extra: Mapping[str, Any] | None = None,
-    keep: int = 2,
-) -> Path:
-    """Write `directory/step-<critic updates>/` (agent.pt, one npz per buffer, state.json) through a
-    temporary folder renamed into place, then point `directory/latest.json` at it (atomically) and prune
-    all but the newest `keep`. An interrupted save leaves the previous checkpoint as the latest."""
-    root = Path(directory)
-    root.mkdir(parents=True, exist_ok=True)
-    name = f"step-{agent.critic_updates:09d}"
-    tmp = root / f".tmp-{name}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    buf = io.BytesIO()
-    torch.save(agent.state_dict(), buf)
-    atomic_write(tmp / "agent.pt", lambda f: f.write(buf.getvalue()))
-    for bname, b in buffers.items():
-        b.save(tmp / f"{bname}.npz")
-    state = {
-        "buffers": sorted(buffers),
-        "sampler": None if sampler is None else sampler.state_dict(),
-        "extra": dict(extra or {}),
-    }
-    atomic_write_json(tmp / "state.json", state)
-    final = root / name
-    if final.exists():  # re-saving the same step (e.g. right after a resume)
-        shutil.rmtree(final)
-    os.replace(tmp, final)
-    atomic_write_json(root / LATEST, {"checkpoint": name})
-    steps = sorted(p for p in root.glob("step-*") if p.is_dir())
-    for old in steps[: max(0, len(steps) - max(1, keep))]:
-        shutil.rmtree(old, ignore_errors=True)
-    return final
-
-
-def latest_checkpoint(directory: str | os.PathLike[str]) -> Path | None:
-    """The checkpoint `latest.json` names, or None if the directory holds none yet."""
-    pointer = Path(directory) / LATEST
-    if not pointer.is_file():
-        return None
-    path = Path(directory) / json.loads(pointer.read_text())["checkpoint"]
-    if not (path / "state.json").is_file():
-        raise CheckpointError(f"{pointer} names {path.name}, which is missing or incomplete")
-    return path
-
-
-def load_checkpoint(directory: str | os.PathLike[str], agent: SACAgent) -> Checkpoint:
-    """Restore `agent` in place from the latest checkpoint under `directory` (or a `step-*` folder) and
-    return its buffers, the sampler state (for `SymmetricSampler.load_state_dict`) and `extra`."""
-    path = Path(directory)
-    if not (path / "state.json").is_file():
-        found = latest_checkpoint(path)
-        if found is None:
-            raise CheckpointError(f"no checkpoint under {path} (no {LATEST} and no state.json)")
-        path = found
-    state = json.loads((path / "state.json").read_text())
-    agent.load_state_dict(torch.load(path / "agent.pt", weights_only=True))
-    buffers = {name: ReplayBuffer.load(path / f"{name}.npz") for name in state["buffers"]}
-    return Checkpoint(path, buffers, state["sampler"], state["extra"])

@@ -16,6 +16,7 @@ settings and the seed. `load_cached_prior` returns the cache only when every inp
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -29,11 +30,11 @@ from numpy.typing import NDArray
 from insertkit.api import OBSERVATION_KEYS, PLUG_TYPE_OF_INDEX, Handoff
 from insertkit.atomic import atomic_write_json
 from insertkit.errors import InsertkitError
-from insertkit.lastmile.demos import DemoSet
 from insertkit.lastmile.learned import GT_DIM, STATE_DIM, BaseConfig, Featurizer, PolicyKind
-from insertkit.lastmile.replay import FieldSpec, ReplayBuffer
-from insertkit.lastmile.rewards import label_transitions
-from insertkit.lastmile.rollout import Rollout, Takeover, estimated_axis
+from insertkit.lastmile.rl.replay import FieldSpec, ReplayBuffer
+from insertkit.lastmile.training.demos import DemoSet
+from insertkit.lastmile.training.rewards import label_transitions
+from insertkit.lastmile.training.rollout import EpisodeResult, Rollout, Takeover, estimated_axis
 
 
 class PriorError(InsertkitError, ValueError):
@@ -53,6 +54,19 @@ def obs_specs(kind: PolicyKind, feature_shape: tuple[int, ...] | None) -> dict[s
 def add_transitions(buffer: ReplayBuffer, transitions: list[tuple]) -> None:
     for x, a, r, x2, term, trunc in transitions:
         buffer.add(x, a, r, x2, term, trunc)
+
+
+def store_transitions(
+    result: EpisodeResult, online: ReplayBuffer, prior: ReplayBuffer | None, intervened_to_prior: bool
+) -> int:
+    """HIL-SERL's storage rule: every transition to `online`; with `intervened_to_prior`, the ones a
+    takeover executed also to `prior`. Returns how many went to the prior."""
+    add_transitions(online, result.transitions)
+    if not intervened_to_prior or prior is None:
+        return 0
+    rows = [t for t, took in zip(result.transitions, result.intervened_mask, strict=True) if took]
+    add_transitions(prior, rows)
+    return len(rows)
 
 
 def prior_from_demos(
@@ -231,6 +245,36 @@ def _canonical(inputs: Mapping[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(dict(inputs), sort_keys=True, default=str))
 
 
+def prior_inputs(
+    config: Any, prior: str | os.PathLike[str] | None, feature_shape: tuple[int, ...] | None, trunk: Any
+) -> dict[str, Any]:
+    """Everything the prior of `config` (a `TrainConfig`) is built from: its cache key (`prior.json`)."""
+    c = config
+    common: dict[str, Any] = {
+        "version": PRIOR_CACHE_VERSION,
+        "policy": c.policy,
+        "residual": c.is_residual,
+        "base": dataclasses.asdict(c.base),
+        "action_scale": list(c.env_config().action_scale),
+        "image_size": c.image_size,
+        "feature_shape": list(feature_shape) if feature_shape else None,
+        "trunk_sha256": module_sha256(trunk) if c.kind.images and trunk is not None else None,
+        "seed": c.seed,
+    }
+    if prior is not None:
+        noise = list(c.inhand_noise) if c.prior_estimate else None
+        return {**common, "source": "demos", "demos": demo_identity(prior), "inhand_noise": noise}
+    return {
+        **common,
+        "source": "recorded",
+        "prior_policy": c.prior_policy,
+        "prior_options": dict(c.prior_options),
+        "episodes": c.expert_prior,
+        "env": dataclasses.asdict(c.env_config()),
+        "inhand_noise": list(c.inhand_noise),
+    }
+
+
 def prior_cache_key(inputs: Mapping[str, Any]) -> str:
     """SHA-256 of the prior's inputs (JSON with sorted keys; non-JSON values by their str)."""
     return hashlib.sha256(json.dumps(_canonical(inputs), sort_keys=True).encode()).hexdigest()
@@ -283,6 +327,8 @@ __all__ = [
     "obs_specs",
     "prior_cache_key",
     "prior_from_demos",
+    "prior_inputs",
     "recorded_prior",
     "save_cached_prior",
+    "store_transitions",
 ]

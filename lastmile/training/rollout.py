@@ -18,8 +18,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.api import Handoff, InvalidActionError, LastMilePolicy, parse_action
-from insertkit.lastmile.intervention import PrivilegedExpert
+from insertkit.lastmile import registry
 from insertkit.lastmile.learned import Featurizer
+from insertkit.lastmile.training.intervention import PrivilegedExpert
+from insertkit.lastmile.training.scenarios import scenario_start
 from insertkit.scoring import tier3_score
 from insertkit.sim.env import LastMileConfig, LastMileEnv
 from insertkit.sim.trace import scoring_trace
@@ -40,11 +42,13 @@ def training_handoff(
     assert cell is not None
     world_T_tcp = env.commanded_world_T_tcp
     E = cell.entrance_depth()
+    # The grasp the arm was placed by: the truth, unless a scenario misoriented the plug unbeknownst
+    # to the estimate (S2); the standoff: the config's, or a scenario's start (S1 presses past the face).
     tcp_T_tip, world_T_port, cov = estimated_axis(
-        world_T_tcp, cell.tcp_T_tip_true, cfg.handoff, E, rng, inhand_noise
+        world_T_tcp, env.placed_tcp_T_tip, env.start_standoff, E, rng, inhand_noise
     )
     return Handoff(
-        standoff=cfg.handoff,
+        standoff=env.start_standoff,
         world_T_tcp=world_T_tcp,
         world_T_port=world_T_port,
         port_cov=cov,
@@ -80,6 +84,17 @@ def tier3_of(cell) -> tuple[float, str]:
     return result.score, result.kind
 
 
+@dataclass(frozen=True)
+class StepState:
+    """The privileged state after one step (training only): the tip's lateral offset from the true
+    axis and its depth past the mouth (m), the tared force magnitude (N), off-limit contacts."""
+
+    lateral_m: float
+    depth_m: float
+    force_n: float
+    offlimit_contacts: int
+
+
 @dataclass
 class EpisodeResult:
     index: int
@@ -93,9 +108,15 @@ class EpisodeResult:
     lateral_mm: float
     depth_mm: float
     transitions: list[tuple] = field(default_factory=list, repr=False)
+    intervention_steps: int = 0  # steps a takeover (expert, plugin or operator) executed
+    # Per step: whether the takeover executed it, and the privileged state after it (`StepState`), for
+    # the storage rule and the recovery gate; not logged.
+    intervened_mask: list[bool] = field(default_factory=list, repr=False)
+    trace: list[StepState] = field(default_factory=list, repr=False)
 
     def row(self) -> dict[str, Any]:
-        return {k: v for k, v in dataclasses.asdict(self).items() if k != "transitions"}
+        hidden = ("transitions", "intervened_mask", "trace")
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in hidden}
 
 
 # --- who takes over -------------------------------------------------------------------------------
@@ -109,14 +130,16 @@ class Takeover(Protocol):
 
     def start(self, env: LastMileEnv, handoff: Handoff) -> None: ...
 
-    def act(self, env: LastMileEnv, obs: Mapping[str, Any]) -> NDArray[np.float64]: ...
+    def act(self, env: LastMileEnv, obs: Mapping[str, Any]) -> NDArray[np.float64] | None:
+        """The env action of this step, or None to let the actor act it (an operator's released
+        deadman; the expert and plugins always act)."""
 
     def sync(self, world_T_cmd: Mat4) -> None:
         """Someone else executed `world_T_cmd` (a teacher in shadow labels the learner's states)."""
 
 
 class ExpertTakeover:
-    """The privileged expert of `lastmile.intervention` (reads the truth: training only)."""
+    """The privileged expert of `lastmile.training.intervention` (reads the truth: training only)."""
 
     actor_bounded = False
 
@@ -198,15 +221,20 @@ class Rollout:
         use_features: bool = True,
         takeover: Callable[[], Takeover] = ExpertTakeover,
         shadow: Callable[[], Takeover] | None = None,
+        scenario: str | None = None,
     ) -> EpisodeResult:
         """One episode from a fresh handoff. `actor(inputs) -> actor action`; with `intervene_after`, a
         `takeover()` (the privileged expert by default) acts from that step on. `port_truth`: gt_pose reads
         the true port pose. `use_features`: image kinds get trunk features (the learner); False: raw
         images (a deployed actor). `shadow()`: a teacher that sees every step from the handoff, told the
         executed command, and whose action (as an actor output) is recorded instead of the actor's: DAgger's
-        labels of the learner's own states (not what was executed: for cloning, not for a critic)."""
+        labels of the learner's own states (not what was executed: for cloning, not for a critic).
+        `scenario`: a failure start ("s1", "s2": `scenarios.py`) instead of the nominal handoff."""
         rng = np.random.default_rng([seed, index, 7])
-        obs, info = self.env.reset(seed=episode_seed(seed, index))
+        options = None
+        if scenario is not None:  # its own stream: the nominal draws of the episode are unchanged
+            options = {"start": scenario_start(scenario, np.random.default_rng([seed, index, 13]))}
+        obs, info = self.env.reset(seed=episode_seed(seed, index), options=options)
         cell = self.env.cell
         handoff = training_handoff(self.env, rng, self.inhand_noise)
         featurizer.reset(handoff)
@@ -217,25 +245,34 @@ class Rollout:
         if teacher is not None:
             teacher.start(self.env, handoff)
         transitions: list[tuple] = []
+        mask: list[bool] = []
+        trace: list[StepState] = []
         ret = 0.0
         while True:
             if intervene_after is not None and expert is None and featurizer.k >= intervene_after:
                 expert = takeover()
                 expert.start(self.env, handoff)
-            if expert is not None:
-                a_env = expert.act(self.env, obs)
+            # A takeover may decline a step (an operator without the deadman): the actor acts then.
+            a_env = expert.act(self.env, obs) if expert is not None else None
+            took = a_env is not None
+            if took:
                 a_actor = featurizer.to_actor_action(a_env)
                 if expert.actor_bounded:
                     a_env = featurizer.compose(a_actor)
             else:
                 a_actor = np.asarray(actor(x), np.float32)
                 a_env = featurizer.compose(a_actor)
+            mask.append(took)
             if teacher is not None:
                 teacher.sync(self.env.commanded_world_T_tcp)
                 a_actor = featurizer.to_actor_action(teacher.act(self.env, obs))
             obs, reward, terminated, truncated, info = self.env.step(a_env)
             featurizer.advance(a_env)
             ret += reward
+            force = float(np.linalg.norm(np.nan_to_num(np.asarray(obs["ft"], float)[:3])))
+            trace.append(
+                StepState(info["lateral_error_m"], info["depth_m"], force, int(info["offlimit_contacts"]))
+            )
             x2 = self._inputs(featurizer, obs, truth, use_features)
             if record:
                 transitions.append((x, a_actor, reward, x2, terminated, truncated))
@@ -251,10 +288,13 @@ class Rollout:
             kind,
             float(ret),
             featurizer.k,
-            expert is not None,
+            any(mask),
             info["lateral_error_m"] * 1e3,
             info["depth_m"] * 1e3,
             transitions,
+            int(sum(mask)),
+            mask,
+            trace,
         )
 
 
@@ -285,10 +325,22 @@ __all__ = [
     "ExpertTakeover",
     "PluginTakeover",
     "Rollout",
+    "StepState",
     "Takeover",
     "episode_seed",
     "estimated_axis",
     "ladder_row",
+    "plugin_takeover",
     "tier3_of",
     "training_handoff",
 ]
+
+
+def plugin_takeover(policy: str, options: tuple[tuple[str, Any], ...] = ()) -> Callable[[], Takeover]:
+    """The privileged expert for "expert"; otherwise the installed last-mile plugin of that name, made
+    with `options`. One is made here, so an unknown name or option fails now, not after an hour."""
+    if policy == "expert":
+        return ExpertTakeover
+    kwargs = dict(options)
+    registry.create(policy, **kwargs)
+    return lambda: PluginTakeover(registry.create(policy, **kwargs))

@@ -1,0 +1,186 @@
+"""The trainer's settings (`TrainConfig`), its error and the seed offsets that keep its episode streams apart.
+
+Apart from the loop (`train.py`) so the ladder, the BC run and the CLI read the settings without the
+trainer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from insertkit.errors import InsertkitError
+from insertkit.lastmile.learned import KINDS, BaseConfig, PolicyKind
+from insertkit.lastmile.rl.bc import BCConfig
+from insertkit.lastmile.rl.health import QPeakConfig
+from insertkit.lastmile.rl.sac import SACConfig
+from insertkit.lastmile.training.dagger import DaggerConfig
+from insertkit.lastmile.training.recovery import RecoveryGate
+from insertkit.lastmile.training.warmstart import WarmStartConfig
+from insertkit.sim.env import LastMileConfig
+
+EPISODES_CSV = "episodes.csv"
+LEARNER_CSV = "learner.csv"
+WARM_START_JSON = "warm_start.json"
+EVAL_SEED_OFFSET = 1_000_003  # evaluation trials never coincide with training ones
+EXPERT_SEED_OFFSET = 2_000_003  # nor do the expert prior's
+DAGGER_SEED_OFFSET = 3_000_003  # nor the DAgger rounds' episodes
+SELECT_SEED_OFFSET = 4_000_003  # nor the held-out checkpoint selection's (nor the ladder's)
+SELECTION_CSV = "selection.csv"
+HEALTH_JSON = "health.json"
+# Rungs that are not plugins: the axial base descent alone (a residual's base, not the `geometric`
+# plugin, which a rung of that name runs), the exported initial and trained actors.
+BUILTIN_RUNGS = ("axial_base", "initial", "trained")
+# A rung beside them: the checkpoint the held-out evaluation selected (`select_episodes` > 0).
+BEST_RUNG = "best"
+# The ladder runs in the last-mile env, whose handoff is simulated from the true port and grasp plus noise
+# (`rollout.training_handoff`): privileged inputs (labels of `episodes.privileged`) for every rung.
+LADDER_PRIVILEGED = ("port truth", "plug truth")
+LADDER_HANDOFF = (
+    "simulated from the true port and grasp plus noise (insertkit/LastMile-v0); the deployable figure is "
+    "`insertkit episode --policy NAME --policy-path RUN/deploy`"
+)
+
+
+class TrainingError(InsertkitError, ValueError):
+    """A training run cannot start as configured (names the field and the fix)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    policy: str = "rlpd"
+    handoff: float = 0.04  # m
+    steps: int = 3000  # online env steps (SAC) or gradient steps (BC)
+    seed: int = 0
+    image_size: int = 64
+    max_episode_steps: int = 260  # 13 s: an SFP descent from 4 cm plus the 1 s touch event
+    residual: bool | None = None  # None: the kind's default (residual_sac only)
+    base: BaseConfig = BaseConfig()
+    # Initial temperature 0.01 (HIL-SERL's robot setting) instead of RLPD's 1.0 for state tasks: the dense
+    # rewards here are ~0.1 per step, and at alpha = 1 the entropy bonus dominated them; the residual
+    # actor's log-std ran to its maximum and the plug random-walked 30+ mm off the axis.
+    sac: SACConfig = SACConfig(init_temperature=0.01)
+    warm_start: WarmStartConfig = WarmStartConfig()  # offline BC of the actor + critic warm-up (prior)
+    # DAgger rounds between the cloning and the critic warm-up, labelled by `prior_policy` in shadow.
+    dagger: DaggerConfig = DaggerConfig()
+    # The prior's demonstrations start from a simulated handoff estimate (`inhand_noise`), as online
+    # episodes do; False: from the truth (the research's prior).
+    prior_estimate: bool = True
+    # Without --prior: this many episodes of the privileged expert (`lastmile.training.intervention`) from fresh
+    # handoffs of the training env as the prior. Its descent is the base's on the true axis, so a residual
+    # target is the correction of the handoff's error and nothing else (teacher demonstrations also hold
+    # the teacher's own approach and speed).
+    expert_prior: int = 0
+    # Who records that prior: "expert" (the privileged expert above) or the name of any installed
+    # last-mile plugin, e.g. "search" (the classical force-guided finish, deploy inputs only: a prior an
+    # F/T-only policy can in principle reproduce, unlike the expert's corrections from the truth).
+    prior_policy: str = "expert"
+    prior_options: tuple[tuple[str, Any], ...] = ()  # keyword arguments of that plugin (and of its rung)
+    # The evaluation ladder's rungs, in order: "axial_base", "initial", "trained" or any plugin name (it
+    # runs from the handoff in the same env, on the same trials; "geometric" is the plugin).
+    ladder_rungs: tuple[str, ...] = BUILTIN_RUNGS
+    batch_size: int = 256
+    warmup_steps: int = 200  # online transitions before the first update
+    intervene: float = 0.5  # probability of a privileged takeover per online episode (0: the research's RLPD)
+    intervene_final: float = 0.1  # ... annealed linearly to this over the run
+    intervene_after: int = 30  # actor steps before the takeover
+    inhand_noise: tuple[float, float] = (0.0003, 0.005)  # m, rad: sigma of the in-hand estimate's error
+    handoff_noise: float = 0.0005  # m: sigma of the lateral handoff error (LastMileConfig.handoff_noise)
+    checkpoint_every: int = 10  # episodes
+    eval_episodes: int = 50
+    round_episodes: int = 5  # episodes per "round" of the seats-per-round curve
+    bc: BCConfig = BCConfig()
+    bc_validation_fraction: float = 0.1
+    state_latent: int = 64
+    visual_latent: int = 128
+    # Residual kinds start as the base: the actor's mean head at zero and a small exploration noise
+    # (std exp(-1.5) = 0.22, i.e. 0.13 mm per step), so the first episodes seat as often as geometric.
+    residual_init_log_std: float = -1.5
+    threads: int | None = None
+    # HIL-SERL's storage rule: the transitions a takeover executed (the expert, a plugin, an operator)
+    # go to the prior too, not only to the online buffer. False: online only (the runs of docs/train.md).
+    intervened_to_prior: bool = False
+    # The Recovery Buffer's share of each batch; > 0 makes it Demo : RL : Recovery = (1 - r)/2 : (1 - r)/2 : r
+    # (0.2: 4 : 4 : 2), episodes gated by `recovery` (`lastmile.training.recovery`). 0: no third buffer.
+    recovery_fraction: float = 0.0
+    recovery: RecoveryGate = RecoveryGate()
+    # Checkpoint selection by a held-out evaluation: at every checkpoint the deterministic actor runs this
+    # many fresh trials (their own seeds) and the best so far is kept in deploy_best/ (0: none, the last
+    # checkpoint's deploy/ is the result).
+    select_episodes: int = 0
+    health: QPeakConfig = QPeakConfig()  # the learner-health warning on mean Q peaking and falling
+
+    def __post_init__(self) -> None:
+        if self.policy not in KINDS:
+            raise TrainingError(
+                f"TrainConfig.policy {self.policy!r} is not known; use one of {sorted(KINDS)}"
+            )
+        if not 0.0 <= self.handoff <= 0.1:
+            raise TrainingError(f"TrainConfig.handoff {self.handoff}: use a standoff in [0, 0.1] m")
+        for name in ("steps", "max_episode_steps", "batch_size", "checkpoint_every", "round_episodes"):
+            if int(getattr(self, name)) < 1:
+                raise TrainingError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if min(self.eval_episodes, self.warmup_steps, self.expert_prior, self.select_episodes) < 0:
+            raise TrainingError(
+                "TrainConfig.eval_episodes, warmup_steps, expert_prior and select_episodes must be >= 0"
+            )
+        if not 0.0 <= self.recovery_fraction < 1.0:
+            raise TrainingError(
+                f"TrainConfig.recovery_fraction must be in [0, 1), got {self.recovery_fraction}"
+            )
+        if not self.ladder_rungs:
+            raise TrainingError("TrainConfig.ladder_rungs is empty; name at least one rung (e.g. axial_base)")
+        for name in ("intervene", "intervene_final"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise TrainingError(f"TrainConfig.{name} must be a probability in [0, 1]")
+
+    @property
+    def kind(self) -> PolicyKind:
+        return KINDS[self.policy]
+
+    @property
+    def is_residual(self) -> bool:
+        return self.kind.residual if self.residual is None else bool(self.residual)
+
+    def env_config(self) -> LastMileConfig:
+        return LastMileConfig(
+            image_size=self.image_size,
+            handoff=self.handoff,
+            max_steps=self.max_episode_steps,
+            handoff_noise=self.handoff_noise,
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self), default=str))
+
+
+def check_same_run(config: TrainConfig, logdir: Path) -> None:
+    """A run folder resumes only the run that made it: the settings that shape the learning must match."""
+    path = logdir / "config.json"
+    if not path.is_file():
+        return
+    mine, theirs = config.to_json(), json.loads(path.read_text())
+    # Settings added since that run was made read as their defaults (which is what it ran).
+    theirs = _with_defaults(theirs, TrainConfig(policy=config.policy).to_json())
+    # Free: what does not shape the learning (steps: a resume keeps the ring and anneal it started with).
+    free = {"steps", "eval_episodes", "threads", "checkpoint_every", "ladder_rungs"}
+    diff = sorted(k for k in set(mine) | set(theirs) if k not in free and mine.get(k) != theirs.get(k))
+    if diff:
+        raise TrainingError(
+            f"{logdir} holds a run with other settings ({', '.join(diff)}); resume it with the same "
+            "options or use a fresh --logdir"
+        )
+
+
+def _with_defaults(theirs: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
+    """`theirs` with the keys it lacks taken from `defaults` (nested dicts too)."""
+    out = dict(theirs)
+    for k, v in defaults.items():
+        if k not in out:
+            out[k] = v
+        elif isinstance(v, dict) and isinstance(out[k], dict):
+            out[k] = _with_defaults(out[k], v)
+    return out

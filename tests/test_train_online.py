@@ -1,0 +1,172 @@
+"""The trainer's online-learning safeguards in short real runs: checkpoints that survive damage and logs cut
+back to them on resume, HIL-SERL's storage rule, the Recovery Buffer in the batches, held-out checkpoint
+selection and the learner-health warning.
+
+The trainer runs are marked slow (minutes on 2 shared cores): `python -m pytest -m slow tests/test_train_online.py`.
+The damage cases themselves are fast unit tests in tests/test_rl_resume.py."""
+
+import csv
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from insertkit.lastmile.rl.checkpoint import latest_checkpoint
+from insertkit.lastmile.rl.health import QPeakConfig
+from insertkit.lastmile.rl.replay import ReplayBuffer
+from insertkit.lastmile.training.train import Trainer
+from insertkit.tools.cli import main
+from tests.test_train import tiny
+
+
+def _rows(path):
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+def test_a_killed_run_resumes_from_the_newest_intact_checkpoint_with_its_logs_cut_back(tmp_path, monkeypatch):
+    import insertkit.lastmile.training.train as train_mod
+
+    cfg = tiny(intervene=0.5, eval_episodes=0, steps=40, max_episode_steps=10)
+    whole = Trainer(cfg, tmp_path / "whole")
+    assert whole.run()["episodes"] >= 4
+    real = train_mod.save_checkpoint
+
+    class KilledError(Exception):
+        pass
+
+    def save(directory, agent, buffers, sampler, extra):
+        if extra["episode"] >= 4:  # killed after logging episode 4, before its checkpoint
+            raise KilledError
+        real(directory, agent, buffers, sampler, extra)
+
+    with monkeypatch.context() as m:
+        m.setattr(train_mod, "save_checkpoint", save)
+        with pytest.raises(KilledError):
+            Trainer(cfg, tmp_path / "split").run()
+    split = tmp_path / "split"
+    assert len(_rows(split / "episodes.csv")) == 4  # episode 4 logged, not checkpointed
+    newest = latest_checkpoint(split / "checkpoints")
+    assert json.loads((newest / "state.json").read_text())["extra"]["episode"] == 3
+    data = (newest / "agent.pt").read_bytes()
+    (newest / "agent.pt").write_bytes(data[: len(data) // 3])  # and its newest checkpoint damaged
+    events = []
+    resumed = Trainer(cfg, split, progress=lambda e, d: events.append((e, d)))
+    resumed.run()
+    notes = [d["note"] for e, d in events if e == "checkpoint"]
+    assert len(notes) == 1 and "agent.pt does not match its sha256" in notes[0]
+    (resume,) = [d for e, d in events if e == "resume"]
+    assert resume["episode"] == 2 and resume["logged_episodes"] == 2  # episodes 3 and 4 cut, then rerun
+    for name in ("episodes.csv", "learner.csv"):  # no episode twice, and the rerun equals the original
+        assert (split / name).read_text() == (tmp_path / "whole" / name).read_text(), name
+    for a, b in zip(whole.agent.actor.parameters(), resumed.agent.actor.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_an_empty_agent_pt_with_no_older_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
+    args = [
+        "train", "--policy", "residual_sac", "--handoff", "0.01", "--steps", "12", "--max-episode-steps", "6",
+        "--eval-episodes", "0", "--batch", "8", "--utd", "1", "--critics", "2", "--image-size", "16",
+        "--logdir", str(tmp_path / "run"), "--intervene", "0",
+    ]  # fmt: skip
+    main(args)
+    (ckpt,) = (tmp_path / "run" / "checkpoints").glob("step-*")
+    (ckpt / "agent.pt").write_bytes(b"")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main([*args[:6], "24", *args[7:]])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and "\n" not in err
+    assert (
+        "no intact checkpoint" in err
+        and "agent.pt does not match its sha256" in err
+        and "fresh --logdir" in err
+    )
+
+
+@pytest.mark.slow
+def test_storage_rule_recovery_share_selection_and_health_in_one_run(tmp_path):
+    cfg = tiny(
+        steps=60,
+        eval_episodes=1,
+        expert_prior=2,
+        intervene=1.0,
+        intervene_final=1.0,
+        intervene_after=5,
+        intervened_to_prior=True,
+        recovery_fraction=0.2,
+        select_episodes=1,
+        checkpoint_every=2,
+        health=QPeakConfig(window=1, drop=1e-6, min_after=1),  # any fall after a peak: the plumbing fires
+    )
+    events = []
+    # The operator's y/n says every episode is a recovery, so the third buffer fills in a short run.
+    t = Trainer(cfg, tmp_path / "run", progress=lambda e, d: events.append((e, d)), ask=lambda result: True)
+    n_prior = len(t.prior)
+    summary = t.run()
+    run = tmp_path / "run"
+    eps = _rows(run / "episodes.csv")
+    intervened = sum(int(r["intervention_steps"]) for r in eps)
+    assert intervened > 0 and all(int(r["intervention_steps"]) > 0 for r in eps)
+    # HIL-SERL's storage rule: every transition online, the intervened ones also in the prior.
+    ckpt = latest_checkpoint(run / "checkpoints")
+    assert len(ReplayBuffer.load(ckpt / "prior.npz")) == n_prior + intervened == len(t.prior)
+    assert len(ReplayBuffer.load(ckpt / "online.npz")) == summary["env_steps"]
+    recovery = ReplayBuffer.load(ckpt / "recovery.npz")
+    assert len(recovery) == sum(int(r["recovery_rows"]) for r in eps) > 0
+    learner = _rows(run / "learner.csv")
+    assert int(float(learner[-1]["recovery_size"])) > 0
+    # Held-out selection: the initial actor first, then every checkpoint; deploy_best is the best row's.
+    sel = _rows(run / "selection.csv")
+    assert sel[0]["episode"] == "0" and len(sel) == len([e for e, _ in events if e == "select"]) >= 2
+    best = max(sel, key=lambda r: (int(r["full"]), float(r["mean_tier3"]), -int(r["episode"])))
+    assert summary["best"]["episode"] == int(best["episode"])
+    stage = json.loads((run / "deploy_best" / "policy.json").read_text())["provenance"]
+    assert stage.get("episode", 0) == int(best["episode"])
+    assert "best" in summary["ladder"]  # a rung beside the last checkpoint's
+    # Learner health: the warning reached the progress stream and health.json.
+    warned = [d for e, d in events if e == "health"]
+    assert warned and json.loads((run / "health.json").read_text())[0]["peak"] == pytest.approx(
+        warned[0]["peak"]
+    )
+    assert "mean Q peaked" in warned[0]["message"]
+
+
+@pytest.mark.slow
+def test_an_operator_can_take_over_training_episodes_within_the_curriculum(tmp_path):
+    from insertkit.lastmile.training.teleop import (
+        InterventionCurriculum,
+        KeyboardSource,
+        KeyEvent,
+        ScriptedEvents,
+    )
+
+    # The deadman held from the first poll and never released: the operator pushes in on every step it may.
+    keys = KeyboardSource(ScriptedEvents({0: [KeyEvent("space", True), KeyEvent("e", True)]}), speed=0.5)
+    cur = InterventionCurriculum(((0, "whole"), (1, "approach"), (2, "none")), approach_gate=0.005)
+    cfg = tiny(steps=40, max_episode_steps=10, eval_episodes=0, intervene=0.0, handoff=0.01)
+    Trainer(cfg, tmp_path / "op", operator=keys, curriculum=cur).run()
+    eps = _rows(tmp_path / "op" / "episodes.csv")
+    steps = [int(r["intervention_steps"]) for r in eps]
+    assert steps[0] == int(eps[0]["steps"])  # whole: every step
+    assert 0 < steps[1] < int(eps[1]["steps"])  # approach: until 5 mm before the mouth
+    assert all(s == 0 for s in steps[2:])  # none
+    assert dataclasses.asdict(cur)["approach_gate"] == 0.005 and np.isfinite(float(eps[0]["tier3"]))
+
+
+def test_truncate_rows_keeps_the_leading_rows_and_drops_a_torn_line(tmp_path):
+    from insertkit.lastmile.training.runlog import append_csv, truncate_rows
+
+    path = tmp_path / "episodes.csv"
+    for i in range(5):
+        append_csv(path, {"index": i, "tier3": 10.0 * i})
+    with path.open("a") as f:
+        f.write("5,")  # a kill mid-line
+    assert truncate_rows(path, lambda r: int(r["index"]) < 9) == 5  # the torn row dropped
+    assert truncate_rows(path, lambda r: int(r["index"]) < 3) == 3
+    assert [r["index"] for r in _rows(path)] == ["0", "1", "2"]
+    append_csv(path, {"index": 3, "tier3": 30.0})  # the resumed run appends under the same header
+    assert path.read_text().splitlines()[0] == "index,tier3" and len(_rows(path)) == 4
