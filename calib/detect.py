@@ -4,8 +4,8 @@ findCirclesGrid); views without the board are skipped and listed with the reason
 ChArUco is detected with settings tuned for a partly seen board: OpenCV's defaults interpolate a corner
 only between two detected markers, so a board cut by the image edge loses the corners along the cut;
 the tuned detector takes a corner beside one marker and re-finds missed markers from the board layout.
-Its corners are used for the views OpenCV's defaults leave with too few corners; each image's count
-with both is kept for the report (before / after).
+It runs on the views OpenCV's defaults leave with too few corners, and its corners are used there;
+each image's count before and after is kept for the report (the same where the defaults sufficed).
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ class Skipped:
 class Detections:
     by_camera: dict[str, list[Detection]] = field(default_factory=dict)
     skipped: list[Skipped] = field(default_factory=list)
-    # (camera, view id) -> (corners with OpenCV's default ChArUco settings, corners with the tuned ones)
+    # (camera, view id) -> (corners with OpenCV's default ChArUco settings, corners used: the tuned
+    # detector's where the defaults gave fewer than min_corners, else the same)
     corner_counts: dict[tuple[str, str], tuple[int, int]] = field(default_factory=dict)
 
     def count(self, camera: str) -> int:
@@ -149,12 +150,12 @@ def detect_capture_set(
                 )
             ids, pts = detect_image(img, cs.target, default)
             if tuned is not None:
-                # the tuned corners are used where OpenCV's defaults leave the view unusable (a board
-                # partly seen); a whole board keeps the default corners, which are the most precise
-                t_ids, t_pts = detect_image(img, cs.target, tuned)
-                out.corner_counts[(cam, view.id)] = (len(ids), len(t_ids))
-                if len(ids) < min_corners:
-                    ids, pts = t_ids, t_pts
+                # the tuned detector runs where OpenCV's defaults leave the view unusable (a board partly
+                # seen); elsewhere the default corners, the most precise, are kept (and the time saved)
+                n_default = len(ids)
+                if n_default < min_corners:
+                    ids, pts = detect_image(img, cs.target, tuned)
+                out.corner_counts[(cam, view.id)] = (n_default, len(ids))
             if progress is not None:
                 progress(1)
             if len(ids) == 0:

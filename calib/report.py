@@ -239,19 +239,18 @@ def report_text(rep: dict[str, Any]) -> str:
         (n, c["corners_default_vs_tuned"]) for n, c in rep["cameras"].items() if c["corners_default_vs_tuned"]
     ]
     if counts:
+        k = rep["min_corners"]
         lines += [
             "",
-            "ChArUco corners over all images, OpenCV's default settings -> tuned for partly seen boards",
+            f"ChArUco corners: OpenCV's defaults -> the detector tuned for partly seen boards, run where the defaults gave < {k}",
         ]
         for n, per in counts:
-            a = sum(v["default"] for v in per.values())
-            b = sum(v["tuned"] for v in per.values())
-            more = sum(v["tuned"] > v["default"] for v in per.values())
-            saved = sum(v["default"] < rep["min_corners"] <= v["tuned"] for v in per.values())
-            lines.append(
-                f"  {n:<8} {a} -> {b} corners; {more} of {len(per)} images gave more; {saved} image(s) "
-                f"usable only with the tuned detector (< {rep['min_corners']} corners before)"
+            ran = {v: c for v, c in per.items() if c["default"] < k}
+            shown = (
+                ", ".join(f"{v} {c['default']}->{c['tuned']}" for v, c in ran.items()) or "no image needed it"
             )
+            saved = sum(c["tuned"] >= k for c in ran.values())
+            lines.append(f"  {n:<8} {shown}; {saved} image(s) usable only with the tuned detector")
     studies = [(n, c["distortion_models"]) for n, c in rep["cameras"].items() if "distortion_models" in c]
     if studies:
         lines += [

@@ -228,6 +228,7 @@ def test_partly_hidden_boards_are_used_with_the_tuned_detector(eth_copy):
     assert mm < 0.2 and deg < 0.05  # measured: 0.028 mm, 0.020 deg
     text = report_text(build_report(run))
     assert f"{len(rescued)} image(s) usable only with the tuned detector" in text
+    assert all(b == a for a, b in counts.values() if a >= 12)  # the defaults served: their corners kept
 
 
 def test_distortion_model_chosen_by_held_out_reprojection(eth_set):
