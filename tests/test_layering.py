@@ -48,28 +48,6 @@ MAY_IMPORT: dict[str, set[str]] = {
     "insertkit.datasets": set(),
 }
 
-# Modules that sit in lastmile/ until the split of issue 13 moves them to lastmile/rl and
-# lastmile/training: the layer design.md gives them, so the deployable policies' rule binds only the
-# deployable files meanwhile. Entries whose module is gone are unused; remove them once the split lands.
-LASTMILE_BEFORE_SPLIT = {
-    **dict.fromkeys(("sac", "ensemble", "nets", "replay", "samplers", "bc"), "insertkit.lastmile.rl"),
-    **dict.fromkeys(
-        (
-            "rollout",
-            "prior",
-            "warmstart",
-            "dagger",
-            "intervention",
-            "rewards",
-            "demos",
-            "train",
-            "curves",
-            "runlog",
-        ),
-        "insertkit.lastmile.training",
-    ),
-}
-
 # (importing module, imported module) -> why it is allowed for now. Each is a known debt, named here so
 # that it shows in review instead of passing silently; remove the entry with the import.
 EXCEPTIONS: dict[tuple[str, str], str] = {}
@@ -92,9 +70,6 @@ def layer_of(module: str) -> str | None:
         return SIM
     if top != ROOT:
         return None
-    parts = module.split(".")
-    if len(parts) >= 3 and parts[1] == "lastmile" and parts[2] in LASTMILE_BEFORE_SPLIT:
-        return LASTMILE_BEFORE_SPLIT[parts[2]]
     best = None
     for layer in MAY_IMPORT:
         if (module == layer or module.startswith(layer + ".")) and (best is None or len(layer) > len(best)):
