@@ -146,6 +146,16 @@ def test_known_intrinsics_fixed_and_as_prior(eth_set, tmp_path):
     assert fixed.calibration.covariances["static"].sigmas()["fx"] == 0.0  # held: no variance of its own
     mm, deg = pose_error(cam.base_T_cam, truth.base_T_cam)
     assert mm < 0.2 and deg < 0.05
+    # an earlier insertkit calibration states its own uncertainty: a prior takes it from the file
+    from insertkit.calib.io import save_calibration
+    from insertkit.calib.known_intrinsics import load_intrinsics, with_mode
+
+    est = run_calibration(eth_set).calibration
+    save_calibration(tmp_path / "earlier.yaml", est)
+    k = with_mode(load_intrinsics(tmp_path / "earlier.yaml", "static"), "prior", (640, 480), "static")
+    assert k.sigma_from == "the file" and k.sigma[0] == pytest.approx(
+        est.covariances["static"].sigmas()["fx"]
+    )
     prior = run_calibration(eth_set, known_intrinsics=_truth_intrinsics({"static": truth}, "prior"))
     p = prior.calibration.cameras["static"]
     assert p.fx != truth.fx and abs(p.fx - truth.fx) < 1.0  # estimated, pulled to the prior
