@@ -74,6 +74,9 @@ def capture_eye_to_hand(
     trial = random_trial_set(seed, 1, "sc").trials[0]
     probe = Workcell(trial, seed=seed, options=WorldOptions(camera_scale=0.1), grasp_noise=False)
     home_tcp, tcp_T_tip = probe.world_T_tcp(), probe.spec.tcp_T_tip
+    flange = probe.model.body("flange").id
+    # the plate hangs from the flange body: its pose is given in the flange frame
+    flange_T_tcp = inv(make_T(probe.data.xmat[flange].reshape(3, 3), probe.data.xpos[flange])) @ home_tcp
     probe.close()
     W, H = opt.target.size_m
     # the plate beyond the plug tip, printed side facing along the tool axis (target z = -tool z)
@@ -86,19 +89,8 @@ def capture_eye_to_hand(
     cam_pos = np.array([centre_home[0], centre_home[1], max(centre_home[2] - opt.height, TABLE_TOP_Z + 0.02)])
     world_T_cam0 = make_T(so3_exp([0.1, -0.08, 0.0]), cam_pos)
     extras = (
-        CharucoPlate.at(opt.target, tcp_T_target0, 0.0, parent="flange", name=PLATE),
-        StaticCamera(CAMERA, tuple(map(tuple, world_T_cam0)), opt.fovy_deg),
-    )
-    # the plate's parent is the flange: re-express the wanted TCP-frame pose in the flange frame
-    cell = Workcell(trial, seed=seed, options=WorldOptions(camera_scale=0.1), grasp_noise=False)
-    m, dd = cell.model, cell.data
-    flange = m.body("flange").id
-    world_T_flange = make_T(dd.xmat[flange].reshape(3, 3), dd.xpos[flange])
-    flange_T_tcp = inv(world_T_flange) @ cell.world_T_tcp()
-    cell.close()
-    extras = (
         CharucoPlate.at(opt.target, flange_T_tcp @ tcp_T_target0, 0.0, parent="flange", name=PLATE),
-        extras[1],
+        StaticCamera(CAMERA, tuple(map(tuple, world_T_cam0)), opt.fovy_deg),
     )
     cell = Workcell(
         trial, seed=seed, options=WorldOptions(camera_scale=0.1, extras=extras), grasp_noise=False
