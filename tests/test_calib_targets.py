@@ -146,6 +146,12 @@ def test_unknown_capture_yaml_key_and_bad_setup_are_errors(tmp_path):
     meta_path.write_text(yaml.safe_dump({**meta, "setup": "eye_on_hand"}))
     with pytest.raises(CaptureSetError, match=r"setup 'eye_on_hand' for camera 'camera'"):
         load_capture_set(tmp_path / "set")
+    # per camera, for a set that mixes wrist and static cameras
+    meta_path.write_text(yaml.safe_dump({**meta, "setup": {"camera": "eye_to_hand"}}))
+    assert load_capture_set(tmp_path / "set").setup == {"camera": "eye_to_hand"}
+    meta_path.write_text(yaml.safe_dump({**meta, "setup": {"wrist": "eye_in_hand"}}))
+    with pytest.raises(CaptureSetError, match=r"setup names camera\(s\) \['wrist'\] that are not in cameras"):
+        load_capture_set(tmp_path / "set")
 
 
 def test_intrinsics_files_in_three_formats(tmp_path):
