@@ -208,6 +208,7 @@ def test_tuned_charuco_detection_keeps_the_corners_of_a_partly_seen_board(eth_se
         pc = cs.target.corners[ids] @ cam_T_target[:3, :3].T + cam_T_target[:3, 3]
         errs.append(np.linalg.norm(truth.project(pc) - pts, axis=1))
     e = np.concatenate(errs)
+    print(f"boards cut in half: {n_default} corners with OpenCV's defaults, {n_tuned} tuned")  # 127, 182
     assert n_tuned >= 1.3 * n_default, (n_default, n_tuned)
     assert np.median(e) < 0.1 and np.percentile(e, 95) < 0.5
 
