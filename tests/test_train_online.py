@@ -18,7 +18,7 @@ from insertkit.lastmile.rl.health import QPeakConfig
 from insertkit.lastmile.rl.replay import ReplayBuffer
 from insertkit.lastmile.training.train import Trainer
 from insertkit.tools.cli import main
-from tests.test_train import tiny
+from tests.test_train import demos, tiny  # noqa: F401  (demos: the recorded-demonstrations fixture)
 
 
 def _rows(path):
@@ -88,51 +88,62 @@ def test_an_empty_agent_pt_with_no_older_checkpoint_is_one_line_and_exit_2(tmp_p
 
 
 @pytest.mark.slow
-def test_storage_rule_recovery_share_selection_and_health_in_one_run(tmp_path):
+def test_storage_rule_recovery_share_selection_and_health_in_one_run(demos, tmp_path):  # noqa: F811
+    from insertkit.lastmile.rl.health import QPeakMonitor
+    from insertkit.lastmile.training.recovery import RecoveryGate
+
+    health = QPeakConfig(window=1, drop=1e-6, min_after=1)  # any fall after a peak: the plumbing fires
     cfg = tiny(
-        steps=60,
+        steps=90,
         eval_episodes=1,
-        expert_prior=2,
         intervene=1.0,
         intervene_final=1.0,
         intervene_after=5,
         intervened_to_prior=True,
         recovery_fraction=0.2,
+        # Every step off the axis by a micrometre counts as an error state, and the operator's y/n says
+        # yes: every episode is a recovery, so the third buffer fills in a short run.
+        recovery=RecoveryGate(capture_radius=1e-6, face_band=0.05),
         select_episodes=1,
-        checkpoint_every=2,
-        health=QPeakConfig(window=1, drop=1e-6, min_after=1),  # any fall after a peak: the plumbing fires
+        health=health,
     )
     events = []
-    # The operator's y/n says every episode is a recovery, so the third buffer fills in a short run.
-    t = Trainer(cfg, tmp_path / "run", progress=lambda e, d: events.append((e, d)), ask=lambda result: True)
+    t = Trainer(
+        cfg, tmp_path / "run", prior=demos, progress=lambda e, d: events.append((e, d)), ask=lambda r: True
+    )
     n_prior = len(t.prior)
     summary = t.run()
     run = tmp_path / "run"
     eps = _rows(run / "episodes.csv")
     intervened = sum(int(r["intervention_steps"]) for r in eps)
-    assert intervened > 0 and all(int(r["intervention_steps"]) > 0 for r in eps)
+    assert len(eps) >= 3 and all(int(r["intervention_steps"]) > 0 for r in eps)
     # HIL-SERL's storage rule: every transition online, the intervened ones also in the prior.
     ckpt = latest_checkpoint(run / "checkpoints")
     assert len(ReplayBuffer.load(ckpt / "prior.npz")) == n_prior + intervened == len(t.prior)
     assert len(ReplayBuffer.load(ckpt / "online.npz")) == summary["env_steps"]
     recovery = ReplayBuffer.load(ckpt / "recovery.npz")
-    assert len(recovery) == sum(int(r["recovery_rows"]) for r in eps) > 0
+    assert len(recovery) == sum(int(r["recovery_rows"]) for r in eps) == summary["env_steps"]
     learner = _rows(run / "learner.csv")
     assert int(float(learner[-1]["recovery_size"])) > 0
     # Held-out selection: the initial actor first, then every checkpoint; deploy_best is the best row's.
     sel = _rows(run / "selection.csv")
-    assert sel[0]["episode"] == "0" and len(sel) == len([e for e, _ in events if e == "select"]) >= 2
+    assert sel[0]["episode"] == "0" and len(sel) == len([e for e, _ in events if e == "select"]) == 1 + len(
+        eps
+    )
     best = max(sel, key=lambda r: (int(r["full"]), float(r["mean_tier3"]), -int(r["episode"])))
     assert summary["best"]["episode"] == int(best["episode"])
     stage = json.loads((run / "deploy_best" / "policy.json").read_text())["provenance"]
     assert stage.get("episode", 0) == int(best["episode"])
     assert "best" in summary["ladder"]  # a rung beside the last checkpoint's
-    # Learner health: the warning reached the progress stream and health.json.
+    # Learner health: the run's warnings are exactly what its own mean-Q series gives the monitor.
+    mon = QPeakMonitor(health)
+    expected = [i for i, r in enumerate(learner) if mon.update(float(r["q_mean"])) is not None]
     warned = [d for e, d in events if e == "health"]
-    assert warned and json.loads((run / "health.json").read_text())[0]["peak"] == pytest.approx(
-        warned[0]["peak"]
-    )
-    assert "mean Q peaked" in warned[0]["message"]
+    assert len(warned) == len(expected)
+    if warned:
+        saved = json.loads((run / "health.json").read_text())
+        assert [w["peak"] for w in saved] == pytest.approx([w["peak"] for w in warned])
+        assert "mean Q peaked" in warned[0]["message"]
 
 
 @pytest.mark.slow

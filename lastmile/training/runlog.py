@@ -27,12 +27,15 @@ def truncate_rows(path: Path, keep: Callable[[Mapping[str, str]], bool]) -> int:
     torn last line dropped): a resumed run's log ends where its checkpoint does. Returns rows kept."""
     if not path.exists():
         return 0
-    with path.open(newline="") as f:
+    text = path.read_text()
+    if text and not text.endswith("\n"):  # a kill mid-row: every row append_csv writes ends its line
+        text = text[: text.rfind("\n") + 1]
+    with io.StringIO(text, newline="") as f:
         reader = csv.DictReader(f)
         header = reader.fieldnames or []
         rows = []
         for row in reader:
-            if None in row or any(v is None for v in row.values()) or not keep(row):
+            if None in row or any(v is None for v in row.values()) or not keep(row):  # short: torn too
                 break
             rows.append(row)
     out = io.StringIO()
