@@ -443,7 +443,7 @@ class Trainer:
         if c.sac.anchor_weight > 0:
             agent.set_anchor()  # the initial (warm-started) actor
         self.export("deploy_initial", agent, stage="initial")
-        run = SacRun(online, recovery, self._sampler(online, recovery))
+        run = SacRun(online, recovery, self._sampler(online, recovery), monitor=QPeakMonitor(c.health))
         if c.select_episodes:  # the initial actor is the best until a checkpoint beats it on held-out trials
             run.best = self._select("deploy_initial", 0, 0, None)
         return run
@@ -458,7 +458,7 @@ class Trainer:
         if c.intervened_to_prior and "prior" in ck.buffers:
             self.prior = ck.buffers["prior"]
         online, recovery = ck.buffers["online"], ck.buffers.get("recovery")
-        run = SacRun(online, recovery, self._sampler(online, recovery))
+        run = SacRun(online, recovery, self._sampler(online, recovery), monitor=QPeakMonitor(c.health))
         run.sampler.load_state_dict(ck.sampler_state)
         run.episode, run.env_steps = int(ck.extra["episode"]), int(ck.extra["env_steps"])
         run.best = ck.extra.get("best")
