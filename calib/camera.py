@@ -1,5 +1,6 @@
-"""Camera models: pinhole + Cal3DS2-compatible distortion (k1, k2, p1, p2; no k3), image size,
-and the camera's pose in the tool (TCP) frame. Camera frames are OpenCV optical frames."""
+"""Camera models: pinhole + OpenCV distortion (plumb_bob k1 k2 p1 p2, the Cal3DS2 model; + k3; or the
+rational model k1-k6), image size, and the camera's pose in the tool (TCP) frame. Camera frames are
+OpenCV optical frames."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.api import CAMERAS
+from insertkit.calib.projection import cal_vector, project_camera_points
 from insertkit.transforms import Mat4, inv, make_T, rot_y, rot_z
 
 CAMERA_NAMES = CAMERAS  # the wrist cameras, in the order of the policy API's `images` observation
@@ -23,6 +25,22 @@ TCP_P_CAM = {
 }
 MOUNT_YAW_DEG = {"left": 30.0, "center": 90.0, "right": 150.0}
 MOUNT_PITCH_DEG = -75.0
+# Distortion models by their coefficients, in OpenCV's order (so `dist` is OpenCV's distCoeffs as is).
+DISTORTION_TERMS = {
+    "plumb_bob": ("k1", "k2", "p1", "p2"),
+    "k3": ("k1", "k2", "p1", "p2", "k3"),
+    "rational": ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
+}
+
+
+def distortion_model(dist: tuple[float, ...]) -> str:
+    """The model whose coefficients `dist` holds (by their number)."""
+    for name, terms in DISTORTION_TERMS.items():
+        if len(dist) == len(terms):
+            return name
+    raise ValueError(
+        f"dist has {len(dist)} coefficients; use 4 (k1 k2 p1 p2), 5 (+ k3) or 8 (rational, k1 k2 p1 p2 k3-k6)"
+    )
 
 
 @dataclass(frozen=True)
@@ -34,12 +52,19 @@ class CameraModel:
     fy: float
     cx: float
     cy: float
-    dist: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # k1, k2, p1, p2
+    dist: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)  # OpenCV order; its length names the model
     tool_T_cam: Mat4 = field(default_factory=lambda: np.eye(4))
     # "tool": a wrist camera, tool_T_cam is its pose in the TCP frame; "base": a camera fixed in the cell
     # (eye-to-hand), its pose in the robot base frame is `base_T_cam` (kept in the same slot, so the
     # solver and the uncertainty treat both alike) and `tool_T_cam` must not be used
     mount: str = "tool"
+
+    def __post_init__(self) -> None:
+        distortion_model(self.dist)  # a length no model has is refused here, not at the first projection
+
+    @property
+    def distortion_model(self) -> str:
+        return distortion_model(self.dist)
 
     @property
     def base_T_cam(self) -> Mat4:
@@ -56,15 +81,9 @@ class CameraModel:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     def project(self, cam_points: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Pixels (N, 2) of points (N, 3) in this camera's optical frame (OpenCV model, no k3)."""
+        """Pixels (N, 2) of points (N, 3) in this camera's optical frame (OpenCV model, all its terms)."""
         p = np.asarray(cam_points, dtype=float).reshape(-1, 3)
-        x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
-        k1, k2, p1, p2 = self.dist
-        r2 = x * x + y * y
-        radial = 1 + k1 * r2 + k2 * r2 * r2
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        return np.column_stack([self.fx * xd + self.cx, self.fy * yd + self.cy])
+        return project_camera_points(cal_vector(self.fx, self.fy, self.cx, self.cy, self.dist), p).uv
 
     def project_world(self, world_T_tool: Mat4, world_points: NDArray[np.float64]) -> NDArray[np.float64]:
         if self.mount != "tool":

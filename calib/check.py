@@ -21,7 +21,7 @@ from insertkit.calib.detect import MIN_CORNERS, detect_capture_set
 from insertkit.calib.errors import CalibrationFileError, ImageSizeMismatchError, TooFewViewsError
 from insertkit.calib.handeye import mean_pose, pose_error
 from insertkit.calib.io import Calibration
-from insertkit.calib.projection import cal9_from_model
+from insertkit.calib.projection import cal_vector
 from insertkit.calib.refine import CameraProblem, solve_board_and_mounts
 from insertkit.transforms import inv, make_T, so3_log
 
@@ -122,13 +122,13 @@ def check_calibration(
                 c,
                 (m.width, m.height),
                 ds,
-                cal9_from_model(m.fx, m.fy, m.cx, m.cy, m.dist),
+                cal_vector(m.fx, m.fy, m.cx, m.cy, m.dist),
                 m.tool_T_cam,
                 sigma,
             )
         )
         for d in ds:  # board guesses from a PnP per image with the file's model
-            ok, rv, tv = cv2.solvePnP(d.object_points, d.image_points, m.K, np.r_[m.dist, 0.0])
+            ok, rv, tv = cv2.solvePnP(d.object_points, d.image_points, m.K, np.asarray(m.dist, dtype=float))
             if ok:
                 guesses.append(
                     base_T_tcp[d.view_id] @ m.tool_T_cam @ make_T(cv2.Rodrigues(rv)[0], np.ravel(tv))

@@ -2,9 +2,9 @@
 residual, which always falls as coefficients are added): k-fold over views, each fold's intrinsics from
 cv2.calibrateCamera on the other views, the held-out views' poses by PnP with them, their RMS compared.
 
-Models: k1 k2 p1 p2 (what the refinement and the calibration file use), + k3, and OpenCV's rational
-model (k1-k6, p1 p2). The joint refinement has no k3 or rational terms yet, so a winner other than
-k1 k2 p1 p2 is reported as a finding (the lens needs more than the file can hold), not applied.
+Models (camera.DISTORTION_TERMS): plumb_bob (k1 k2 p1 p2), k3 (+ k3), and OpenCV's rational model
+(k1-k6, p1 p2). `calibrate run --distortion auto` solves with the winner; otherwise the comparison is
+reported beside the model asked for.
 """
 
 from __future__ import annotations
@@ -15,21 +15,25 @@ import cv2
 import numpy as np
 
 from insertkit.calib.detect import Detection
+from insertkit.calib.intrinsics import MODEL_FLAGS
 
-MODELS = {
-    "k1k2p1p2": cv2.CALIB_FIX_K3,
-    "k1k2p1p2k3": 0,
-    "rational": cv2.CALIB_RATIONAL_MODEL,
-}
+MODELS = MODEL_FLAGS  # in order of complexity
 MIN_GAIN = 0.02  # a richer model must lower the held-out RMS by 2 % to win (else the simpler one stays)
 
 
 @dataclass(frozen=True)
 class DistortionChoice:
+    """The held-out comparison of one camera; `gain` is the winner's held-out RMS drop against plumb_bob."""
+
     held_out_rms_px: dict[str, float]  # model -> held-out RMS over all folds
     fit_rms_px: dict[str, float]  # model -> RMS of the fit on all views (for contrast)
     winner: str
     folds: int
+
+    @property
+    def gain(self) -> float:
+        base = self.held_out_rms_px["plumb_bob"]
+        return float(1.0 - self.held_out_rms_px[self.winner] / base) if base > 0 else 0.0
 
 
 def _held_out_rms(
@@ -70,7 +74,7 @@ def choose_distortion(
         obj = [d.object_points.astype(np.float32) for d in dets]
         img = [d.image_points.astype(np.float32) for d in dets]
         fit[name] = float(cv2.calibrateCamera(obj, img, image_size, None, None, flags=flags)[0])
-    winner = "k1k2p1p2"
+    winner = "plumb_bob"
     for name in MODELS:  # in order of complexity: a richer model must beat the current winner clearly
         if held[name] < held[winner] * (1 - MIN_GAIN):
             winner = name

@@ -67,7 +67,7 @@ def reprojection_rms(
         if np.any((d.object_points @ cam_T_target[:3, :3].T + cam_T_target[:3, 3])[:, 2] <= 0):
             return float("inf")
         rv, _ = cv2.Rodrigues(cam_T_target[:3, :3])
-        uv, _ = cv2.projectPoints(d.object_points, rv, cam_T_target[:3, 3], K, np.r_[dist, 0.0])
+        uv, _ = cv2.projectPoints(d.object_points, rv, cam_T_target[:3, 3], K, np.asarray(dist, dtype=float))
         sq += float(((uv.reshape(-1, 2) - d.image_points) ** 2).sum())
         n += len(d.image_points)
     return float(np.sqrt(sq / max(n, 1)))

@@ -1,5 +1,5 @@
-"""Per-camera intrinsics with OpenCV (k1 k2 p1 p2, CALIB_FIX_K3: the model GTSAM's Cal3DS2 uses), with
-iterative outlier rejection of corners and of views. It also gives each view's cam_T_target, which the
+"""Per-camera intrinsics with OpenCV (plumb_bob k1 k2 p1 p2 by default, CALIB_FIX_K3: the model GTSAM's
+Cal3DS2 uses; or + k3, or the rational model), with iterative outlier rejection of corners and of views. It also gives each view's cam_T_target, which the
 hand-eye seeds need."""
 
 from __future__ import annotations
@@ -10,12 +10,14 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from insertkit.calib.camera import DISTORTION_TERMS
 from insertkit.calib.detect import Detection
 from insertkit.calib.errors import TooFewViewsError
 from insertkit.transforms import Mat4, make_T
 
 RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))  # median of |r| / sigma for 2-D Gaussian residuals
-FLAGS = cv2.CALIB_FIX_K3
+# cv2.calibrateCamera flags of each distortion model (camera.DISTORTION_TERMS)
+MODEL_FLAGS = {"plumb_bob": cv2.CALIB_FIX_K3, "k3": 0, "rational": cv2.CALIB_RATIONAL_MODEL}
 
 
 @dataclass
@@ -23,7 +25,7 @@ class IntrinsicsResult:
     camera: str
     image_size: tuple[int, int]
     K: NDArray[np.float64]
-    dist: NDArray[np.float64]  # k1 k2 p1 p2
+    dist: NDArray[np.float64]  # the model's terms, OpenCV order (k1 k2 p1 p2 for plumb_bob)
     rms_px: float
     sigma_px: float  # robust per-axis corner noise
     detections: list[Detection]  # the views kept, corners restricted to inliers
@@ -54,10 +56,13 @@ def calibrate_intrinsics(
     min_threshold_px: float = 0.1,
     rounds: int = 4,
     known: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    model: str = "plumb_bob",
 ) -> IntrinsicsResult:
-    """OpenCV calibrateCamera (no k3), then drop corners beyond `reject_sigma` robust sigmas (and views
+    """OpenCV calibrateCamera with the distortion `model`'s terms, then drop corners beyond `reject_sigma` robust sigmas (and views
     left with too few corners) and recalibrate until nothing changes. With `known` (K, k1 k2 p1 p2) the
-    intrinsics are not estimated: each view's pose comes from solvePnP with them."""
+    intrinsics are not estimated: each view's pose comes from solvePnP with them (and their model)."""
+    if model not in MODEL_FLAGS:
+        raise ValueError(f"distortion model {model!r}; use one of {list(MODEL_FLAGS)}")
     dets = list(detections)
     rejected_views: dict[str, str] = {}
     n_rejected = 0
@@ -66,7 +71,7 @@ def calibrate_intrinsics(
     for _ in range(rounds):
         obj = [d.object_points.astype(np.float32) for d in dets]
         img = [d.image_points.astype(np.float32) for d in dets]
-        rms, K, dist, rvecs, tvecs = _fit(obj, img, image_size, criteria, known)
+        rms, K, dist, rvecs, tvecs = _fit(obj, img, image_size, criteria, known, model)
         res = _residuals(dets, K, dist, rvecs, tvecs)
         sigma = robust_sigma(np.concatenate(res))
         thr = max(reject_sigma * sigma, min_threshold_px)
@@ -92,9 +97,10 @@ def calibrate_intrinsics(
     else:
         obj = [d.object_points.astype(np.float32) for d in dets]
         img = [d.image_points.astype(np.float32) for d in dets]
-        rms, K, dist, rvecs, tvecs = _fit(obj, img, image_size, criteria, known)
+        rms, K, dist, rvecs, tvecs = _fit(obj, img, image_size, criteria, known, model)
         sigma = robust_sigma(np.concatenate(_residuals(dets, K, dist, rvecs, tvecs)))
-    dist = np.asarray(dist, dtype=float).ravel()
+    n_dist = len(known[1]) if known is not None else len(DISTORTION_TERMS[model])
+    dist = np.asarray(dist, dtype=float).ravel()[:n_dist]
     cam_T_target = {
         d.view_id: make_T(cv2.Rodrigues(rv)[0], np.ravel(tv))
         for d, rv, tv in zip(dets, rvecs, tvecs, strict=True)
@@ -103,7 +109,7 @@ def calibrate_intrinsics(
         camera,
         image_size,
         np.asarray(K, dtype=float),
-        dist[:4].copy(),
+        dist.copy(),
         float(rms),
         sigma,
         dets,
@@ -113,10 +119,11 @@ def calibrate_intrinsics(
     )
 
 
-def _fit(obj, img, image_size, criteria, known):
+def _fit(obj, img, image_size, criteria, known, model):
     if known is None:
-        return cv2.calibrateCamera(obj, img, image_size, None, None, flags=FLAGS, criteria=criteria)
-    K, dist = np.asarray(known[0], dtype=float), np.r_[np.asarray(known[1], dtype=float)[:4], 0.0]
+        flags = MODEL_FLAGS[model]
+        return cv2.calibrateCamera(obj, img, image_size, None, None, flags=flags, criteria=criteria)
+    K, dist = np.asarray(known[0], dtype=float), np.asarray(known[1], dtype=float).ravel()
     rvecs, tvecs, sq, n = [], [], 0.0, 0
     for o, i in zip(obj, img, strict=True):
         # IPPE for planar targets, then LM polish with all points

@@ -4,13 +4,14 @@
     cameras:
       <name>:
         model: pinhole-k1k2p1p2          # OpenCV k1 k2 p1 p2, k3 = 0: GTSAM Cal3DS2 with skew 0
+                                         # (or pinhole-k1k2p1p2k3, pinhole-rational: MODELS)
         image_size: {width: W, height: H}
         fx, fy, cx, cy                   # px; OpenCV convention, pixel centres at integers
-        dist: {k1, k2, p1, p2}
+        dist: {k1, k2, p1, p2}           # + k3, or + k3 k4 k5 k6 (the model's terms)
         tool_T_cam: {xyz, quat_wxyz}     # the camera's optical frame in the TCP frame (wrist cameras)
         base_T_cam: {xyz, quat_wxyz}     # instead, for a camera fixed in the cell (setup eye_to_hand)
         rms_px, sigma_px                 # reprojection RMS and the robust per-axis corner noise
-        covariance: {order: [fx, fy, cx, cy, k1, k2, p1, p2, rx, ry, rz, x, y, z], matrix: 14x14}
+        covariance: {order: [fx, fy, cx, cy, <dist terms>, rx, ry, rz, x, y, z], matrix: 14x14 (15, 18)}
     base_T_target: {xyz, quat_wxyz}      # where the board was (robot base frame; wrist cameras)
     base_T_target_covariance: {order: [rx, ry, rz, x, y, z], matrix: 6x6}
     tool_T_target, tool_T_target_covariance   # the board on the tool (static cameras)
@@ -32,34 +33,52 @@ import yaml
 from numpy.typing import NDArray
 
 from insertkit.atomic import atomic_write_text
-from insertkit.calib.camera import CameraModel
+from insertkit.calib.camera import DISTORTION_TERMS, CameraModel
 from insertkit.calib.errors import CalibrationFileError, ImageSizeMismatchError
 from insertkit.transforms import Mat4, pose_from_dict, pose_to_dict
 
 FORMAT = "insertkit-calibration/1"
-MODEL = "pinhole-k1k2p1p2"
-COV_ORDER = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "rx", "ry", "rz", "x", "y", "z")
+# the file's model name of each distortion model (plumb_bob keeps the name files had before k3/rational)
+MODELS = {"plumb_bob": "pinhole-k1k2p1p2", "k3": "pinhole-k1k2p1p2k3", "rational": "pinhole-rational"}
+MODEL = MODELS["plumb_bob"]
 POSE_ORDER = ("rx", "ry", "rz", "x", "y", "z")
+
+
+def cov_order(model: str = "plumb_bob") -> tuple[str, ...]:
+    """The covariance's row names for a camera of this distortion model."""
+    return ("fx", "fy", "cx", "cy", *DISTORTION_TERMS[model], *POSE_ORDER)
+
+
+COV_ORDER = cov_order()
 
 
 @dataclass(frozen=True)
 class CameraCovariance:
-    """Joint 14x14 covariance of one camera's intrinsics and tool_T_cam (order COV_ORDER)."""
+    """Joint covariance of one camera's intrinsics and tool_T_cam (order `cov_order(model)`: 14x14 for
+    plumb_bob, 15x15 with k3, 18x18 rational)."""
 
     matrix: NDArray[np.float64]
 
     @property
+    def order(self) -> tuple[str, ...]:
+        n = len(self.matrix) - 10  # fx fy cx cy and the pose's 6 around the distortion terms
+        model = next((m for m, t in DISTORTION_TERMS.items() if len(t) == n), None)
+        if model is None:
+            raise ValueError(f"a {len(self.matrix)}x{len(self.matrix)} camera covariance fits no model")
+        return cov_order(model)
+
+    @property
     def intrinsics(self) -> NDArray[np.float64]:
-        """8x8 over fx, fy, cx, cy (px) and k1, k2, p1, p2."""
-        return self.matrix[:8, :8]
+        """Over fx, fy, cx, cy (px) and the distortion terms."""
+        return self.matrix[:-6, :-6]
 
     @property
     def tool_T_cam(self) -> NDArray[np.float64]:
         """6x6 over [rotation (rad); translation (m)] of tool_T_cam, in the camera frame."""
-        return self.matrix[8:, 8:]
+        return self.matrix[-6:, -6:]
 
     def sigmas(self) -> dict[str, float]:
-        return {k: float(np.sqrt(max(v, 0.0))) for k, v in zip(COV_ORDER, np.diag(self.matrix), strict=True)}
+        return {k: float(np.sqrt(max(v, 0.0))) for k, v in zip(self.order, np.diag(self.matrix), strict=True)}
 
 
 @dataclass
@@ -83,13 +102,13 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
     cams = {}
     for name, c in cal.cameras.items():
         entry: dict[str, Any] = {
-            "model": MODEL,
+            "model": MODELS[c.distortion_model],
             "image_size": {"width": int(c.width), "height": int(c.height)},
             "fx": float(c.fx),
             "fy": float(c.fy),
             "cx": float(c.cx),
             "cy": float(c.cy),
-            "dist": dict(zip(("k1", "k2", "p1", "p2"), (float(v) for v in c.dist), strict=True)),
+            "dist": dict(zip(DISTORTION_TERMS[c.distortion_model], (float(v) for v in c.dist), strict=True)),
             c.mount_pose_name: pose_to_dict(c.tool_T_cam),
         }
         if name in cal.rms_px:
@@ -97,7 +116,8 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
         if name in cal.sigma_px:
             entry["sigma_px"] = float(cal.sigma_px[name])
         if name in cal.covariances:
-            entry["covariance"] = {"order": list(COV_ORDER), "matrix": _matrix(cal.covariances[name].matrix)}
+            cov = cal.covariances[name]
+            entry["covariance"] = {"order": list(cov.order), "matrix": _matrix(cov.matrix)}
         cams[name] = entry
     out: dict[str, Any] = {
         "format": FORMAT,
@@ -190,15 +210,18 @@ def load_calibration(
     cameras, covs, rms, sig = {}, {}, {}, {}
     for name, c in cams_d.items():
         w = f"cameras.{name}"
-        if _get(c, "model", w) != MODEL:
-            raise CalibrationFileError(f"{path}: {w}.model {c['model']!r}; only {MODEL!r} is known")
+        model = next((m for m, n in MODELS.items() if n == _get(c, "model", w)), None)
+        if model is None:
+            raise CalibrationFileError(
+                f"{path}: {w}.model {c['model']!r}; known models: {', '.join(MODELS.values())}"
+            )
         size = _get(c, "image_size", w)
         try:
             width, height = int(size["width"]), int(size["height"])
         except (TypeError, KeyError, ValueError):
             raise CalibrationFileError(f"{path}: {w}.image_size must be {{width: W, height: H}}") from None
         dist = _get(c, "dist", w)
-        k = tuple(_get(dist, key, f"{w}.dist", float) for key in ("k1", "k2", "p1", "p2"))
+        k = tuple(_get(dist, key, f"{w}.dist", float) for key in DISTORTION_TERMS[model])
         if isinstance(c, dict) and ("tool_T_cam" in c) == ("base_T_cam" in c):
             raise CalibrationFileError(
                 f"{path}: {w} needs exactly one of tool_T_cam (a wrist camera) or base_T_cam (a static one)"
@@ -218,10 +241,11 @@ def load_calibration(
         )
         if "covariance" in c:
             cv = c["covariance"]
-            if not isinstance(cv, dict) or tuple(cv.get("order", ())) != COV_ORDER:
-                raise CalibrationFileError(f"{path}: {w}.covariance.order must be {list(COV_ORDER)}")
+            order = cov_order(model)
+            if not isinstance(cv, dict) or tuple(cv.get("order", ())) != order:
+                raise CalibrationFileError(f"{path}: {w}.covariance.order must be {list(order)} ({w}.model)")
             covs[name] = CameraCovariance(
-                _square(cv.get("matrix"), len(COV_ORDER), f"{path}: {w}.covariance.matrix")
+                _square(cv.get("matrix"), len(order), f"{path}: {w}.covariance.matrix")
             )
         if "rms_px" in c:
             rms[name] = _get(c, "rms_px", w, float)

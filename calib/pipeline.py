@@ -15,19 +15,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from insertkit.calib.camera import CameraModel
+from insertkit.calib.camera import DISTORTION_TERMS, CameraModel
 from insertkit.calib.captureset import CaptureSet, load_capture_set
 from insertkit.calib.detect import MIN_CORNERS, Detections, detect_capture_set
+from insertkit.calib.distortion import DistortionChoice, choose_distortion
 from insertkit.calib.errors import CaptureSetError, DegenerateDataError, TooFewViewsError
 from insertkit.calib.handeye import Seed, best_seed, mean_pose, opencv_seeds
 from insertkit.calib.intrinsics import IntrinsicsResult, calibrate_intrinsics
 from insertkit.calib.io import Calibration, CameraCovariance
 from insertkit.calib.known_intrinsics import KnownIntrinsics
-from insertkit.calib.projection import cal9_from_model
+from insertkit.calib.projection import cal_vector
 from insertkit.calib.refine import CameraProblem, RefineResult, refine
 from insertkit.transforms import Mat4, inv
 
 MIN_VIEWS = 8
+DISTORTION_CHOICES = ("auto", *DISTORTION_TERMS)  # auto: the held-out winner (calib/distortion.py)
 
 
 @dataclass
@@ -40,6 +42,8 @@ class CalibrationRun:
     calibration: Calibration
     known: dict[str, KnownIntrinsics] = field(default_factory=dict)
     min_corners: int = MIN_CORNERS
+    # camera -> the held-out comparison of distortion models (with --distortion auto, or when asked)
+    distortion_choices: dict[str, DistortionChoice] = field(default_factory=dict)
 
 
 def _models(
@@ -47,16 +51,17 @@ def _models(
 ) -> dict[str, CameraModel]:
     out = {}
     for c, cal in res.cal9.items():
-        fx, fy, _, cx, cy, k1, k2, p1, p2 = (float(v) for v in cal)
+        fx, fy, _, cx, cy = (float(v) for v in cal[:5])
+        dist = tuple(float(v) for v in cal[5:])
         w, h = sizes[c]
         mount = "base" if setup.get(c) == "eye_to_hand" else "tool"
-        out[c] = CameraModel(c, w, h, fx, fy, cx, cy, (k1, k2, p1, p2), res.tool_T_cam[c].copy(), mount)
+        out[c] = CameraModel(c, w, h, fx, fy, cx, cy, dist, res.tool_T_cam[c].copy(), mount)
     return out
 
 
-def _drop_skew(cov15: np.ndarray) -> np.ndarray:
-    keep = [0, 1, 3, 4, 5, 6, 7, 8, *range(9, 15)]
-    return cov15[np.ix_(keep, keep)]
+def _drop_skew(cov: np.ndarray) -> np.ndarray:
+    keep = [i for i in range(len(cov)) if i != 2]  # the skew is held at 0
+    return cov[np.ix_(keep, keep)]
 
 
 def run_calibration(
@@ -66,9 +71,15 @@ def run_calibration(
     min_corners: int = MIN_CORNERS,
     progress: Callable[[int], None] | None = None,
     known_intrinsics: dict[str, KnownIntrinsics] | None = None,
+    distortion: str = "plumb_bob",
+    compare_distortion: bool = False,
 ) -> CalibrationRun:
     """Calibrate the cameras of a capture set; `known_intrinsics` (camera -> intrinsics held fixed or
-    used as a prior) replaces their estimation from the images."""
+    used as a prior) replaces their estimation from the images. `distortion` is the lens model of the
+    estimated cameras (a name of camera.DISTORTION_TERMS, or auto: each camera's held-out winner);
+    `compare_distortion` runs that comparison for the report without changing the model."""
+    if distortion not in DISTORTION_CHOICES:
+        raise CaptureSetError(f"distortion {distortion!r}; use one of {', '.join(DISTORTION_CHOICES)}")
     cs = capture if isinstance(capture, CaptureSet) else load_capture_set(capture)
     cams = tuple(cameras) if cameras else cs.cameras
     unknown = [c for c in cams if c not in cs.cameras]
@@ -93,6 +104,12 @@ def run_calibration(
         raise CaptureSetError(
             f"--intrinsics for camera(s) {extra} not calibrated here; cameras: {list(cams)}"
         )
+    choices = {
+        # all detected corners: the intrinsics step's inliers would be chosen under one model and favour it
+        c: choose_distortion(dets.by_camera[c], cs.image_sizes[c])
+        for c in cams
+        if c not in known and (distortion == "auto" or compare_distortion)
+    }
     intr = {
         c: calibrate_intrinsics(
             c,
@@ -100,6 +117,7 @@ def run_calibration(
             cs.image_sizes[c],
             min_views,
             known=(known[c].K, np.asarray(known[c].dist)) if c in known else None,
+            model=choices[c].winner if distortion == "auto" and c in choices else _fixed_model(distortion),
         )
         for c in cams
     }
@@ -127,7 +145,7 @@ def run_calibration(
                 c,
                 cs.image_sizes[c],
                 r.detections,
-                k.cal9() if k else cal9_from_model(r.K[0, 0], r.K[1, 1], r.K[0, 2], r.K[1, 2], r.dist),
+                k.cal9() if k else cal_vector(r.K[0, 0], r.K[1, 1], r.K[0, 2], r.K[1, 2], r.dist),
                 best.tool_T_cam,
                 r.sigma_px,
                 k.mode if k else "free",
@@ -156,11 +174,16 @@ def run_calibration(
             "target": cs.target.to_dict(),
             "setup": {c: cs.setup.get(c, "eye_in_hand") for c in cams},
             "intrinsics": {c: known[c].describe() if c in known else "estimated" for c in cams},
+            "distortion": {c: models[c].distortion_model for c in cams},
         },
         tool_T_target=eth.base_T_target if eth else None,
         tool_T_target_cov=eth.base_T_target_cov if eth else None,
     )
-    return CalibrationRun(cs, dets, intr, seeds, res, calib, known, min_corners)
+    return CalibrationRun(cs, dets, intr, seeds, res, calib, known, min_corners, choices)
+
+
+def _fixed_model(distortion: str) -> str:
+    return "plumb_bob" if distortion == "auto" else distortion
 
 
 def _refine(problems: list[CameraProblem], poses: dict[str, Mat4], target0: Mat4, setup: str) -> RefineResult:

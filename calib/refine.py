@@ -1,5 +1,6 @@
 """The joint refinement: one GTSAM factor graph over all cameras and captures that minimizes reprojection
-error for each camera's intrinsics (Cal3DS2, skew held at 0), each camera's tool_T_cam and the board's
+error for each camera's intrinsics (fx fy s cx cy and its distortion model's terms, a vector variable:
+plumb_bob is GTSAM's Cal3DS2 9-vector, k3 and rational add terms; skew held at 0), each camera's tool_T_cam and the board's
 base_T_target, with a robust (Huber) loss per corner, then marginal covariances.
 
 One factor per (camera, view) image holds all that image's corners (a GTSAM CustomFactor with vectorized,
@@ -12,6 +13,7 @@ by the data.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import gtsam
@@ -26,6 +28,8 @@ from insertkit.transforms import Mat4
 
 HUBER_K = 2.5  # in whitened units (sigmas) of a corner's 2-D residual norm
 _SKEW = 2  # index of the skew in Cal3DS2's 9-vector
+RATIONAL_K = (5, 6, 9, 10, 11, 12)  # k1 k2 k3 k4 k5 k6 in the rational calibration vector
+RATIONAL_PRIOR_SIGMA = 10.0  # real lenses' rational terms are O(0.1-3); this only bounds the null direction
 
 
 @dataclass
@@ -33,11 +37,11 @@ class CameraProblem:
     name: str
     image_size: tuple[int, int]
     detections: list[Detection]
-    cal9: NDArray[np.float64]  # initial fx fy s cx cy k1 k2 p1 p2
+    cal9: NDArray[np.float64]  # initial fx fy s cx cy *dist (9, 10 or 13 entries: projection.cal_vector)
     tool_T_cam: Mat4  # initial
     sigma_px: float  # initial corner noise (per axis)
     # free: estimated; fixed: held at cal9; prior: estimated with a Gaussian prior at cal9 of these
-    # 1-sigmas (9-vector, Cal3DS2 order; the skew's entry is ignored)
+    # 1-sigmas (as long as cal9, same order; the skew's entry is ignored)
     intrinsics: str = "free"
     prior_sigma: NDArray[np.float64] | None = None
 
@@ -66,7 +70,7 @@ class RefineResult:
     tool_T_cam: dict[str, Mat4]
     base_T_target: Mat4
     sigma_px: dict[str, float]
-    # per camera, joint covariance of [cal9 (9); tool_T_cam tangent (6, [rot rad; trans m], camera frame)]
+    # per camera, joint covariance of [cal9 (len); tool_T_cam tangent (6, [rot rad; trans m], camera frame)]
     covariance: dict[str, NDArray[np.float64]]
     base_T_target_cov: NDArray[np.float64]  # 6x6, [rot; trans], target frame
     residuals: list[ImageResidual] = field(default_factory=list)
@@ -105,13 +109,13 @@ def _image_factor(
     huber_k: float,
 ) -> gtsam.CustomFactor:
     """The factor of one image over (calibration, tool_T_cam, base_T_target); a slot whose key is None
-    is held at the matching entry of `constants` (a 9-vector or a 4x4 pose)."""
+    is held at the matching entry of `constants` (a calibration vector or a 4x4 pose)."""
     P, uv_meas = det.object_points, det.image_points
     n_pts = len(P)
     free = [i for i, k in enumerate(keys) if k is not None]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> NDArray:
-        cal9 = values.atCal3DS2(keys[0]).vector() if keys[0] is not None else constants[0]
+        cal9 = values.atVector(keys[0]) if keys[0] is not None else constants[0]
         X = values.atPose3(keys[1]).matrix() if keys[1] is not None else constants[1]
         B = values.atPose3(keys[2]).matrix() if keys[2] is not None else constants[2]
         cp = project_chain(cal9, X, B, base_T_tcp, P, jacobians is not None)
@@ -154,13 +158,16 @@ def _graph(problems, base_T_tcp, sigmas, huber_k, values):
             cal = p.cal9.copy()
             sig = np.asarray(p.prior_sigma, dtype=float).copy()
         else:
-            cal = values.atCal3DS2(kK[p.name]).vector().copy()
-            sig = np.full(9, 1e6)
+            cal = values.atVector(kK[p.name]).copy()
+            sig = np.full(len(cal), 1e6)
+            if len(cal) == len(RATIONAL_K) + 7:
+                # the rational model's k1-k3 over k4-k6 is unchanged when both grow together: a near-null
+                # direction (OpenCV's own fit drifts to coefficients ~1e3) that a weak zero prior removes
+                cal[list(RATIONAL_K)] = 0.0
+                sig[list(RATIONAL_K)] = RATIONAL_PRIOR_SIGMA
         cal[_SKEW] = 0.0
         sig[_SKEW] = 1e-3
-        graph.add(
-            gtsam.PriorFactorCal3DS2(kK[p.name], gtsam.Cal3DS2(cal), gtsam.noiseModel.Diagonal.Sigmas(sig))
-        )
+        graph.add(gtsam.PriorFactorVector(kK[p.name], cal, gtsam.noiseModel.Diagonal.Sigmas(sig)))
     return graph
 
 
@@ -179,7 +186,7 @@ def refine(
         cal = p.cal9.copy()
         cal[_SKEW] = 0.0
         if p.free_cal:
-            values.insert(kK[p.name], gtsam.Cal3DS2(cal))
+            values.insert(kK[p.name], cal)  # a Vector: Cal3DS2's retraction too, for any model
         values.insert(kX[p.name], gtsam.Pose3(p.tool_T_cam))
     values.insert(kB, gtsam.Pose3(base_T_target))
     sigmas = {p.name: max(p.sigma_px, 1e-3) for p in problems}
@@ -215,22 +222,22 @@ def refine(
     graph = _graph(problems, base_T_tcp, sigmas, huber_k, values)
     final_cost = graph.error(values)
     try:
-        marg = gtsam.Marginals(graph, values)
+        block = _covariance_blocks(graph, values)
         cov = {}
         for p in problems:
             c = p.name
             if not p.free_cal:  # held intrinsics carry no variance of their own here
-                cov[c] = np.zeros((15, 15))
-                cov[c][9:, 9:] = marg.marginalCovariance(kX[c])
+                m = len(p.cal9)
+                cov[c] = np.zeros((m + 6, m + 6))
+                cov[c][m:, m:] = block(kX[c], kX[c])
                 continue
-            joint = marg.jointMarginalCovariance(gtsam.KeyVector([kK[c], kX[c]]))
             cov[c] = np.block(
                 [
-                    [joint.at(kK[c], kK[c]), joint.at(kK[c], kX[c])],
-                    [joint.at(kX[c], kK[c]), joint.at(kX[c], kX[c])],
+                    [block(kK[c], kK[c]), block(kK[c], kX[c])],
+                    [block(kX[c], kK[c]), block(kX[c], kX[c])],
                 ]
             )
-        cov_b = marg.marginalCovariance(kB)
+        cov_b = block(kB, kB)
     except RuntimeError as exc:
         raise DegenerateDataError(
             f"marginal covariances failed ({exc.__class__.__name__}): the data leave some parameter "
@@ -252,12 +259,42 @@ def refine(
     )
 
 
+def _covariance_blocks(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
+) -> Callable[[int, int], NDArray[np.float64]]:
+    """Covariance block (key a, key b) at `values`: GTSAM's Marginals, or, where its Cholesky calls a
+    merely ill-conditioned system indeterminate (the rational model's terms span 1e12 of information),
+    the inverse of the dense Hessian (the problem has a few dozen variables), if that is positive definite.
+    Both are in the same tangent spaces."""
+    try:
+        marg = gtsam.Marginals(graph, values)
+    except RuntimeError:
+        keys = list(values.keys())
+        order = gtsam.Ordering()
+        for k in keys:
+            order.push_back(k)
+        H, _ = graph.linearize(values).hessian(order)
+        d = np.sqrt(np.diag(H))
+        if not (d > 0).all() or np.linalg.eigvalsh(H / d[:, None] / d[None, :])[0] < 1e-14:
+            raise
+        C = np.linalg.inv(H)
+        dims = values.dims()
+        start = np.cumsum([0, *(dims[k] for k in keys)])
+        at = {k: slice(start[i], start[i + 1]) for i, k in enumerate(keys)}
+        return lambda a, b: C[at[a], at[b]]
+    return lambda a, b: (
+        marg.marginalCovariance(a)
+        if a == b
+        else marg.jointMarginalCovariance(gtsam.KeyVector([a, b])).at(a, b)
+    )
+
+
 def _cal(p: CameraProblem, values: gtsam.Values, kK: dict[str, int]) -> NDArray[np.float64]:
     if not p.free_cal:
         cal = p.cal9.copy()
         cal[_SKEW] = 0.0
         return cal
-    return values.atCal3DS2(kK[p.name]).vector().copy()
+    return values.atVector(kK[p.name]).copy()
 
 
 def _residuals(problems, base_T_tcp, values, sigmas, huber_k) -> list[ImageResidual]:

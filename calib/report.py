@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from insertkit.atomic import atomic_write, atomic_write_json, atomic_write_text
+from insertkit.calib.camera import DISTORTION_TERMS
 from insertkit.calib.handeye import ALL_METHODS, pose_error
 from insertkit.calib.pipeline import CalibrationRun
 from insertkit.calib.uncertainty import projection_uncertainty
@@ -59,7 +60,7 @@ def chain_vs_pnp(run: CalibrationRun, camera: str) -> dict[str, float]:
     eth = cam.mount == "base"
     B = cal.tool_T_target if eth else cal.base_T_target
     poses = {v.id: (inv(v.base_T_tcp) if eth else v.base_T_tcp) for v in run.capture.views}
-    dist = np.r_[np.asarray(cam.dist, dtype=float), 0.0]
+    dist = np.asarray(cam.dist, dtype=float)
     mm, deg = [], []
     for r in run.refined.residuals:
         if r.camera != camera:
@@ -136,7 +137,8 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
                 "fy": cam.fy,
                 "cx": cam.cx,
                 "cy": cam.cy,
-                "dist_k1_k2_p1_p2": list(cam.dist),
+                "distortion_model": cam.distortion_model,
+                "dist": dict(zip(DISTORTION_TERMS[cam.distortion_model], cam.dist, strict=True)),
             },
             "sigmas": {
                 "fx_px": sig["fx"],
@@ -160,6 +162,16 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
             "seeds": seeds,
             "seed_spread_mm": spread_mm,
         }
+        choice = run.distortion_choices.get(name)
+        if choice is not None:
+            entry["distortion_models"] = {
+                "held_out_rms_px": choice.held_out_rms_px,
+                "fit_rms_px": choice.fit_rms_px,
+                "winner": choice.winner,
+                "gain_vs_plumb_bob": choice.gain,
+                "folds": choice.folds,
+                "used": cam.distortion_model,
+            }
         cams[name] = entry
         if len(rs) < FEW_VIEWS:
             warnings.append(f"{name}: only {len(rs)} usable views; 20-40 give stable intrinsics")
@@ -259,10 +271,9 @@ def report_text(rep: dict[str, Any]) -> str:
         ]
         for n, d in studies:
             parts = [f"{m} {v:.4f} ({d['fit_rms_px'][m]:.4f})" for m, v in d["held_out_rms_px"].items()]
-            note = (
-                "" if d["winner"] == d["used"] else f"; the file holds {d['used']} only, so it is not applied"
-            )
-            lines.append(f"  {n:<8} " + ", ".join(parts) + f"; winner {d['winner']}{note}")
+            win = f"winner {d['winner']} ({d['gain_vs_plumb_bob']:.1%} below plumb_bob)"
+            note = "" if d["winner"] == d["used"] else f"; solved with {d['used']} as asked (--distortion)"
+            lines.append(f"  {n:<8} " + ", ".join(parts) + f"; {win}{note}")
     lines += ["", "1-sigma: focal px, principal point px, mount pose rotation deg / translation mm"]
     for n, c in rep["cameras"].items():
         s = c["sigmas"]

@@ -9,7 +9,7 @@ import numpy as np
 
 from insertkit.calib.camera import CameraModel
 from insertkit.calib.io import CameraCovariance
-from insertkit.calib.projection import cal9_from_model, project_chain
+from insertkit.calib.projection import cal_vector, project_chain
 
 RANGES_M = (0.10, 0.20, 0.30)
 
@@ -25,15 +25,15 @@ def projection_uncertainty(
     us = np.linspace(0.05, 0.95, grid[0]) * (cam.width - 1)
     vs = np.linspace(0.05, 0.95, grid[1]) * (cam.height - 1)
     uv = np.array([(u, v) for v in vs for u in us], dtype=np.float64)
-    rays = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, np.r_[cam.dist, 0.0]).reshape(-1, 2)
-    C = np.insert(np.insert(cov.matrix, 2, 0.0, axis=0), 2, 0.0, axis=1)  # back to Cal3DS2's 9 (+6)
-    cal9 = cal9_from_model(cam.fx, cam.fy, cam.cx, cam.cy, cam.dist)
+    rays = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, np.asarray(cam.dist, dtype=float)).reshape(-1, 2)
+    C = np.insert(np.insert(cov.matrix, 2, 0.0, axis=0), 2, 0.0, axis=1)  # the skew back in (cal + 6)
+    cal = cal_vector(cam.fx, cam.fy, cam.cx, cam.cy, cam.dist)
     out = {}
     for r in ranges_m:
         pc = np.column_stack([rays * r, np.full(len(rays), r)])
         pt = pc @ cam.tool_T_cam[:3, :3].T + cam.tool_T_cam[:3, 3]  # fixed in the tool frame
-        cp = project_chain(cal9, cam.tool_T_cam, np.eye(4), np.eye(4), pt, jacobians=True)
-        J = np.concatenate([cp.d_cal, cp.d_tool_T_cam], axis=2)  # (N, 2, 15)
+        cp = project_chain(cal, cam.tool_T_cam, np.eye(4), np.eye(4), pt, jacobians=True)
+        J = np.concatenate([cp.d_cal, cp.d_tool_T_cam], axis=2)  # (N, 2, len(cal) + 6)
         S = J @ C @ np.transpose(J, (0, 2, 1))
         sig = np.sqrt(np.maximum(np.linalg.eigvalsh(S)[:, -1], 0.0))
         f = 0.5 * (cam.fx + cam.fy)

@@ -251,8 +251,8 @@ def test_distortion_model_chosen_by_held_out_reprojection(eth_set):
 
     cs = load_capture_set(eth_set)
     ch = choose_distortion(detect_capture_set(cs).by_camera["static"], cs.image_sizes["static"], folds=3)
-    assert ch.winner == "k1k2p1p2"
-    assert ch.fit_rms_px["rational"] <= ch.fit_rms_px["k1k2p1p2"]
+    assert ch.winner == "plumb_bob"
+    assert ch.fit_rms_px["rational"] <= ch.fit_rms_px["plumb_bob"]
     assert ch.held_out_rms_px["rational"] > ch.fit_rms_px["rational"]
 
 

@@ -235,6 +235,6 @@ def test_real_circle_grid_set_end_to_end(ric_set, capsys):
     assert fix["chain_vs_pnp"]["mean_mm"] < 20 and fix["chain_vs_pnp"]["mean_deg"] < 3
     # a real lens: held out, the rational model beats k1 k2 p1 p2 (measured 0.225 vs 0.247 px); not applied
     d = est["distortion_models"]
-    assert d["winner"] == "rational" and d["used"] == "k1k2p1p2"
+    assert d["winner"] == "rational" and d["used"] == "plumb_bob"
     # the estimated camera is near the nominal one (a wrong grid spacing or origin would not be)
     assert abs(est["intrinsics"]["fx"] - 550) < 30 and abs(est["intrinsics"]["cx"] - 320) < 15

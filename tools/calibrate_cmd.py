@@ -109,8 +109,15 @@ def run(
         float | None, typer.Option(help="Prior 1-sigma of k1, k2, p1, p2; else the file's own.")
     ] = None,
     force: Annotated[bool, typer.Option(help="Write the calibration even when a sanity gate fails.")] = False,
+    distortion: Annotated[
+        str,
+        typer.Option(
+            help="Lens model of the estimated cameras: plumb_bob (k1 k2 p1 p2), k3, rational, or auto "
+            "(per camera, the held-out reprojection winner)."
+        ),
+    ] = "plumb_bob",
     compare_distortion: Annotated[
-        bool, typer.Option(help="Also judge k1k2p1p2, +k3 and rational distortion by held-out reprojection.")
+        bool, typer.Option(help="Also judge plumb_bob, k3 and rational by held-out reprojection (report).")
     ] = False,
 ) -> None:
     """Calibrate every camera of a capture set: intrinsics, the mount pose, covariances, and a report.
@@ -121,11 +128,13 @@ def run(
     from insertkit.calib.captureset import load_capture_set
     from insertkit.calib.gates import check_gates
     from insertkit.calib.io import save_calibration
-    from insertkit.calib.pipeline import run_calibration
+    from insertkit.calib.pipeline import DISTORTION_CHOICES, run_calibration
     from insertkit.calib.report import build_report, report_text, write_report
 
     if min_views < 3:
         raise UsageError(f"--min-views {min_views}: need at least 3")
+    if distortion not in DISTORTION_CHOICES:
+        raise UsageError(f"--distortion {distortion!r}: use one of {', '.join(DISTORTION_CHOICES)}")
     check_writable(out, "--out")  # before the solve, and before any report is written beside it
     if json_path is not None:
         check_writable(json_path, "--json")
@@ -135,22 +144,11 @@ def run(
         intrinsics or [], cams, cs.image_sizes, intrinsics_mode, intrinsics_sigma_px, intrinsics_sigma_dist
     )
     bar = tqdm(total=len(cs.views) * len(cams), desc="detect", unit="image", disable=None)
-    result = run_calibration(cs, cams, min_views, min_corners, bar.update, known)
+    result = run_calibration(
+        cs, cams, min_views, min_corners, bar.update, known, distortion, compare_distortion
+    )
     bar.close()
     rep = build_report(result)
-    if compare_distortion:
-        from insertkit.calib.distortion import choose_distortion
-
-        for c in cams:
-            # all detected corners: the intrinsics step's inliers were chosen under k1k2p1p2 and favour it
-            ch = choose_distortion(result.detections.by_camera[c], cs.image_sizes[c])
-            rep["cameras"][c]["distortion_models"] = {
-                "held_out_rms_px": ch.held_out_rms_px,
-                "fit_rms_px": ch.fit_rms_px,
-                "winner": ch.winner,
-                "folds": ch.folds,
-                "used": "k1k2p1p2",  # the refinement and the file hold k1 k2 p1 p2 only
-            }
     failed = check_gates(result)
     rep["gates"] = {"failed": [f.message for f in failed], "forced": bool(force and failed)}
     if failed and not force:

@@ -39,6 +39,13 @@ def tracker_cameras(
                     f"{path or 'nominal rig'}: camera {n!r} is calibrated for {c.width}x{c.height}, the images "
                     f"are {expect_size[0]}x{expect_size[1]}; recalibrate or scale the model (CameraModel.scaled)"
                 )
+    for n in names:
+        if cams[n].distortion_model != "plumb_bob":
+            # triangulation and the graph use GTSAM's Cal3DS2, which has no k3 or rational terms
+            raise CalibrationMismatchError(
+                f"{path}: camera {n!r} has the {cams[n].distortion_model} distortion model; the tracker "
+                "uses k1 k2 p1 p2 only: recalibrate with `insertkit calibrate run --distortion plumb_bob`"
+            )
     return {n: cams[n] for n in names}
 
 

@@ -10,16 +10,27 @@ import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.calib.camera import CameraModel
+from insertkit.tracker.errors import CalibrationMismatchError
 from insertkit.transforms import Mat4, inv
 
 
 def cal3ds2(cam: CameraModel) -> gtsam.Cal3DS2:
+    _require_plumb_bob(cam)
     k1, k2, p1, p2 = cam.dist
     return gtsam.Cal3DS2(cam.fx, cam.fy, 0.0, cam.cx, cam.cy, k1, k2, p1, p2)
 
 
+def _require_plumb_bob(cam: CameraModel) -> None:
+    if cam.distortion_model != "plumb_bob":
+        raise CalibrationMismatchError(
+            f"camera {cam.name!r}: the tracker's geometry uses k1 k2 p1 p2 distortion only, not "
+            f"{cam.distortion_model}; recalibrate with `insertkit calibrate run --distortion plumb_bob`"
+        )
+
+
 def undistort_normalized(cam: CameraModel, uv: NDArray[np.float64], iters: int = 8) -> NDArray[np.float64]:
     """Normalized image coordinates (x/z, y/z) of pixels, inverting k1 k2 p1 p2 by fixed-point iteration."""
+    _require_plumb_bob(cam)
     uv = np.asarray(uv, dtype=float).reshape(-1, 2)
     xd = (uv[:, 0] - cam.cx) / cam.fx
     yd = (uv[:, 1] - cam.cy) / cam.fy
@@ -137,6 +148,7 @@ def _pixels_and_jacobian(
     pc = world_p @ R.T + cam_T_world[:3, 3]
     z = pc[:, 2]
     x, y = pc[:, 0] / z, pc[:, 1] / z
+    _require_plumb_bob(cam)
     k1, k2, p1, p2 = cam.dist
     r2 = x * x + y * y
     radial = 1 + k1 * r2 + k2 * r2 * r2

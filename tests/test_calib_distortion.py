@@ -1,0 +1,111 @@
+"""Lens models in the solve and the file: a rendered eye-to-hand set resampled through a k3 and a rational
+lens (calib/synth/lens.py) is solved with `--distortion auto`, which must pick the model by held-out
+reprojection, recover the lens and keep plumb_bob for the undistorted renders."""
+
+import numpy as np
+import pytest
+import yaml
+
+from insertkit.calib.handeye import pose_error
+from insertkit.calib.io import load_calibration, save_calibration
+from insertkit.calib.pipeline import run_calibration
+from insertkit.calib.synth.eye_to_hand import EyeToHandOptions, capture_eye_to_hand, load_eye_to_hand_truth
+from insertkit.calib.synth.lens import distort_capture_set
+from insertkit.tools.cli import main
+from insertkit.tracker.calibration import tracker_cameras
+from insertkit.tracker.errors import CalibrationMismatchError
+
+K3_LENS = (-0.3, 0.1, 0.0, 0.0, -0.3)
+# (1 + 2.7 r2) / (1 + 3 r2): no polynomial of r2 up to r6 matches it over the image
+RATIONAL_LENS = (2.7, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def sets(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lens")
+    # the plate nearer and spread wider than the default, so corners reach the image's edges
+    capture_eye_to_hand(
+        root / "pinhole", seed=0, options=EyeToHandOptions(n_views=12, offset=0.09, height=0.28)
+    )
+    truth, _ = load_eye_to_hand_truth(root / "pinhole")
+    for name, dist in (("k3", K3_LENS), ("rational", RATIONAL_LENS)):
+        distort_capture_set(root / "pinhole", root / name, {"static": (truth.K, dist)})
+    return root, truth
+
+
+def _lens_error_px(cam, truth, dist) -> float:
+    """Largest pixel difference between the solved and the true lens over the image (corners inset 8 %)."""
+    u, v = np.meshgrid(np.linspace(0.08, 0.92, 15) * cam.width, np.linspace(0.08, 0.92, 15) * cam.height)
+    pc = np.column_stack(
+        [(u.ravel() - truth.cx) / truth.fx, (v.ravel() - truth.cy) / truth.fy, np.ones(u.size)]
+    )
+    true_uv = type(truth)(
+        truth.name, truth.width, truth.height, truth.fx, truth.fy, truth.cx, truth.cy, dist
+    ).project(pc)
+    return float(np.abs(cam.project(pc) - true_uv).max())
+
+
+def test_k3_lens_is_chosen_recovered_and_written(sets, tmp_path):
+    root, truth = sets
+    run = run_calibration(root / "k3", distortion="auto")
+    ch = run.distortion_choices["static"]
+    cam = run.calibration.cameras["static"]
+    assert ch.winner == "k3" and cam.distortion_model == "k3"
+    assert ch.gain > 0.05  # measured: held out 0.0680 px vs plumb_bob 0.0767 px (11.4 % lower)
+    assert run.refined.converged
+    assert _lens_error_px(cam, truth, K3_LENS) < 0.5  # measured: 0.19 px (plumb_bob: 1.22 px)
+    mm, deg = pose_error(cam.base_T_cam, truth.base_T_cam)
+    assert mm < 0.2 and deg < 0.05, (mm, deg)
+    out = save_calibration(tmp_path / "k3.yaml", run.calibration)
+    d = yaml.safe_load(out.read_text())["cameras"]["static"]
+    assert d["model"] == "pinhole-k1k2p1p2k3" and list(d["dist"]) == ["k1", "k2", "p1", "p2", "k3"]
+    assert len(d["covariance"]["matrix"]) == 15
+    back = load_calibration(out).cameras["static"]
+    assert np.allclose(back.dist, cam.dist, rtol=1e-8) and back.distortion_model == "k3"
+    # plumb_bob asked for on the same images: the lens is not captured
+    plain = run_calibration(root / "k3", distortion="plumb_bob").calibration.cameras["static"]
+    assert plain.distortion_model == "plumb_bob"
+    assert _lens_error_px(plain, truth, K3_LENS) > 2 * _lens_error_px(cam, truth, K3_LENS)
+
+
+def test_rational_lens_is_chosen_and_the_tracker_refuses_it(sets, tmp_path, capsys):
+    root, truth = sets
+    out = tmp_path / "rational.yaml"
+    js = tmp_path / "r.json"
+    main(
+        [
+            "calibrate",
+            "run",
+            str(root / "rational"),
+            "--out",
+            str(out),
+            "--distortion",
+            "auto",
+            "--json",
+            str(js),
+        ]
+    )
+    text = capsys.readouterr().out
+    assert "winner rational" in text
+    rep = yaml.safe_load(js.read_text())["cameras"]["static"]  # JSON is YAML
+    d = rep["distortion_models"]
+    assert d["winner"] == d["used"] == "rational"
+    assert d["held_out_rms_px"]["rational"] < 0.98 * min(
+        d["held_out_rms_px"]["k3"], d["held_out_rms_px"]["plumb_bob"]
+    )
+    cam = load_calibration(out).cameras["static"]
+    assert cam.distortion_model == "rational"
+    assert _lens_error_px(cam, truth, RATIONAL_LENS) < 0.5  # measured: 0.22 px (plumb_bob: 1.93 px)
+    with pytest.raises(CalibrationMismatchError, match="--distortion plumb_bob"):
+        tracker_cameras(out, expect_names=("static",))
+
+
+def test_undistorted_renders_keep_plumb_bob_under_auto(sets, capsys):
+    root, _ = sets
+    run = run_calibration(root / "pinhole", distortion="auto")
+    assert run.distortion_choices["static"].winner == "plumb_bob"
+    assert run.calibration.cameras["static"].distortion_model == "plumb_bob"
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "run", str(root / "pinhole"), "--distortion", "fisheye"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--distortion" in err and "rational" in err
