@@ -119,8 +119,10 @@ def imports_of(module: Module, known: set[str]) -> set[str]:
     return found
 
 
-def violations(modules: list[Module]) -> list[str]:
-    known = {m.name for m in modules}
+def violations(modules: list[Module], known: set[str] | None = None) -> list[str]:
+    """Every import of ``modules`` against its layer; ``known``: the module names a ``from pkg import x``
+    may resolve to (default: ``modules``' own)."""
+    known = known if known is not None else {m.name for m in modules}
     out = []
     for module in modules:
         layer = layer_of(module.name)
@@ -192,5 +194,21 @@ def test_the_check_catches_each_rule(tmp_path, module, source, imported):
     """Each rule of the docstring, broken once by a module of the layer it binds."""
     path = tmp_path / "probe.py"
     path.write_text(source)
-    found = violations([*MODULES, Module(module, path)])
+    found = violations([Module(module, path)], known={m.name for m in MODULES} | {module})
     assert len(found) == 1 and found[0].startswith(module) and imported in found[0], found
+
+
+@pytest.mark.parametrize(
+    ("module", "source"),
+    [
+        ("insertkit.tracker.synth.probe", "from insertkit.sim.workcell import Workcell\n"),
+        ("insertkit.calib.synth.probe", "import mujoco\n"),
+        ("insertkit.lastmile.training.probe", "from insertkit.sim.env import LastMileEnv\n"),
+        ("insertkit.lastmile.probe", "from insertkit.lastmile.rl import sac\n"),
+        ("insertkit.episodes.probe", "from insertkit.lastmile.training import rollout\n"),
+    ],
+)
+def test_what_the_layers_allow_passes(tmp_path, module, source):
+    path = tmp_path / "probe.py"
+    path.write_text(source)
+    assert violations([Module(module, path)], known={m.name for m in MODULES} | {module}) == []
