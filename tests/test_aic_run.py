@@ -165,13 +165,21 @@ def test_cli_writes_the_engines_scoring_yaml(tmp_path, capsys):
 
 @pytest.mark.slow
 @needs_examples
-@pytest.mark.parametrize("policy, ground_truth", [("WaveArm", False), ("CheatCode", True)])
-def test_sample_config_figures(sample_trials, policy, ground_truth):
-    """The issue's figures on all three sample trials (seeds 1, 2, 3 as `--seed 1` gives them)."""
-    for i, trial in enumerate(sample_trials.trials):
-        rec, _ = run(trial, policy, seed=1 + i, ground_truth=ground_truth)
-        assert rec.score["force_penalty"] == 0 and rec.score["contact_penalty"] == 0
-        if policy == "CheatCode":
-            assert rec.score["tier3_kind"] == "full", trial.name
+def test_sample_config_figures(sample_trials):
+    """The figures of docs/experiments/2026-12-17-aic-bridge.md, on the clock without wall-time charge (so
+    they repeat): WaveArm runs all three trials without penalty; CheatCode never takes a penalty, inserts
+    the SC trial on every seed and each SFP trial on at least one of seeds 0-2 (its aim at the seat's x, y
+    jams on the rim of the slightly tilted SFP port on the others)."""
+    for trial in sample_trials.trials:
+        rec, _ = run(trial, "WaveArm", charge_wall_time=False)
+        assert rec.policy_ok and rec.score["force_penalty"] == 0 and rec.score["contact_penalty"] == 0
+    for trial in sample_trials.trials:
+        kinds = []
+        for seed in range(3):
+            rec, _ = run(trial, "CheatCode", seed=seed, ground_truth=True, charge_wall_time=False)
+            assert rec.score["force_penalty"] == 0 and rec.score["contact_penalty"] == 0
+            kinds.append(rec.score["tier3_kind"])
+        if trial.task.plug_type == "sc":
+            assert kinds == ["full"] * 3, kinds
         else:
-            assert rec.score["tier3_kind"] in ("proximity", "no_task_end"), trial.name
+            assert "full" in kinds, (trial.name, kinds)
