@@ -222,19 +222,26 @@ def import_capture_set(
     if len(sizes) > 1:
         desc = "; ".join(f"{w}x{h}: {', '.join(v[:8])}" for (w, h), v in sizes.items())
         raise CaptureSetError(f"{images}: images of different sizes ({desc}); one camera has one size")
-    ((w, h),) = sizes
+    source = {"kind": "import", "images": str(images), "poses": str(poses), "convention": convention}
+    return write_imported(out, overwrite, target, camera, setup, ids, base_T_tcp, imgs, source)
+
+
+def write_imported(
+    out: str | os.PathLike[str],
+    overwrite: bool,
+    target: Target,
+    camera: str,
+    setup: str,
+    ids: list[str],
+    base_T_tcp: dict[str, Mat4],
+    images_bgr: dict[str, np.ndarray],
+    source: dict[str, Any],
+) -> ImportResult:
+    """One camera's images (BGR, one size) and poses written as a capture set (staged, then renamed)."""
+    h, w = images_bgr[ids[0]].shape[:2]
     with staged_output_dir(out, overwrite) as staging:
         writer = CaptureWriter(staging, target, {camera: (w, h)}, setup)
         for i in ids:
-            writer.add(i, base_T_tcp[i], {camera: imgs[i][..., ::-1]})  # the writer takes RGB
-        writer.write_meta(
-            {
-                "source": {
-                    "kind": "import",
-                    "images": str(images),
-                    "poses": str(poses),
-                    "convention": convention,
-                }
-            }
-        )
+            writer.add(i, base_T_tcp[i], {camera: images_bgr[i][..., ::-1]})  # the writer takes RGB
+        writer.write_meta({"source": source})
     return ImportResult(Path(out), camera, (w, h), tuple(ids))

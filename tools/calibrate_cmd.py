@@ -193,15 +193,35 @@ def _known_intrinsics(specs, cams, sizes, mode, sigma_px, sigma_dist):
 
 @app.command("import")
 def import_(
-    images: Annotated[Path, typer.Argument(help="Folder of one camera's images (png, jpg, ...).")],
-    poses: Annotated[
-        Path, typer.Option(help="Pose file (CSV/text id v1 v2 ..., YAML/JSON) or folder of <id>.yaml.")
-    ],
-    convention: Annotated[
-        str, typer.Option(help="xyz_quat_wxyz, xyz_quat_xyzw, ur_rotvec or matrix4x4 (never guessed).")
-    ],
     target: Annotated[Path, typer.Option(help="YAML of the target (as capture.yaml's target:).")],
     out: Annotated[Path, typer.Option(help="Capture-set folder to create.")],
+    images: Annotated[
+        Path | None, typer.Argument(help="Folder of one camera's images (png, jpg, ...); or use --bag.")
+    ] = None,
+    poses: Annotated[
+        Path | None,
+        typer.Option(help="Pose file (CSV/text id v1 v2 ..., YAML/JSON) or folder of <id>.yaml."),
+    ] = None,
+    convention: Annotated[
+        str | None,
+        typer.Option(help="xyz_quat_wxyz, xyz_quat_xyzw, ur_rotvec or matrix4x4 (never guessed)."),
+    ] = None,
+    bag: Annotated[
+        Path | None, typer.Option(help="A ROS bag (ROS 1 .bag or ROS 2 folder) instead of IMAGES + --poses.")
+    ] = None,
+    image_topic: Annotated[
+        str | None, typer.Option(help="With --bag: the sensor_msgs Image or CompressedImage topic.")
+    ] = None,
+    pose_topic: Annotated[
+        str | None, typer.Option(help="With --bag: a PoseStamped / TransformStamped topic of base_T_tcp.")
+    ] = None,
+    tf: Annotated[
+        tuple[str, str] | None,
+        typer.Option(help="With --bag: base_T_tcp from /tf, as FRAME_A FRAME_B (parent, child)."),
+    ] = None,
+    max_dt: Annotated[
+        float, typer.Option(help="With --bag: most seconds between an image's stamp and its pose's.")
+    ] = 0.02,
     camera: Annotated[str, typer.Option(help="Camera name in the capture set.")] = "camera",
     setup: Annotated[
         str, typer.Option(help="eye_in_hand (wrist camera) or eye_to_hand (static).")
@@ -213,7 +233,8 @@ def import_(
     overwrite: Annotated[bool, typer.Option(help="Replace --out if it exists.")] = False,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write a JSON summary.")] = None,
 ) -> None:
-    """Make a capture set from an image folder and the robot's poses (base_T_tcp per image)."""
+    """Make a capture set from an image folder and the robot's poses (base_T_tcp per image), or from a
+    ROS bag's image topic and poses (--bag)."""
     import yaml
 
     from insertkit.atomic import atomic_write_json
@@ -221,15 +242,48 @@ def import_(
     from insertkit.calib.importer import import_capture_set
     from insertkit.calib.target import target_from_dict
 
+    if bag is not None:
+        given = [n for n, v in (("IMAGES", images), ("--poses", poses), ("--convention", convention)) if v]
+        if given:
+            raise UsageError(f"--bag reads images and poses from the bag; leave out {', '.join(given)}")
+        if image_topic is None:
+            raise UsageError("--bag needs --image-topic TOPIC")
+        if (pose_topic is None) == (tf is None):
+            raise UsageError("--bag needs exactly one of --pose-topic TOPIC or --tf FRAME_A FRAME_B")
+    else:
+        given = [
+            n for n, v in (("--image-topic", image_topic), ("--pose-topic", pose_topic), ("--tf", tf)) if v
+        ]
+        if given:
+            raise UsageError(f"{', '.join(given)} need(s) --bag")
+        missing = [
+            n for n, v in (("IMAGES", images), ("--poses", poses), ("--convention", convention)) if not v
+        ]
+        if missing:
+            raise UsageError(f"import needs {', '.join(missing)} (or --bag FILE --image-topic T ...)")
     if not target.is_file():
         raise UsageError(f"--target {target}: no such file (a YAML like capture.yaml's target:)")
     try:
         t = target_from_dict(yaml.safe_load(target.read_text(encoding="utf-8")), f"--target {target}")
     except (yaml.YAMLError, UnicodeDecodeError):
         raise TargetDefinitionError(f"--target {target}: not valid YAML") from None
-    res = import_capture_set(
-        images, poses, convention, t, out, camera, setup, translation_unit, overwrite, tuple(exclude or ())
-    )
+    if bag is not None:
+        from insertkit.calib.rosbag import import_bag
+
+        res = import_bag(bag, image_topic, t, out, pose_topic, tf, camera, setup, overwrite, max_dt)
+    else:
+        res = import_capture_set(
+            images,
+            poses,
+            convention,
+            t,
+            out,
+            camera,
+            setup,
+            translation_unit,
+            overwrite,
+            tuple(exclude or ()),
+        )
     w, h = res.image_size
     console.print(f"wrote {len(res.ids)} captures of camera {res.camera!r} ({w}x{h}, {setup}) to {out}")
     if json_path is not None:

@@ -1,0 +1,147 @@
+"""`calibrate import --bag`: a ROS 2 bag written with rosbags' own writer from rendered images and their
+robot poses imports to the same capture set as the folder import of the same images and poses."""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from insertkit.calib.captureset import load_capture_set
+from insertkit.calib.synth.eye_to_hand import EyeToHandOptions, capture_eye_to_hand
+from insertkit.tools.cli import main
+from insertkit.transforms import pose_to_dict
+
+rosbags = pytest.importorskip("rosbags", reason="the `rosbag` extra: pip install 'insertkit[rosbag]'")
+
+
+def _stamp(ts, t: float):
+    sec = int(t)
+    return ts.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9))
+
+
+def _write_bag(path: Path, views, images: dict[str, np.ndarray], stamps: dict[str, float]) -> None:
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    Header, Image = T["std_msgs/msg/Header"], T["sensor_msgs/msg/Image"]
+    with Writer(path, version=8) as w:
+        ci = w.add_connection("/static/image_raw", Image.__msgtype__, typestore=ts)
+        cp = w.add_connection("/robot/tcp_pose", T["geometry_msgs/msg/PoseStamped"].__msgtype__, typestore=ts)
+        ct = w.add_connection("/tf", T["tf2_msgs/msg/TFMessage"].__msgtype__, typestore=ts)
+        for v in views:
+            t = stamps[v.id]
+            rgb = np.ascontiguousarray(images[v.id][..., ::-1])
+            h, wd = rgb.shape[:2]
+            img = Image(
+                header=Header(stamp=_stamp(ts, t), frame_id="static_optical"),
+                height=h, width=wd, encoding="rgb8", is_bigendian=0, step=3 * wd, data=rgb.reshape(-1),
+            )  # fmt: skip
+            w.write(ci, int(t * 1e9), ts.serialize_cdr(img, Image.__msgtype__))
+            d = pose_to_dict(v.base_T_tcp)
+            (x, y, z), (qw, qx, qy, qz) = d["xyz"], d["quat_wxyz"]
+            # the pose arrives 5 ms after the image, as a robot driver's would
+            hdr = Header(stamp=_stamp(ts, t + 0.005), frame_id="base")
+            pose = T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=x, y=y, z=z),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+            )
+            ps = T["geometry_msgs/msg/PoseStamped"](header=hdr, pose=pose)
+            w.write(cp, int((t + 0.005) * 1e9), ts.serialize_cdr(ps, ps.__msgtype__))
+            tr = T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z), rotation=pose.orientation
+            )
+            other = T["geometry_msgs/msg/TransformStamped"](header=hdr, child_frame_id="world", transform=tr)
+            tfs = [
+                other,
+                T["geometry_msgs/msg/TransformStamped"](header=hdr, child_frame_id="tool0", transform=tr),
+            ]
+            tf = T["tf2_msgs/msg/TFMessage"](transforms=tfs)
+            w.write(ct, int((t + 0.005) * 1e9), ts.serialize_cdr(tf, tf.__msgtype__))
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bag")
+    capture_eye_to_hand(root / "rendered", seed=1, options=EyeToHandOptions(n_views=4))
+    cs = load_capture_set(root / "rendered")
+    images = {
+        v.id: cv2.imread(str(root / "rendered" / "images" / "static" / f"{v.id}.png")) for v in cs.views
+    }
+    # the folder a cell records: images by id, a pose file in a named convention
+    (root / "folder").mkdir()
+    lines = []
+    for v in cs.views:
+        cv2.imwrite(str(root / "folder" / f"{v.id}.png"), images[v.id])
+        d = pose_to_dict(v.base_T_tcp)
+        lines.append(" ".join([v.id, *(repr(float(c)) for c in (*d["xyz"], *d["quat_wxyz"]))]))
+    (root / "poses.txt").write_text("\n".join(lines) + "\n")
+    (root / "target.yaml").write_text(yaml.safe_dump(cs.target.to_dict()))
+    stamps = {v.id: 100.0 + 0.5 * k for k, v in enumerate(cs.views)}
+    _write_bag(root / "bag", cs.views, images, stamps)
+    return root, cs
+
+
+def _same(a, b) -> None:
+    assert a.image_sizes == b.image_sizes and a.setup == b.setup and a.target.to_dict() == b.target.to_dict()
+    assert [v.id for v in a.views] == [v.id for v in b.views]
+    for va, vb in zip(a.views, b.views, strict=True):
+        assert np.allclose(va.base_T_tcp, vb.base_T_tcp, atol=1e-12)
+        ia = cv2.imread(str(a.root / "images" / "static" / f"{va.id}.png"))
+        ib = cv2.imread(str(b.root / "images" / "static" / f"{vb.id}.png"))
+        assert np.array_equal(ia, ib)
+
+
+def test_bag_import_equals_the_folder_import(recorded, tmp_path, capsys):
+    root, cs = recorded
+    common = ["--target", str(root / "target.yaml"), "--camera", "static", "--setup", "eye_to_hand"]
+    main(["calibrate", "import", str(root / "folder"), "--poses", str(root / "poses.txt"),
+          "--convention", "xyz_quat_wxyz", "--out", str(tmp_path / "from_folder"), *common])  # fmt: skip
+    main(["calibrate", "import", "--bag", str(root / "bag"), "--image-topic", "/static/image_raw",
+          "--pose-topic", "/robot/tcp_pose", "--out", str(tmp_path / "from_bag"), *common])  # fmt: skip
+    main(["calibrate", "import", "--bag", str(root / "bag"), "--image-topic", "/static/image_raw",
+          "--tf", "base", "tool0", "--out", str(tmp_path / "from_tf"), *common])  # fmt: skip
+    assert "wrote 4 captures of camera 'static'" in capsys.readouterr().out
+    folder = load_capture_set(tmp_path / "from_folder")
+    _same(folder, load_capture_set(tmp_path / "from_bag"))
+    _same(folder, load_capture_set(tmp_path / "from_tf"))
+    assert np.allclose(folder.views[2].base_T_tcp, cs.views[2].base_T_tcp, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--image-topic", "/nope", "--pose-topic", "/robot/tcp_pose"], "no topic '/nope'; topics: /robot/tcp_pose"),
+        (["--image-topic", "/static/image_raw"], "exactly one of --pose-topic TOPIC or --tf"),
+        (["--image-topic", "/static/image_raw", "--tf", "base", "flange"], "no base -> flange on /tf"),
+        (["--image-topic", "/static/image_raw", "--pose-topic", "/robot/tcp_pose", "--max-dt", "0.001"],
+         "image(s) with no pose within 0.001 s: 0000 (t 100.000 s, nearest pose +0.005 s)"),
+    ],
+)  # fmt: skip
+def test_bag_mismatches_are_named_in_one_line(recorded, tmp_path, capsys, args, needle):
+    root, _ = recorded
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "import", "--bag", str(root / "bag"), "--target", str(root / "target.yaml"),
+              "--out", str(tmp_path / "x"), *args])  # fmt: skip
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "x").exists()
+
+
+def test_without_rosbags_the_error_names_the_extra(recorded, tmp_path, capsys, monkeypatch):
+    import sys
+
+    root, _ = recorded
+    monkeypatch.setitem(sys.modules, "rosbags.highlevel", None)  # as if the extra were not installed
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "import", "--bag", str(root / "bag"), "--target", str(root / "target.yaml"),
+              "--image-topic", "/static/image_raw", "--tf", "base", "tool0", "--out", str(tmp_path / "x")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert (
+        exc.value.code == 2
+        and "pip install 'insertkit[rosbag]'" in err
+        and len(err.strip().splitlines()) == 1
+    )
