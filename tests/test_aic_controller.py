@@ -101,3 +101,34 @@ def test_velocity_mode_through_the_bridge_is_clamped(sample_trials):
     _, diag = run(sample_trials.trials[0], "aic_probes.VelocityProbe", time_limit_s=2.0)
     moved, mode = diag["bridge"]["feedback"][0].split()
     assert abs(float(moved) - 0.25 * 0.4) < 0.25 * 0.004 and mode == "1"  # 1 m/s asked, 0.25 m/s run
+
+
+def test_commands_the_controller_drops_or_ignores():
+    from insertkit.aic import convert
+    from insertkit.aic.standins import visible
+
+    with visible():
+        from aic_control_interfaces.msg import JointMotionUpdate, MotionUpdate, TrajectoryGenerationMode
+        from geometry_msgs.msg import Pose
+        from std_msgs.msg import Header
+        from trajectory_msgs.msg import JointTrajectoryPoint
+
+        def update(frame: str, mode: int, sec: int = 1) -> MotionUpdate:
+            header = Header(frame_id=frame)
+            header.stamp.sec = sec
+            return MotionUpdate(
+                header=header, pose=Pose(), trajectory_generation_mode=TrajectoryGenerationMode(mode=mode)
+            )
+
+        here = np.eye(4)
+        assert convert.cartesian_command(update("base_link", 0), lambda: here, None) is None  # UNSPECIFIED
+        with pytest.raises(ValueError, match="frame_id"):
+            convert.cartesian_command(update("world", 2), lambda: here, None)
+        offset = convert.cartesian_command(update("gripper/tcp", 2), lambda: here, None)
+        assert offset is not None and np.allclose(offset.base_T_target, here)
+        assert convert.cartesian_command(update("gripper/tcp", 2), lambda: here, (1, 0)) is None  # same stamp
+        bad = JointMotionUpdate(target_state=JointTrajectoryPoint(positions=[0.0] * 5))
+        with pytest.raises(ValueError, match="6 joints"):
+            convert.joint_target(bad)
+        ok = convert.joint_target(JointMotionUpdate(target_state=JointTrajectoryPoint(positions=[0.1] * 6)))
+        assert ok.stiffness.tolist() == [100.0, 100.0, 100.0, 50.0, 50.0, 50.0]  # the controller's defaults
