@@ -108,7 +108,7 @@ class AicEpisodePolicy:
             finally:
                 forget(self.policy, before)
                 self.diagnostics.update(
-                    bridge=bridge.stats.to_json(),
+                    bridge={**bridge.stats.to_json(), "dropped_targets": bridge.controller.dropped_targets},
                     wall_s=wall,
                     log=logger.lines,
                     log_lines=len(logger.lines),

@@ -12,9 +12,11 @@ gains G in [0, 0.95] (clipped) on the force error, W_applied being the tared wre
 its surroundings. The feedforward wrench and the feedback act at the TCP in the TCP's axes. A position
 target is applied as a step (as aic_controller does: no interpolation); in velocity mode the reference pose
 is integrated every cycle from the commanded twist, clamped to 0.25 m/s per axis and 2 rad/s, given in
-base_link axes or (frame `gripper/tcp`) in the TCP's. Not modelled: the nullspace term (stiffness 0,
-damping 10: the UR5e has no redundancy for a 6-D task, so it only acts at singularities) and the
-tracking-error reset (a target held more than 0.2 off for 2 s is dropped).
+base_link axes or (frame `gripper/tcp`) in the TCP's. A target the arm cannot reach is dropped as
+aic_controller drops it: when the largest pose-error component (m or rad) stays above 0.2 while changing
+by less than 0.01 for more than 2 s, the reference becomes the current pose. Not modelled: the nullspace
+term (stiffness 0, damping 10: the UR5e has no redundancy for a 6-D task, so it acts only at
+singularities).
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ FEEDFORWARD_WRENCH_RATE = (500.0, 500.0, 500.0, 25.0, 25.0, 25.0)  # N/s, N m/s
 MAX_FEEDBACK_GAIN = 0.95
 MAX_LINEAR_VELOCITY = 0.25  # m/s per axis (velocity mode)
 MAX_ANGULAR_VELOCITY = 2.0  # rad/s per axis
+STUCK_ERROR = 0.2  # m or rad: a larger error component, held ...
+STUCK_CHANGE = 0.01  # ... changing by less than this ...
+STUCK_TIME_S = 2.0  # ... for longer than this, drops the target
 
 
 class TargetMode(IntEnum):  # the values of aic_control_interfaces/TargetMode
@@ -131,9 +136,10 @@ class AicController:
     _w_ff: NDArray[np.float64] = field(default_factory=lambda: np.zeros(6), init=False)
     _joint_law: JointImpedance | None = field(default=None, init=False)
     last_error: NDArray[np.float64] = field(default_factory=lambda: np.zeros(6), init=False)
-    last_wrench: NDArray[np.float64] = field(
-        default_factory=lambda: np.zeros(6), init=False
-    )  # saturated, base
+    # The wrench the law commanded last (saturated, base_link axes).
+    last_wrench: NDArray[np.float64] = field(default_factory=lambda: np.zeros(6), init=False)
+    dropped_targets: int = field(default=0, init=False)
+    _stuck: tuple[float, float] | None = field(default=None, init=False)  # (seconds held, error then)
 
     @property
     def feedforward_wrench(self) -> NDArray[np.float64]:
@@ -197,6 +203,14 @@ class AicController:
         self._w_ff += np.clip(np.clip(cmd.feedforward, -ff_max, ff_max) - self._w_ff, -rate, rate)
         base_T_tcp, J = self.kin.fk_and_jacobian(q)
         err = pose_error(self.base_T_ref, base_T_tcp)
+        if self._unreachable(err):  # hold where the arm is, with the command's gains
+            self.base_T_ref = base_T_tcp.copy()
+            self.cartesian = cmd = CartesianCommand(
+                Trajectory.POSITION, base_T_tcp.copy(), stiffness=cmd.stiffness, damping=cmd.damping
+            )
+            self.dropped_targets += 1
+            err = np.zeros(6)
+            self._prev_err = None
         d_err = -J @ dq if self._prev_err is None else (err - self._prev_err) / self.dt
         self._prev_err = err
         self.last_error = err
@@ -206,3 +220,18 @@ class AicController:
         wrench = saturate(wrench, np.asarray(self.max_wrench, dtype=float))
         self.last_wrench = wrench
         return J.T @ wrench + self.kin.gravity(q)
+
+    def _unreachable(self, err: NDArray[np.float64]) -> bool:
+        """The tracking-error reset's test, one control cycle at a time."""
+        worst = float(np.max(np.abs(err)))
+        if worst <= STUCK_ERROR:
+            self._stuck = None
+            return False
+        if self._stuck is None or abs(worst - self._stuck[1]) >= STUCK_CHANGE:
+            self._stuck = (0.0, worst)
+            return False
+        self._stuck = (self._stuck[0] + self.dt, self._stuck[1])
+        if self._stuck[0] > STUCK_TIME_S:
+            self._stuck = None
+            return True
+        return False

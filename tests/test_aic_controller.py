@@ -132,3 +132,18 @@ def test_commands_the_controller_drops_or_ignores():
             convert.joint_target(bad)
         ok = convert.joint_target(JointMotionUpdate(target_state=JointTrajectoryPoint(positions=[0.1] * 6)))
         assert ok.stiffness.tolist() == [100.0, 100.0, 100.0, 50.0, 50.0, 50.0]  # the controller's defaults
+
+
+def test_an_unreachable_target_is_dropped_after_two_seconds(cell):
+    c = AicController(cell.kin, CONTROL_DT)
+    q = cell.home_q.copy()
+    c.hold(q)
+    far = c.base_T_ref.copy()
+    far[2, 3] -= 0.5  # half a metre into the table: the error stays, unchanged (the arm held still here)
+    c.command_cartesian(CartesianCommand(Trajectory.POSITION, far))
+    for _ in range(int(2.0 / CONTROL_DT)):
+        c.torque(q, np.zeros(6), np.zeros(6))
+    assert c.dropped_targets == 0 and np.allclose(c.base_T_ref, far)
+    for _ in range(5):
+        c.torque(q, np.zeros(6), np.zeros(6))
+    assert c.dropped_targets == 1 and np.allclose(c.base_T_ref, cell.kin.fk(q))
