@@ -83,6 +83,7 @@ def test_rational_lens_is_chosen_and_the_tracker_refuses_it(sets, tmp_path, caps
             "auto",
             "--json",
             str(js),
+            "--no-report",
         ]
     )
     text = capsys.readouterr().out
