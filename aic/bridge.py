@@ -97,6 +97,7 @@ class CellBridge:
         self._observation: Any = None
         self._observed_t: float | None = None
         self._rendered_t: float | None = None
+        self._render_wall = 0.0  # s the bridge spent rendering since the last callback returned
         self._left_at: float | None = None
         self._last_tcp_stamp: Any = None
         self._cycles = 0  # control cycles since the goal was sent
@@ -136,10 +137,12 @@ class CellBridge:
                 self._take_snapshot()
 
     def enter(self) -> None:
-        """At every callback: charge the wall time the policy spent since the last one returned."""
+        """At every callback: charge the wall time the policy spent since the last one returned, less
+        the bridge's own rendering of images it read in between (the challenge renders in the simulator)."""
         if self.options.charge_wall_time and self._left_at is not None:
-            spent = time.perf_counter() - self._left_at
+            spent = max(0.0, time.perf_counter() - self._left_at - self._render_wall)
             self._left_at = None
+            self._render_wall = 0.0
             self.stats.charged_wall_s += spent
             self.advance(spent)
         elif self.now() >= self.time_limit():
@@ -187,8 +190,12 @@ class CellBridge:
         self.stats.observations += 1
         return self._observation
 
-    def _render(self, snap: Snapshot, camera: str) -> np.ndarray:
+    def _render(self, snap: Snapshot, camera: str) -> bytes:
+        """Called when the policy reads an image's data (outside a callback): its wall time is the
+        bridge's, not the policy's, so `enter` does not charge it."""
         import mujoco
+
+        t0 = time.perf_counter()
 
         d = self._render_data
         if self._rendered_t != snap.t:
@@ -196,7 +203,9 @@ class CellBridge:
             mujoco.mj_forward(self.cell.model, d)
             self._rendered_t = snap.t
         self.stats.images_rendered += 1
-        return self.cell.render(camera, data=d)
+        pixels = np.ascontiguousarray(self.cell.render(camera, data=d), dtype=np.uint8).tobytes()
+        self._render_wall += time.perf_counter() - t0
+        return pixels
 
     # --- commands ---------------------------------------------------------------------------------
     def move_robot(self, motion_update: Any = None, joint_motion_update: Any = None) -> bool:

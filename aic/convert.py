@@ -95,7 +95,10 @@ def _lazy_image_class(image_cls: type) -> type:
             render = getattr(self, "_render", None)
             if render is not None:
                 self._render = None
-                base.fset(self, np.ascontiguousarray(render(), dtype=np.uint8).tobytes())
+                pixels = render()
+                base.fset(
+                    self, pixels if isinstance(pixels, bytes) else np.ascontiguousarray(pixels).tobytes()
+                )
             return base.fget(self)
 
         @data.setter
@@ -107,7 +110,9 @@ def _lazy_image_class(image_cls: type) -> type:
     return Image
 
 
-def lazy_image_msg(render: Callable[[], np.ndarray], size: tuple[int, int], stamp: Any, frame_id: str) -> Any:
+def lazy_image_msg(
+    render: Callable[[], bytes | np.ndarray], size: tuple[int, int], stamp: Any, frame_id: str
+) -> Any:
     """An Image of `size` (width, height) whose pixels `render()` gives when `data` is first read."""
     import sensor_msgs.msg as sensor_msgs
     from std_msgs.msg import Header
@@ -140,7 +145,7 @@ def camera_info_msg(cam: Any, stamp: Any, frame_id: str) -> Any:
     )
 
 
-def observation(snap: Any, render: Callable[[str], np.ndarray], cameras: dict[str, Any]) -> Any:
+def observation(snap: Any, render: Callable[[str], bytes | np.ndarray], cameras: dict[str, Any]) -> Any:
     """The Observation of one 20 Hz tick (`bridge.Snapshot`); `render(name)` gives a wrist image of the
     tick's state, called when the policy first reads that image's `data`."""
     from aic_control_interfaces.msg import ControllerState, TargetMode

@@ -183,3 +183,13 @@ def test_sample_config_figures(sample_trials):
             assert kinds == ["full"] * 3, kinds
         else:
             assert "full" in kinds, (trial.name, kinds)
+
+
+def test_rendering_the_images_a_policy_reads_costs_it_no_task_time(sample_trials):
+    _, diag = run(sample_trials.trials[0], "aic_probes.ImageProbe", time_limit_s=1.0)
+    ns, n_pixels, width, height, fx = diag["bridge"]["feedback"][0].split()
+    assert int(ns) < 20_000_000  # rendering three views takes ~0.1-0.5 s of wall time here; not charged
+    assert int(n_pixels) == 3 * int(width) * int(height) * 3 and diag["bridge"]["images_rendered"] == 3
+    assert (int(width), int(height)) == (115, 102) and abs(
+        float(fx) - 1236.6 * 0.1
+    ) < 1.0  # CameraInfo follows
