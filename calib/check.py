@@ -4,6 +4,8 @@
    camera says whether the calibration still explains the images.
 2. With the intrinsics held and each tool_T_cam free, the mount shift against the file (mm, deg, and in
    sigmas of its uncertainty) says which camera moved.
+Static cameras (base_T_cam, the target on the tool) are checked the same way with the robot poses
+inverted, as `calibrate run` solves them: their own target (tool_T_target) re-solved, base_T_cam freed.
 A camera has drifted when its RMS exceeds `max(rms_factor x calibrated RMS, calibrated RMS + rms_margin_px)`
 or its mount shifted by more than `max_shift_mm` / `max_rot_deg` at more than 3 sigma.
 """
@@ -18,11 +20,11 @@ import numpy as np
 
 from insertkit.calib.captureset import CaptureSet, load_capture_set
 from insertkit.calib.detect import MIN_CORNERS, detect_capture_set
-from insertkit.calib.errors import CalibrationFileError, ImageSizeMismatchError, TooFewViewsError
+from insertkit.calib.errors import ImageSizeMismatchError, TooFewViewsError
 from insertkit.calib.handeye import mean_pose, pose_error
 from insertkit.calib.io import Calibration
 from insertkit.calib.projection import cal_vector
-from insertkit.calib.refine import CameraProblem, solve_board_and_mounts
+from insertkit.calib.refine import CameraProblem, ImageResidual, solve_board_and_mounts
 from insertkit.transforms import inv, make_T, so3_log
 
 
@@ -93,13 +95,6 @@ def check_calibration(
         raise TooFewViewsError(
             f"{cs.root}: none of its cameras {list(cs.cameras)} is in the calibration ({sorted(cal.cameras)})"
         )
-    static = [c for c in cams if cal.cameras[c].mount != "tool"]
-    if static:
-        # the drift re-solve holds a base_T_target and frees tool_T_cam: the wrist chain only
-        raise CalibrationFileError(
-            f"camera(s) {static} are static (base_T_cam): `calibrate check` checks wrist cameras only; "
-            "recalibrate a static camera with `calibrate run` and compare its base_T_cam"
-        )
     for c in cams:
         m = cal.cameras[c]
         if (m.width, m.height) != cs.image_sizes[c]:
@@ -109,14 +104,20 @@ def check_calibration(
                 "check with captures at the calibrated resolution"
             )
     dets = detect_capture_set(cs, min_corners, tuple(cams))
-    base_T_tcp = {v.id: v.base_T_tcp for v in cs.views}
-    problems, guesses = [], []
+    # static cameras see the wrist chain with the robot poses inverted (pipeline.py): their mount slot holds
+    # base_T_cam and the re-solved target is tool_T_target; wrist and static cameras each have their own
+    poses = {
+        "tool": {v.id: v.base_T_tcp for v in cs.views},
+        "base": {v.id: inv(v.base_T_tcp) for v in cs.views},
+    }
+    groups: dict[str, tuple[list[CameraProblem], list[np.ndarray]]] = {}
     for c in cams:
         ds = dets.by_camera[c]
         if not ds:
             continue
         m = cal.cameras[c]
         sigma = cal.sigma_px.get(c, 0.3)
+        problems, guesses = groups.setdefault(m.mount, ([], []))
         problems.append(
             CameraProblem(
                 c,
@@ -127,48 +128,68 @@ def check_calibration(
                 sigma,
             )
         )
-        for d in ds:  # board guesses from a PnP per image with the file's model
+        for d in ds:  # target guesses from a PnP per image with the file's model
             ok, rv, tv = cv2.solvePnP(d.object_points, d.image_points, m.K, np.asarray(m.dist, dtype=float))
             if ok:
                 guesses.append(
-                    base_T_tcp[d.view_id] @ m.tool_T_cam @ make_T(cv2.Rodrigues(rv)[0], np.ravel(tv))
+                    poses[m.mount][d.view_id] @ m.tool_T_cam @ make_T(cv2.Rodrigues(rv)[0], np.ravel(tv))
                 )
-    n_views = len({d.view_id for p in problems for d in p.detections})
-    if n_views < min_views:
-        skipped = ", ".join(f"{s.camera}/{s.view_id} ({s.reason})" for s in dets.skipped) or "none"
-        raise TooFewViewsError(
-            f"{cs.root}: the board was found in {n_views} capture(s), need at least {min_views}; skipped: {skipped}"
-        )
-    B0 = mean_pose(guesses)
-    B, _, _, res_fixed = solve_board_and_mounts(problems, base_T_tcp, B0, free_mounts=False)
-    _, mounts, covs, _ = solve_board_and_mounts(problems, base_T_tcp, B, free_mounts=True)
     out = {}
-    for p in problems:
-        c = p.name
-        r = np.concatenate([x.residual for x in res_fixed if x.camera == c])
-        rms = float(np.sqrt((r**2).sum(1).mean()))
-        cal_rms = cal.rms_px.get(c)
-        limit = max(rms_factor * cal_rms, cal_rms + rms_margin_px) if cal_rms is not None else 1.0
-        mm, deg = pose_error(mounts[c], p.tool_T_cam)
-        d = inv(p.tool_T_cam) @ mounts[c]
-        xi = np.r_[so3_log(d[:3, :3]), d[:3, 3]]
-        cov = covs[c] + (cal.covariances[c].tool_T_cam if c in cal.covariances else 0.0)
-        try:
-            maha = float(np.sqrt(xi @ np.linalg.solve(cov, xi)))
-        except np.linalg.LinAlgError:
-            maha = float("nan")
-        reasons = []
-        if rms > limit:
-            reasons.append(
-                f"RMS {rms:.3f} px > limit {limit:.3f} px (calibrated {cal_rms if cal_rms is not None else float('nan'):.3f})"
+    for mount, (problems, guesses) in (groups or {"tool": ([], [])}).items():
+        n_views = len({d.view_id for p in problems for d in p.detections})
+        if n_views < min_views:
+            skipped = ", ".join(f"{s.camera}/{s.view_id} ({s.reason})" for s in dets.skipped) or "none"
+            which = f" of {', '.join(p.name for p in problems)}" if problems else ""
+            raise TooFewViewsError(
+                f"{cs.root}: the board was found in {n_views} capture(s){which}, need at least {min_views}; "
+                f"skipped: {skipped}"
             )
-        if (mm > max_shift_mm or deg > max_rot_deg) and maha > 3:
-            reasons.append(f"mount moved {mm:.3f} mm / {deg:.4f} deg ({maha:.1f} sigma)")
-        out[c] = CameraCheck(c, len(p.detections), rms, cal_rms, limit, mm, deg, maha, bool(reasons), reasons)
+        B0 = mean_pose(guesses)
+        B, _, _, res_fixed = solve_board_and_mounts(problems, poses[mount], B0, free_mounts=False)
+        _, mounts, covs, _ = solve_board_and_mounts(problems, poses[mount], B, free_mounts=True)
+        limits = (rms_factor, rms_margin_px, max_shift_mm, max_rot_deg)
+        for p in problems:
+            out[p.name] = _score(p, cal, res_fixed, mounts[p.name], covs[p.name], *limits)
     skipped = [{"camera": s.camera, "view": s.view_id, "reason": s.reason} for s in dets.skipped]
     not_checked = [c for c in cal.cameras if c not in out]
     uncalibrated = [c for c in cs.cameras if c not in cal.cameras]
     return CheckResult(str(cs.root), out, skipped, not_checked, uncalibrated)
+
+
+def _score(
+    p: CameraProblem,
+    cal: Calibration,
+    res_fixed: list[ImageResidual],
+    mount: np.ndarray,
+    cov_new: np.ndarray,
+    rms_factor: float,
+    rms_margin_px: float,
+    max_shift_mm: float,
+    max_rot_deg: float,
+) -> CameraCheck:
+    """One camera's verdict: the RMS with everything held against its limit, and the freed mount's shift."""
+    c = p.name
+    r = np.concatenate([x.residual for x in res_fixed if x.camera == c])
+    rms = float(np.sqrt((r**2).sum(1).mean()))
+    cal_rms = cal.rms_px.get(c)
+    limit = max(rms_factor * cal_rms, cal_rms + rms_margin_px) if cal_rms is not None else 1.0
+    mm, deg = pose_error(mount, p.tool_T_cam)
+    d = inv(p.tool_T_cam) @ mount
+    xi = np.r_[so3_log(d[:3, :3]), d[:3, 3]]
+    cov = cov_new + (cal.covariances[c].tool_T_cam if c in cal.covariances else 0.0)
+    try:
+        maha = float(np.sqrt(xi @ np.linalg.solve(cov, xi)))
+    except np.linalg.LinAlgError:
+        maha = float("nan")
+    reasons = []
+    if rms > limit:
+        reasons.append(
+            f"RMS {rms:.3f} px > limit {limit:.3f} px (calibrated {cal_rms if cal_rms is not None else float('nan'):.3f})"
+        )
+    if (mm > max_shift_mm or deg > max_rot_deg) and maha > 3:
+        name = cal.cameras[c].mount_pose_name
+        reasons.append(f"mount ({name}) moved {mm:.3f} mm / {deg:.4f} deg ({maha:.1f} sigma)")
+    return CameraCheck(c, len(p.detections), rms, cal_rms, limit, mm, deg, maha, bool(reasons), reasons)
 
 
 def check_text(res: CheckResult) -> str:

@@ -55,3 +55,8 @@ def test_mixed_set_is_solved_and_each_camera_written_under_its_name(mixed_set, t
     assert mm < 0.2 and deg < 0.05, (mm, deg)  # measured: 0.020 mm, 0.015 deg
     mm, deg = pose_error(cal.tool_T_target, tool_T_target)
     assert mm < 0.2 and deg < 0.05
+    # the drift check takes both groups: each re-solves its own target and frees its own mounts
+    main(["calibrate", "check", str(out), str(mixed_set), "--json", str(tmp_path / "check.json")])
+    chk = json.loads((tmp_path / "check.json").read_text())
+    assert chk["verdict"] == "ok" and sorted(chk["cameras"]) == ["center", "left", "right", "static"]
+    assert all(c["views"] == 10 and c["shift_mm"] < 0.05 for c in chk["cameras"].values()), chk["cameras"]

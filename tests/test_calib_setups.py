@@ -59,9 +59,16 @@ def test_eye_to_hand_meets_the_figures_and_is_written_under_its_names(eth_set, t
     assert rep["setup"] == "eye_to_hand" and rep["sigmas"]["mount_pose"] == "base_T_cam"
     with pytest.raises(ValueError, match="fixed in the cell"):
         cam.project_world(np.eye(4), np.zeros((1, 3)))
-    with pytest.raises(SystemExit) as exc:  # the drift check is for wrist cameras: said, not guessed
-        main(["calibrate", "check", str(out), str(eth_set)])
-    assert exc.value.code == 2 and "checks wrist cameras only" in capsys.readouterr().err
+    # the drift check of a static camera: its own captures pass; the file's base_T_cam 1 mm off is drift
+    main(["calibrate", "check", str(out), str(eth_set)])
+    assert "verdict: ok" in capsys.readouterr().out
+    moved = yaml.safe_load(out.read_text())
+    moved["cameras"]["static"]["base_T_cam"]["xyz"][0] += 0.001
+    (tmp_path / "moved.yaml").write_text(yaml.safe_dump(moved, sort_keys=False))
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "check", str(tmp_path / "moved.yaml"), str(eth_set)])
+    text = capsys.readouterr().out
+    assert exc.value.code == 1 and "verdict: DRIFTED" in text and "mount (base_T_cam) moved 1.0" in text, text
 
 
 def test_hand_inverted_poses_give_the_same_answer(eth_set, eth_copy):
