@@ -139,7 +139,7 @@ def test_storage_rule_recovery_share_selection_and_health_in_one_run(demos, tmp_
     mon = QPeakMonitor(health)
     expected = [i for i, r in enumerate(learner) if mon.update(float(r["q_mean"])) is not None]
     warned = [d for e, d in events if e == "health"]
-    assert len(warned) == len(expected)
+    assert len(warned) == len(expected) >= 1
     if warned:
         saved = json.loads((run / "health.json").read_text())
         assert [w["peak"] for w in saved] == pytest.approx([w["peak"] for w in warned])
