@@ -15,6 +15,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from insertkit.calib.camera import DISTORTION_TERMS, distortion_model
 from insertkit.calib.errors import CalibrationFileError, ImageSizeMismatchError
 
 MODES = ("fixed", "prior")
@@ -28,12 +29,12 @@ class KnownIntrinsics:
     fy: float
     cx: float
     cy: float
-    dist: tuple[float, float, float, float]  # k1 k2 p1 p2
+    dist: tuple[float, ...]  # OpenCV order, the model's terms (camera.DISTORTION_TERMS)
     source: str  # the file and its format
-    # 1-sigmas stated by the file (fx fy cx cy px, k1 k2 p1 p2), None when it states none
+    # 1-sigmas stated by the file (fx fy cx cy px, then the dist terms), None when it states none
     file_sigma: tuple[float, ...] | None = None
     mode: str = "fixed"
-    sigma: tuple[float, ...] | None = None  # the prior's 1-sigmas (8, as file_sigma) when mode == prior
+    sigma: tuple[float, ...] | None = None  # the prior's 1-sigmas (as file_sigma) when mode == prior
     sigma_from: str = ""  # "the file" or "options"
 
     @property
@@ -47,28 +48,36 @@ class KnownIntrinsics:
         s = np.asarray(self.sigma, dtype=float)
         return np.array([s[0], s[1], 1.0, s[2], s[3], *s[4:8]])
 
+    @property
+    def distortion_model(self) -> str:
+        return distortion_model(self.dist)
+
     def describe(self) -> str:
         if self.mode == "fixed":
             return f"fixed from {self.source}"
         s = self.sigma or ()
+        terms = " ".join(DISTORTION_TERMS[self.distortion_model])
         return (
             f"prior from {self.source} (1-sigma f {s[0]:.3g}/{s[1]:.3g} px, c {s[2]:.3g}/{s[3]:.3g} px, "
-            f"k1 k2 p1 p2 {', '.join(f'{v:.3g}' for v in s[4:])}; from {self.sigma_from})"
+            f"{terms} {', '.join(f'{v:.3g}' for v in s[4:])}; from {self.sigma_from})"
         )
 
 
-def _dist4(coeffs: Any, where: str) -> tuple[float, float, float, float]:
+def _dist(coeffs: Any, where: str) -> tuple[float, ...]:
+    """OpenCV distortion coefficients as the smallest model holding every nonzero term: plumb_bob (4),
+    k3 (5) or rational (8); thin-prism and tilt terms (beyond 8) are refused."""
     d = np.asarray(coeffs, dtype=float).reshape(-1)
     if d.size < 4 or not np.isfinite(d).all():
         raise CalibrationFileError(
             f"{where}: distortion needs at least k1 k2 p1 p2 (finite), got {d.tolist()}"
         )
-    if np.any(np.abs(d[4:]) > 1e-12):
+    if np.any(np.abs(d[8:]) > 1e-12):
         raise CalibrationFileError(
-            f"{where}: distortion terms beyond k1 k2 p1 p2 ({d[4:].tolist()}) cannot be represented by "
-            "the pinhole-k1k2p1p2 model; recalibrate with --intrinsics left out"
+            f"{where}: distortion terms beyond the rational model's 8 ({d[8:].tolist()}: thin prism or tilt) "
+            "cannot be represented; recalibrate with --intrinsics left out"
         )
-    return tuple(float(v) for v in d[:4])  # type: ignore[return-value]
+    n = 8 if np.any(np.abs(d[5:8]) > 1e-12) else 5 if d.size > 4 and abs(d[4]) > 1e-12 else 4
+    return tuple(float(v) for v in np.r_[d, np.zeros(8)][:n])
 
 
 def _K(m: Any, where: str) -> NDArray[np.float64]:
@@ -95,9 +104,11 @@ def _from_ros(d: dict, path: Path) -> KnownIntrinsics:
         ) from None
     model = d.get("distortion_model", "plumb_bob")
     if model not in ("plumb_bob", "rational_polynomial"):
-        raise CalibrationFileError(f"{where}: distortion_model {model!r}; only plumb_bob is representable")
+        raise CalibrationFileError(
+            f"{where}: distortion_model {model!r}; use plumb_bob or rational_polynomial"
+        )
     return KnownIntrinsics(
-        w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2], _dist4(dist, where), f"{path} (ROS camera_info)"
+        w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2], _dist(dist, where), f"{path} (ROS camera_info)"
     )
 
 
@@ -130,7 +141,7 @@ def _from_opencv(path: Path) -> KnownIntrinsics:
             K[1, 1],
             K[0, 2],
             K[1, 2],
-            _dist4(d_n.mat(), where),
+            _dist(d_n.mat(), where),
             where,
         )
     finally:
@@ -147,7 +158,7 @@ def _from_insertkit(path: Path, camera: str) -> KnownIntrinsics:
     sig = None
     if camera in cal.covariances:
         s = cal.covariances[camera].sigmas()
-        sig = tuple(s[k] for k in ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"))
+        sig = tuple(s[k] for k in ("fx", "fy", "cx", "cy", *DISTORTION_TERMS[c.distortion_model]))
     return KnownIntrinsics(
         c.width, c.height, c.fx, c.fy, c.cx, c.cy, tuple(c.dist), f"{path} (insertkit calibration)", sig
     )
@@ -201,7 +212,7 @@ def with_mode(
             raise CalibrationFileError(
                 "--intrinsics-sigma-px and --intrinsics-sigma-dist: give both, each positive"
             )
-        sig = (sigma_px,) * 4 + (sigma_dist,) * 4
+        sig = (sigma_px,) * 4 + (sigma_dist,) * len(k.dist)
         return replace(k, mode="prior", sigma=sig, sigma_from="options")
     if k.file_sigma is None or not all(np.isfinite(k.file_sigma)) or min(k.file_sigma) <= 0:
         raise CalibrationFileError(

@@ -8,6 +8,7 @@ import yaml
 
 from insertkit.calib.handeye import pose_error
 from insertkit.calib.io import load_calibration, save_calibration
+from insertkit.calib.known_intrinsics import load_intrinsics, with_mode
 from insertkit.calib.pipeline import run_calibration
 from insertkit.calib.synth.eye_to_hand import EyeToHandOptions, capture_eye_to_hand, load_eye_to_hand_truth
 from insertkit.calib.synth.lens import distort_capture_set
@@ -62,6 +63,22 @@ def test_k3_lens_is_chosen_recovered_and_written(sets, tmp_path):
     assert len(d["covariance"]["matrix"]) == 15
     back = load_calibration(out).cameras["static"]
     assert np.allclose(back.dist, cam.dist, rtol=1e-8) and back.distortion_model == "k3"
+    # the true k3 lens known (a ROS camera_info) and held fixed: used as given, the mount still found
+    info = {
+        "image_width": truth.width,
+        "image_height": truth.height,
+        "camera_matrix": {"rows": 3, "cols": 3, "data": truth.K.reshape(-1).tolist()},
+        "distortion_model": "plumb_bob",
+        "distortion_coefficients": {"rows": 1, "cols": 5, "data": list(K3_LENS)},
+    }
+    (tmp_path / "info.yaml").write_text(yaml.safe_dump(info))
+    known = with_mode(
+        load_intrinsics(tmp_path / "info.yaml", "static"), "fixed", (truth.width, truth.height), "static"
+    )
+    fixed = run_calibration(root / "k3", known_intrinsics={"static": known}).calibration.cameras["static"]
+    assert fixed.dist == K3_LENS and fixed.distortion_model == "k3"
+    mm, deg = pose_error(fixed.base_T_cam, truth.base_T_cam)
+    assert mm < 0.2 and deg < 0.05, (mm, deg)
     # plumb_bob asked for on the same images: the lens is not captured
     plain = run_calibration(root / "k3", distortion="plumb_bob").calibration.cameras["static"]
     assert plain.distortion_model == "plumb_bob"

@@ -181,10 +181,20 @@ def test_intrinsics_files_in_three_formats(tmp_path):
         assert "prior from" in p.describe() and "from options" in p.describe()
     with pytest.raises(Exception, match=r"intrinsics for 640x480 images, but camera 'cam' captured 320x240"):
         with_mode(k, "fixed", (320, 240), "cam")
+    # a nonzero k3 or rational term selects that model; thin-prism terms are refused
     ros["distortion_coefficients"]["data"][4] = 0.05
     (tmp_path / "k3.yaml").write_text(yaml.safe_dump(ros))
-    with pytest.raises(CalibrationFileError, match="beyond k1 k2 p1 p2"):
-        load_intrinsics(tmp_path / "k3.yaml", "cam")
+    k3 = load_intrinsics(tmp_path / "k3.yaml", "cam")
+    assert k3.distortion_model == "k3" and k3.dist[4] == 0.05
+    assert "k1 k2 p1 p2 k3" in with_mode(k3, "prior", (640, 480), "cam", 2.0, 0.01).describe()
+    ros["distortion_model"] = "rational_polynomial"
+    ros["distortion_coefficients"] = {"rows": 1, "cols": 8, "data": [*d.tolist()[:4], 0.05, 0.1, 0.0, 0.0]}
+    (tmp_path / "rational.yaml").write_text(yaml.safe_dump(ros))
+    assert load_intrinsics(tmp_path / "rational.yaml", "cam").distortion_model == "rational"
+    ros["distortion_coefficients"] = {"rows": 1, "cols": 12, "data": [*d.tolist()[:4], *[0.0] * 7, 0.01]}
+    (tmp_path / "prism.yaml").write_text(yaml.safe_dump(ros))
+    with pytest.raises(CalibrationFileError, match="beyond the rational model's 8"):
+        load_intrinsics(tmp_path / "prism.yaml", "cam")
     (tmp_path / "junk.yaml").write_text("a: 1\n")
     with pytest.raises(CalibrationFileError, match="not an insertkit calibration, an OpenCV"):
         load_intrinsics(tmp_path / "junk.yaml", "cam")

@@ -106,7 +106,7 @@ def run(
         float | None, typer.Option(help="Prior 1-sigma of fx, fy, cx, cy (px); else the file's own.")
     ] = None,
     intrinsics_sigma_dist: Annotated[
-        float | None, typer.Option(help="Prior 1-sigma of k1, k2, p1, p2; else the file's own.")
+        float | None, typer.Option(help="Prior 1-sigma of each distortion term; else the file's own.")
     ] = None,
     force: Annotated[bool, typer.Option(help="Write the calibration even when a sanity gate fails.")] = False,
     distortion: Annotated[
