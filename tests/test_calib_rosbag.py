@@ -1,4 +1,4 @@
-"""`calibrate import --bag`: a ROS 2 bag written with rosbags' own writer from rendered images and their
+"""`calibrate import --bag`: a ROS 2 bag and a ROS 1 bag written with rosbags' own writers from rendered images and their
 robot poses imports to the same capture set as the folder import of the same images and poses."""
 
 from pathlib import Path
@@ -21,14 +21,28 @@ def _stamp(ts, t: float):
     return ts.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9))
 
 
-def _write_bag(path: Path, views, images: dict[str, np.ndarray], stamps: dict[str, float]) -> None:
-    from rosbags.rosbag2 import Writer
+def _write_bag(
+    path: Path, views, images: dict[str, np.ndarray], stamps: dict[str, float], ros1: bool
+) -> None:
+    from rosbags import rosbag1, rosbag2
     from rosbags.typesys import Stores, get_typestore
 
-    ts = get_typestore(Stores.ROS2_HUMBLE)
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if ros1:  # Noetic's store has no tf2_msgs: its definition, as a ROS 1 bag carries it
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(
+            get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+        )
     T = ts.types
-    Header, Image = T["std_msgs/msg/Header"], T["sensor_msgs/msg/Image"]
-    with Writer(path, version=8) as w:
+    Image = T["sensor_msgs/msg/Image"]
+    serialize = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+
+    def Header(stamp, frame_id):  # ROS 1 headers carry a sequence number
+        extra = {"seq": 0} if ros1 else {}
+        return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id, **extra)
+
+    with rosbag1.Writer(path) if ros1 else rosbag2.Writer(path, version=8) as w:
         ci = w.add_connection("/static/image_raw", Image.__msgtype__, typestore=ts)
         cp = w.add_connection("/robot/tcp_pose", T["geometry_msgs/msg/PoseStamped"].__msgtype__, typestore=ts)
         ct = w.add_connection("/tf", T["tf2_msgs/msg/TFMessage"].__msgtype__, typestore=ts)
@@ -40,7 +54,7 @@ def _write_bag(path: Path, views, images: dict[str, np.ndarray], stamps: dict[st
                 header=Header(stamp=_stamp(ts, t), frame_id="static_optical"),
                 height=h, width=wd, encoding="rgb8", is_bigendian=0, step=3 * wd, data=rgb.reshape(-1),
             )  # fmt: skip
-            w.write(ci, int(t * 1e9), ts.serialize_cdr(img, Image.__msgtype__))
+            w.write(ci, int(t * 1e9), serialize(img, Image.__msgtype__))
             d = pose_to_dict(v.base_T_tcp)
             (x, y, z), (qw, qx, qy, qz) = d["xyz"], d["quat_wxyz"]
             # the pose arrives 5 ms after the image, as a robot driver's would
@@ -50,7 +64,7 @@ def _write_bag(path: Path, views, images: dict[str, np.ndarray], stamps: dict[st
                 orientation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
             )
             ps = T["geometry_msgs/msg/PoseStamped"](header=hdr, pose=pose)
-            w.write(cp, int((t + 0.005) * 1e9), ts.serialize_cdr(ps, ps.__msgtype__))
+            w.write(cp, int((t + 0.005) * 1e9), serialize(ps, ps.__msgtype__))
             tr = T["geometry_msgs/msg/Transform"](
                 translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z), rotation=pose.orientation
             )
@@ -60,7 +74,7 @@ def _write_bag(path: Path, views, images: dict[str, np.ndarray], stamps: dict[st
                 T["geometry_msgs/msg/TransformStamped"](header=hdr, child_frame_id="tool0", transform=tr),
             ]
             tf = T["tf2_msgs/msg/TFMessage"](transforms=tfs)
-            w.write(ct, int((t + 0.005) * 1e9), ts.serialize_cdr(tf, tf.__msgtype__))
+            w.write(ct, int((t + 0.005) * 1e9), serialize(tf, tf.__msgtype__))
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +95,8 @@ def recorded(tmp_path_factory):
     (root / "poses.txt").write_text("\n".join(lines) + "\n")
     (root / "target.yaml").write_text(yaml.safe_dump(cs.target.to_dict()))
     stamps = {v.id: 100.0 + 0.5 * k for k, v in enumerate(cs.views)}
-    _write_bag(root / "bag", cs.views, images, stamps)
+    _write_bag(root / "bag", cs.views, images, stamps, ros1=False)  # a ROS 2 bag folder
+    _write_bag(root / "ros1.bag", cs.views, images, stamps, ros1=True)
     return root, cs
 
 
@@ -104,10 +119,12 @@ def test_bag_import_equals_the_folder_import(recorded, tmp_path, capsys):
           "--pose-topic", "/robot/tcp_pose", "--out", str(tmp_path / "from_bag"), *common])  # fmt: skip
     main(["calibrate", "import", "--bag", str(root / "bag"), "--image-topic", "/static/image_raw",
           "--tf", "base", "tool0", "--out", str(tmp_path / "from_tf"), *common])  # fmt: skip
+    main(["calibrate", "import", "--bag", str(root / "ros1.bag"), "--image-topic", "/static/image_raw",
+          "--tf", "base", "tool0", "--out", str(tmp_path / "from_ros1"), *common])  # fmt: skip
     assert "wrote 4 captures of camera 'static'" in capsys.readouterr().out
     folder = load_capture_set(tmp_path / "from_folder")
-    _same(folder, load_capture_set(tmp_path / "from_bag"))
-    _same(folder, load_capture_set(tmp_path / "from_tf"))
+    for name in ("from_bag", "from_tf", "from_ros1"):
+        _same(folder, load_capture_set(tmp_path / name))
     assert np.allclose(folder.views[2].base_T_tcp, cs.views[2].base_T_tcp, atol=1e-12)
 
 
