@@ -1,8 +1,9 @@
 """Capture sets from a ROS bag (ROS 1 .bag or a ROS 2 bag folder), read with the `rosbags` library
 (the `rosbag` extra, imported only here): one image topic (sensor_msgs Image or CompressedImage) and the
-robot's base_T_tcp from a pose topic (geometry_msgs PoseStamped or TransformStamped) or from /tf
-(FRAME_A -> FRAME_B, one transform's parent and child). Each image takes the pose nearest its header
-stamp, within `max_dt`; every image without one is named. Images are numbered 0000, 0001, ... in stamp
+robot's base_T_tcp from a pose topic (geometry_msgs PoseStamped or TransformStamped) or from /tf and
+/tf_static (FRAME_A to FRAME_B through the tree, as robot_state_publisher writes the arm's chain). Each
+image takes, per transform, the sample nearest its header stamp within `max_dt` (a static one any time);
+every image without one is named. Images are numbered 0000, 0001, ... in stamp
 order. The capture set is written as the folder
 import writes it (importer.write_imported)."""
 
@@ -20,10 +21,11 @@ from insertkit.calib.errors import CaptureSetError
 from insertkit.calib.importer import ImportResult, write_imported
 from insertkit.calib.target import Target
 from insertkit.errors import InsertkitError, quoted
-from insertkit.transforms import Mat4, make_T, quat_wxyz_to_rot
+from insertkit.transforms import Mat4, inv, make_T, quat_wxyz_to_rot
 
 EXTRA = "rosbag"
 MAX_DT_S = 0.02  # s between an image's stamp and its pose's
+POSE_EDGE = ("", "pose")  # a pose topic, held as the one edge of a chain
 
 
 class MissingExtraError(InsertkitError):
@@ -60,6 +62,34 @@ def _pose(p: Any, q: Any) -> Mat4:
     return make_T(quat_wxyz_to_rot(np.array([q.w, q.x, q.y, q.z], dtype=float)), [p.x, p.y, p.z])
 
 
+def _tf_chain(
+    edges: dict[tuple[str, str], list[tuple[float, Mat4]]], frames: tuple[str, str], bag: Path
+) -> list[tuple[tuple[str, str], bool]]:
+    """The /tf edges from frames[0] to frames[1] (breadth-first over the tree, either direction):
+    (edge, True) composes parent_T_child, (edge, False) its inverse."""
+    start, goal = frames
+    prev: dict[str, tuple[str, tuple[str, str], bool] | None] = {start: None}
+    queue = [start]
+    while queue and goal not in prev:
+        f = queue.pop(0)
+        for p, c in edges:
+            for nxt, fwd in ((c, True), (p, False)):
+                here = p if fwd else c
+                if here == f and nxt not in prev:
+                    prev[nxt] = (f, (p, c), fwd)
+                    queue.append(nxt)
+    if goal not in prev:
+        known = sorted({x for e in edges for x in e})
+        raise CaptureSetError(
+            f"{bag}: no chain of /tf transforms from {start} to {goal}; frames there: {', '.join(known) or 'none'}"
+        )
+    chain, f = [], goal
+    while prev[f] is not None:
+        f, e, fwd = prev[f]  # type: ignore[misc]
+        chain.append((e, fwd))
+    return chain[::-1]
+
+
 def import_bag(
     bag: str | os.PathLike[str],
     image_topic: str,
@@ -87,43 +117,60 @@ def import_bag(
     bag = Path(bag)
     if not bag.exists():
         raise CaptureSetError(f"--bag {bag}: no such bag file or folder")
-    wanted = pose_topic if pose_topic is not None else "/tf"
     images: list[tuple[float, np.ndarray]] = []
-    poses: list[tuple[float, Mat4]] = []
+    # edge (parent, child) -> samples (stamp, parent_T_child); a pose topic is the one edge ("", "pose")
+    edges: dict[tuple[str, str], list[tuple[float, Mat4]]] = {}
+    static: set[tuple[str, str]] = set()
     with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
         topics = sorted({c.topic for c in reader.connections})
-        for topic in (image_topic, wanted):
+        wanted = [pose_topic] if pose_topic is not None else ["/tf", "/tf_static"]
+        for topic in (image_topic, wanted[0]):
             if topic not in topics:
                 raise CaptureSetError(f"{bag}: no topic {quoted(topic)}; topics: {', '.join(topics)}")
-        conns = [c for c in reader.connections if c.topic in (image_topic, wanted)]
+        conns = [c for c in reader.connections if c.topic == image_topic or c.topic in wanted]
         for con, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, con.msgtype)
             if con.topic == image_topic:
                 images.append((_stamp(msg), _image_bgr(msg, f"{bag} {image_topic}")))
             elif tf is not None:
                 for t in msg.transforms:
-                    if (t.header.frame_id, t.child_frame_id) == tf:
-                        poses.append((_stamp(t), _pose(t.transform.translation, t.transform.rotation)))
+                    e = (t.header.frame_id, t.child_frame_id)
+                    edges.setdefault(e, []).append(
+                        (_stamp(t), _pose(t.transform.translation, t.transform.rotation))
+                    )
+                    if con.topic == "/tf_static":
+                        static.add(e)
             elif hasattr(msg, "pose"):  # PoseStamped
-                poses.append((_stamp(msg), _pose(msg.pose.position, msg.pose.orientation)))
+                edges.setdefault(POSE_EDGE, []).append(
+                    (_stamp(msg), _pose(msg.pose.position, msg.pose.orientation))
+                )
             else:  # TransformStamped
-                poses.append((_stamp(msg), _pose(msg.transform.translation, msg.transform.rotation)))
+                edges.setdefault(POSE_EDGE, []).append(
+                    (_stamp(msg), _pose(msg.transform.translation, msg.transform.rotation))
+                )
     if not images:
         raise CaptureSetError(f"{bag}: no messages on {image_topic}")
-    if not poses:
-        what = f"{tf[0]} -> {tf[1]} on /tf" if tf else f"poses on {pose_topic}"
-        raise CaptureSetError(f"{bag}: no {what}")
+    if tf is None and not edges:
+        raise CaptureSetError(f"{bag}: no poses on {pose_topic}")
+    chain = [(POSE_EDGE, True)] if tf is None else _tf_chain(edges, tf, bag)
+    series = {e: (np.array([t for t, _ in edges[e]]), [T for _, T in edges[e]]) for e, _ in chain}
     images.sort(key=lambda x: x[0])
-    pt = np.array([t for t, _ in poses])
     ids, base_T_tcp, imgs, unmatched = [], {}, {}, []
     for n, (t, img) in enumerate(images):
         i = f"{n:04d}"  # in stamp order, named as the simulated sets name theirs
-        j = int(np.argmin(np.abs(pt - t)))
-        if abs(pt[j] - t) > max_dt:
-            unmatched.append(f"{i} (t {t:.3f} s, nearest pose {pt[j] - t:+.3f} s)")
+        T, late = np.eye(4), []
+        for e, forward in chain:
+            stamps, Ts = series[e]
+            j = len(Ts) - 1 if e in static else int(np.argmin(np.abs(stamps - t)))
+            if e not in static and abs(stamps[j] - t) > max_dt:
+                label = "pose" if e == POSE_EDGE else f"{e[0]} -> {e[1]}"
+                late.append(f"nearest {label} {stamps[j] - t:+.3f} s")
+            T = T @ (Ts[j] if forward else inv(Ts[j]))
+        if late:
+            unmatched.append(f"{i} (t {t:.3f} s, {', '.join(late)})")
             continue
         ids.append(i)
-        base_T_tcp[i], imgs[i] = poses[j][1], img
+        base_T_tcp[i], imgs[i] = T, img
     if unmatched:
         raise CaptureSetError(
             f"{bag}: image(s) with no pose within {max_dt} s: {', '.join(unmatched[:10])}"

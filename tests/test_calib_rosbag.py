@@ -11,14 +11,21 @@ import yaml
 from insertkit.calib.captureset import load_capture_set
 from insertkit.calib.synth.eye_to_hand import EyeToHandOptions, capture_eye_to_hand
 from insertkit.tools.cli import main
-from insertkit.transforms import pose_to_dict
+from insertkit.transforms import inv, make_T, pose_to_dict, rot_z
 
 rosbags = pytest.importorskip("rosbags", reason="the `rosbag` extra: pip install 'insertkit[rosbag]'")
 
 
-def _stamp(ts, t: float):
+TOOL0_T_TCP = make_T(rot_z(0.4), [0.0, 0.0, 0.2])  # a TCP offset past the flange, as a static transform
+
+
+def _stamp_of(T, t: float):
     sec = int(t)
-    return ts.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9))
+    return T["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9))
+
+
+def _stamp(ts, t: float):
+    return _stamp_of(ts.types, t)
 
 
 def _write_bag(
@@ -46,7 +53,8 @@ def _write_bag(
         ci = w.add_connection("/static/image_raw", Image.__msgtype__, typestore=ts)
         cp = w.add_connection("/robot/tcp_pose", T["geometry_msgs/msg/PoseStamped"].__msgtype__, typestore=ts)
         ct = w.add_connection("/tf", T["tf2_msgs/msg/TFMessage"].__msgtype__, typestore=ts)
-        for v in views:
+        cs = w.add_connection("/tf_static", T["tf2_msgs/msg/TFMessage"].__msgtype__, typestore=ts)
+        for k, v in enumerate(views):
             t = stamps[v.id]
             rgb = np.ascontiguousarray(images[v.id][..., ::-1])
             h, wd = rgb.shape[:2]
@@ -65,16 +73,30 @@ def _write_bag(
             )
             ps = T["geometry_msgs/msg/PoseStamped"](header=hdr, pose=pose)
             w.write(cp, int((t + 0.005) * 1e9), serialize(ps, ps.__msgtype__))
-            tr = T["geometry_msgs/msg/Transform"](
-                translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z), rotation=pose.orientation
-            )
-            other = T["geometry_msgs/msg/TransformStamped"](header=hdr, child_frame_id="world", transform=tr)
-            tfs = [
-                other,
-                T["geometry_msgs/msg/TransformStamped"](header=hdr, child_frame_id="tool0", transform=tr),
-            ]
-            tf = T["tf2_msgs/msg/TFMessage"](transforms=tfs)
+            # /tf as robot_state_publisher writes it: base -> shoulder (moving) -> tool0, and on /tf_static
+            # tcp -> tool0 (parent tcp: walked backwards); base -> world is a branch the chain leaves out
+            base_T_shoulder = make_T(rot_z(0.3 * k), [0.0, 0.0, 0.163])
+            shoulder_T_tool0 = inv(base_T_shoulder) @ v.base_T_tcp @ inv(TOOL0_T_TCP)
+            moving = [("base", "shoulder", base_T_shoulder), ("shoulder", "tool0", shoulder_T_tool0)]
+            moving.append(("base", "world", np.eye(4)))
+            tf = T["tf2_msgs/msg/TFMessage"](transforms=[_tfs(T, Header, t + 0.005, *m) for m in moving])
             w.write(ct, int((t + 0.005) * 1e9), serialize(tf, tf.__msgtype__))
+        static = T["tf2_msgs/msg/TFMessage"](
+            transforms=[_tfs(T, Header, 0.0, "tcp", "tool0", inv(TOOL0_T_TCP))]
+        )
+        w.write(cs, 0, serialize(static, static.__msgtype__))
+
+
+def _tfs(T, Header, t: float, parent: str, child: str, parent_T_child):
+    d = pose_to_dict(parent_T_child)
+    (x, y, z), (qw, qx, qy, qz) = d["xyz"], d["quat_wxyz"]
+    tr = T["geometry_msgs/msg/Transform"](
+        translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z),
+        rotation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+    )
+    return T["geometry_msgs/msg/TransformStamped"](
+        header=Header(_stamp_of(T, t), parent), child_frame_id=child, transform=tr
+    )
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +126,7 @@ def _same(a, b) -> None:
     assert a.image_sizes == b.image_sizes and a.setup == b.setup and a.target.to_dict() == b.target.to_dict()
     assert [v.id for v in a.views] == [v.id for v in b.views]
     for va, vb in zip(a.views, b.views, strict=True):
-        assert np.allclose(va.base_T_tcp, vb.base_T_tcp, atol=1e-12)
+        assert np.allclose(va.base_T_tcp, vb.base_T_tcp, atol=1e-9)  # the /tf chain composes 3
         ia = cv2.imread(str(a.root / "images" / "static" / f"{va.id}.png"))
         ib = cv2.imread(str(b.root / "images" / "static" / f"{vb.id}.png"))
         assert np.array_equal(ia, ib)
@@ -118,9 +140,9 @@ def test_bag_import_equals_the_folder_import(recorded, tmp_path, capsys):
     main(["calibrate", "import", "--bag", str(root / "bag"), "--image-topic", "/static/image_raw",
           "--pose-topic", "/robot/tcp_pose", "--out", str(tmp_path / "from_bag"), *common])  # fmt: skip
     main(["calibrate", "import", "--bag", str(root / "bag"), "--image-topic", "/static/image_raw",
-          "--tf", "base", "tool0", "--out", str(tmp_path / "from_tf"), *common])  # fmt: skip
+          "--tf", "base", "tcp", "--out", str(tmp_path / "from_tf"), *common])  # fmt: skip
     main(["calibrate", "import", "--bag", str(root / "ros1.bag"), "--image-topic", "/static/image_raw",
-          "--tf", "base", "tool0", "--out", str(tmp_path / "from_ros1"), *common])  # fmt: skip
+          "--tf", "base", "tcp", "--out", str(tmp_path / "from_ros1"), *common])  # fmt: skip
     assert "wrote 4 captures of camera 'static'" in capsys.readouterr().out
     folder = load_capture_set(tmp_path / "from_folder")
     for name in ("from_bag", "from_tf", "from_ros1"):
@@ -133,7 +155,7 @@ def test_bag_import_equals_the_folder_import(recorded, tmp_path, capsys):
     [
         (["--image-topic", "/nope", "--pose-topic", "/robot/tcp_pose"], "no topic '/nope'; topics: /robot/tcp_pose"),
         (["--image-topic", "/static/image_raw"], "exactly one of --pose-topic TOPIC or --tf"),
-        (["--image-topic", "/static/image_raw", "--tf", "base", "flange"], "no base -> flange on /tf"),
+        (["--image-topic", "/static/image_raw", "--tf", "base", "flange"], "no chain of /tf transforms from base to flange; frames there: base, shoulder, tcp, tool0, world"),
         (["--image-topic", "/static/image_raw", "--pose-topic", "/robot/tcp_pose", "--max-dt", "0.001"],
          "image(s) with no pose within 0.001 s: 0000 (t 100.000 s, nearest pose +0.005 s)"),
     ],
