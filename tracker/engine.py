@@ -22,6 +22,9 @@ GroupNorms (the large maps) run on the quantized tensors (:func:`_fuse_group_nor
 float32 between a dequantize and a quantize, and the last 1 x 1 head convolution stays in float32 (the
 sub-pixel offsets come out of it). torch marks its FX quantization API deprecated in favour of torchao's
 PT2E flow; the pinned torch (2.13) has it, and a move is this one module.
+
+One idea in one file (a little over 400 lines): the runnable form of the network on this machine; the
+precision choice, the int8 graph and its ranges, and the threaded batch only make sense together.
 """
 
 from __future__ import annotations

@@ -24,6 +24,9 @@ SHA-256 of the weights it was measured with and is applied only to those weights
 ``UserWarning`` saying why: no table (or one for other weights) leaves the fine keypoints uncorrected
 with the fixed ``sigma_fine_px``; a malformed table raises ``CheckpointError``. A ``net`` passed in without
 the provenance :func:`load_net` attaches gets no correction unless ``fine_bias`` names a table.
+
+One idea in one file (a little over 400 lines): the detector, from its weights and their bias table to the
+keypoints of one frame; how the network runs on this CPU is ``tracker/engine.py``'s.
 """
 
 from __future__ import annotations
