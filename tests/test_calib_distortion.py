@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
+from insertkit.calib.check import check_calibration
 from insertkit.calib.handeye import pose_error
 from insertkit.calib.io import load_calibration, save_calibration
 from insertkit.calib.known_intrinsics import load_intrinsics, with_mode
@@ -63,6 +64,10 @@ def test_k3_lens_is_chosen_recovered_and_written(sets, tmp_path):
     assert len(d["covariance"]["matrix"]) == 15
     back = load_calibration(out).cameras["static"]
     assert np.allclose(back.dist, cam.dist, rtol=1e-8) and back.distortion_model == "k3"
+    # the drift check projects with the file's k3 lens: RMS 0.067 px on its own images (the same file with k3
+    # dropped: 0.64 px)
+    chk = check_calibration(load_calibration(out), root / "k3")
+    assert chk.verdict == "ok" and chk.cameras["static"].rms_px < 0.1, chk.cameras["static"]
     # the true k3 lens known (a ROS camera_info) and held fixed: used as given, the mount still found
     info = {
         "image_width": truth.width,
