@@ -420,8 +420,8 @@ def parse_trials(text: str, source: str = "<string>", *, strict_limits: bool = F
             column=mark.column + 1 if mark else None,
             source=source,
         ) from exc
-    except yaml.YAMLError as exc:
-        raise ConfigSyntaxError(str(exc), line=None, column=None, source=source) from exc
+    except yaml.YAMLError as exc:  # a ReaderError (a control character) says where on a second line
+        raise ConfigSyntaxError(" ".join(str(exc).split()), line=None, column=None, source=source) from exc
     return _Parser(source, strict_limits).document(root)
 
 

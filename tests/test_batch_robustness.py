@@ -121,7 +121,10 @@ def test_an_unwritable_json_place_exits_2_before_any_trial(tmp_path, capsys):
         main([*BATCH, "--json", str(blocker / "r.json")])
     err = capsys.readouterr().err
     assert (
-        e.value.code == 2 and "cannot write the batch journal" in err and len(err.strip().splitlines()) == 1
+        e.value.code == 2
+        and "--json" in err
+        and "is not a folder" in err
+        and len(err.strip().splitlines()) == 1
     )
 
 

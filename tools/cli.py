@@ -18,7 +18,7 @@ from rich.console import Console
 
 from insertkit.board.exceptions import InsertkitConfigError
 from insertkit.errors import InsertkitError, UsageError
-from insertkit.tools.options import check_option_types, parse_key_values
+from insertkit.tools.options import check_option_types, check_writable, parse_key_values
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Staged connector insertion toolkit.")
 sim_app = typer.Typer(no_args_is_help=True, help="The embedded MuJoCo workcell.")
@@ -372,6 +372,15 @@ def episode(
             console.print(f"detector: {engine['precision']} on {engine['cpu']} ({engine['reason']})")
     else:
         engine = None
+    if config is None:
+        _check_trials_and_seed(trials, seed)
+    for flag, path, folder in (
+        ("--json", json_path, False),
+        ("--arrays", arrays, True),
+        ("--report", report, True),
+    ):
+        if path is not None:  # before the trials are made and run, not after
+            check_writable(path, flag, folder)
     trial_list = _episode_trials(config, trials, seed, plug)
     if arrays is not None:
         _check_file_names(trial_list, "--arrays")
