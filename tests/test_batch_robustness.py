@@ -366,3 +366,38 @@ def test_a_tracking_loss_that_outlasts_the_look_around_fails_the_trial_cleanly()
     assert rec.status == "ok" and not rec.success_returned and rec.insertion_event is None
     assert loss["outcome"] == "degraded" and "not found by the tracker" in loss["tracker"]["failure"]
     assert loss["tracker"]["look_around_views"] == 2 and loss["tracker"]["found"] is False
+
+
+@pytest.mark.slow  # about 30 s on 2 shared cores: python -m pytest -m slow tests/test_batch_robustness.py
+def test_sigkill_mid_batch_then_resume_equals_an_uninterrupted_run(tmp_path):
+    """kill -9 gives no chance to flush: what survives is the fsynced journal (and a torn last line, which
+    the resume drops); no final JSON is written; --resume finishes with an uninterrupted run's records."""
+    batch = [*BATCH[:4], "3", *BATCH[5:]]  # three trials: the kill lands after the first or second
+    ref, out = tmp_path / "ref.json", tmp_path / "r.json"
+    reference = _cli([*batch, "--json", str(ref), "--arrays", str(tmp_path / "ref_arrays")])
+    proc = _cli([*batch, "--json", str(out), "--arrays", str(tmp_path / "arrays")])
+    deadline = time.monotonic() + 60
+    while _journal_records(journal_path(out)) < 1 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.kill()
+    proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    finished = _journal_records(journal_path(out))
+    assert 1 <= finished < 3 and not out.exists()
+    with journal_path(out).open("a") as f:
+        f.write('{"index": 2, "trial": "tri')  # as if killed mid-write: the resume must drop it
+
+    resumed = _cli([*batch, "--json", str(out), "--arrays", str(tmp_path / "arrays"), "--resume"])
+    _, err = resumed.communicate(timeout=120)
+    assert resumed.returncode == 0, err
+    _, err = reference.communicate(timeout=120)
+    assert reference.returncode == 0, err
+    assert _records(out) == _records(ref)
+    lines = journal_path(out).read_text().splitlines()
+    assert all(x.endswith("}") for x in lines) and len(lines) == 4  # header + 3 trials, the torn line gone
+    for name in ("trial_1", "trial_2", "trial_3"):  # the arrays too: the score re-computes offline
+        with (
+            np.load(tmp_path / "arrays" / f"{name}.npz") as a,
+            np.load(tmp_path / "ref_arrays" / f"{name}.npz") as b,
+        ):
+            assert a.files == b.files and all(np.array_equal(a[k], b[k]) for k in a.files)
