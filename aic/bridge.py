@@ -156,7 +156,8 @@ class CellBridge:
         cell, c = self.cell, self.controller
         base_T_world = inv(WORLD_T_ROBOT_BASE)
         R_bw = base_T_world[:3, :3]
-        tw = cell.tcp_twist_world()
+        frozen = cell.event is not None  # the engine holds the arm static: it reads zero velocity
+        tw = np.zeros(6) if frozen else cell.tcp_twist_world()
         q = cell.data.qpos[:6].copy()
         joint_ref = c.joint.q.copy() if (c.mode == TargetMode.JOINT and c.joint is not None) else q
         R_sensor_world = cell.data.site_xmat[cell.ft_site].reshape(3, 3).T
@@ -164,7 +165,7 @@ class CellBridge:
         self._snapshot = Snapshot(
             t=self.now(),
             qpos=cell.data.qpos.copy(),
-            qvel=cell.data.qvel.copy(),
+            qvel=np.zeros_like(cell.data.qvel) if frozen else cell.data.qvel.copy(),
             ft_raw=cell.ft_raw(),
             tare_tcp=np.concatenate([R_sensor_world @ tare[:3], R_sensor_world @ tare[3:]]),
             base_T_tcp=base_T_world @ cell.world_T_tcp(),
