@@ -52,6 +52,8 @@ def test_k3_lens_is_chosen_recovered_and_written(sets, tmp_path):
     run = run_calibration(root / "k3", distortion="auto")
     ch = run.distortion_choices["static"]
     cam = run.calibration.cameras["static"]
+    # the figures docs/calibrate.md quotes (`pytest tests/test_calib_distortion.py -s`)
+    print(f"k3 lens: held out {ch.held_out_rms_px}, winner {ch.winner} ({ch.gain:.1%} below plumb_bob)")
     assert ch.winner == "k3" and cam.distortion_model == "k3"
     assert ch.gain > 0.05  # measured: held out 0.0680 px vs plumb_bob 0.0767 px (11.4 % lower)
     assert run.refined.converged
@@ -87,7 +89,9 @@ def test_k3_lens_is_chosen_recovered_and_written(sets, tmp_path):
     # plumb_bob asked for on the same images: the lens is not captured
     plain = run_calibration(root / "k3", distortion="plumb_bob").calibration.cameras["static"]
     assert plain.distortion_model == "plumb_bob"
-    assert _lens_error_px(plain, truth, K3_LENS) > 2 * _lens_error_px(cam, truth, K3_LENS)
+    err, err_plain = _lens_error_px(cam, truth, K3_LENS), _lens_error_px(plain, truth, K3_LENS)
+    print(f"k3 lens: solved lens error {err:.3f} px with k3, {err_plain:.3f} px with plumb_bob")
+    assert err_plain > 2 * err
 
 
 def test_rational_lens_is_chosen_and_the_tracker_refuses_it(sets, tmp_path, capsys):
@@ -118,7 +122,9 @@ def test_rational_lens_is_chosen_and_the_tracker_refuses_it(sets, tmp_path, caps
     )
     cam = load_calibration(out).cameras["static"]
     assert cam.distortion_model == "rational"
-    assert _lens_error_px(cam, truth, RATIONAL_LENS) < 0.5  # measured: 0.22 px (plumb_bob: 1.93 px)
+    err = _lens_error_px(cam, truth, RATIONAL_LENS)
+    print(f"rational lens: held out {d['held_out_rms_px']}, solved lens error {err:.3f} px")
+    assert err < 0.5  # measured: 0.22 px (plumb_bob: 1.93 px)
     with pytest.raises(CalibrationMismatchError, match="--distortion plumb_bob"):
         tracker_cameras(out, expect_names=("static",))
 

@@ -44,15 +44,21 @@ def test_mixed_set_is_solved_and_each_camera_written_under_its_name(mixed_set, t
     cal = load_calibration(out)
     wrist_truth, base_T_target = load_truth(mixed_set / "truth" / "eye_in_hand")
     errs = compare({c: cal.cameras[c] for c in wrist_truth}, wrist_truth)
+    static_truth, tool_T_target = load_eye_to_hand_truth(mixed_set / "truth" / "eye_to_hand")
+    s_mm, s_deg = pose_error(cal.cameras["static"].base_T_cam, static_truth.base_T_cam)
+    for c, e in errs.items():  # the figures docs/calibrate.md quotes (`pytest tests/test_calib_mixed.py -s`)
+        print(
+            f"{c}: tool_T_cam {e['tool_T_cam_err_mm']:.3f} mm {e['tool_T_cam_err_deg']:.3f} deg, fx {e['fx_err_pct']:.3f} %"
+        )
+    print(
+        f"static: base_T_cam {s_mm:.3f} mm {s_deg:.3f} deg, fx {100 * abs(cal.cameras['static'].fx / static_truth.fx - 1):.3f} %"
+    )
     for c, e in errs.items():
-        # measured: 0.014 / 0.068 / 0.075 mm, 0.049 / 0.070 / 0.035 deg; focal 0.013-0.023 %
         assert e["tool_T_cam_err_mm"] < 0.2 and e["tool_T_cam_err_deg"] < 0.1, (c, e)
         assert e["fx_err_pct"] < 0.05, (c, e)
     mm, deg = pose_error(cal.base_T_target, base_T_target)
     assert mm < 0.2 and deg < 0.05
-    static_truth, tool_T_target = load_eye_to_hand_truth(mixed_set / "truth" / "eye_to_hand")
-    mm, deg = pose_error(cal.cameras["static"].base_T_cam, static_truth.base_T_cam)
-    assert mm < 0.2 and deg < 0.05, (mm, deg)  # measured: 0.020 mm, 0.015 deg
+    assert s_mm < 0.2 and s_deg < 0.05, (s_mm, s_deg)
     mm, deg = pose_error(cal.tool_T_target, tool_T_target)
     assert mm < 0.2 and deg < 0.05
     # the drift check takes both groups: each re-solves its own target and frees its own mounts
