@@ -7,6 +7,7 @@ import pytest
 import yaml
 
 from insertkit.calib.check import check_calibration
+from insertkit.calib.errors import CalibrationFileError
 from insertkit.calib.handeye import pose_error
 from insertkit.calib.io import load_calibration, save_calibration
 from insertkit.calib.known_intrinsics import load_intrinsics, with_mode
@@ -66,6 +67,19 @@ def test_k3_lens_is_chosen_recovered_and_written(sets, tmp_path):
     assert len(d["covariance"]["matrix"]) == 15
     back = load_calibration(out).cameras["static"]
     assert np.allclose(back.dist, cam.dist, rtol=1e-8) and back.distortion_model == "k3"
+    doc = yaml.safe_load(out.read_text())
+    doc["cameras"]["static"]["covariance"]["order"].remove("k3")  # a plumb_bob order on a k3 camera
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump(doc))
+    with pytest.raises(
+        CalibrationFileError, match=r"covariance.order must be \[.*'k3'.*\(cameras.static.model\)"
+    ):
+        load_calibration(tmp_path / "bad.yaml")
+    doc["cameras"]["static"]["model"] = "pinhole-fisheye"
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump(doc))
+    with pytest.raises(
+        CalibrationFileError, match="known models: pinhole-k1k2p1p2, pinhole-k1k2p1p2k3, pinhole-rational"
+    ):
+        load_calibration(tmp_path / "bad.yaml")
     # the drift check projects with the file's k3 lens: RMS 0.067 px on its own images (the same file with k3
     # dropped: 0.64 px)
     chk = check_calibration(load_calibration(out), root / "k3")
