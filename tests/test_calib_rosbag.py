@@ -51,6 +51,9 @@ def _write_bag(
 
     with rosbag1.Writer(path) if ros1 else rosbag2.Writer(path, version=8) as w:
         ci = w.add_connection("/static/image_raw", Image.__msgtype__, typestore=ts)
+        cc = w.add_connection(
+            "/static/image_raw/compressed", T["sensor_msgs/msg/CompressedImage"].__msgtype__, typestore=ts
+        )
         cp = w.add_connection("/robot/tcp_pose", T["geometry_msgs/msg/PoseStamped"].__msgtype__, typestore=ts)
         ct = w.add_connection("/tf", T["tf2_msgs/msg/TFMessage"].__msgtype__, typestore=ts)
         cs = w.add_connection("/tf_static", T["tf2_msgs/msg/TFMessage"].__msgtype__, typestore=ts)
@@ -63,6 +66,12 @@ def _write_bag(
                 height=h, width=wd, encoding="rgb8", is_bigendian=0, step=3 * wd, data=rgb.reshape(-1),
             )  # fmt: skip
             w.write(ci, int(t * 1e9), serialize(img, Image.__msgtype__))
+            png = np.frombuffer(cv2.imencode(".png", images[v.id])[1].tobytes(), np.uint8)  # lossless
+            Compressed = T["sensor_msgs/msg/CompressedImage"]
+            z = Compressed(
+                header=Header(stamp=_stamp(ts, t), frame_id="static_optical"), format="png", data=png
+            )
+            w.write(cc, int(t * 1e9), serialize(z, Compressed.__msgtype__))
             d = pose_to_dict(v.base_T_tcp)
             (x, y, z), (qw, qx, qy, qz) = d["xyz"], d["quat_wxyz"]
             # the pose arrives 5 ms after the image, as a robot driver's would
@@ -143,9 +152,11 @@ def test_bag_import_equals_the_folder_import(recorded, tmp_path, capsys):
           "--tf", "base", "tcp", "--out", str(tmp_path / "from_tf"), *common])  # fmt: skip
     main(["calibrate", "import", "--bag", str(root / "ros1.bag"), "--image-topic", "/static/image_raw",
           "--tf", "base", "tcp", "--out", str(tmp_path / "from_ros1"), *common])  # fmt: skip
+    main(["calibrate", "import", "--bag", str(root / "bag"), "--image-topic", "/static/image_raw/compressed",
+          "--pose-topic", "/robot/tcp_pose", "--out", str(tmp_path / "from_png"), *common])  # fmt: skip
     assert "wrote 4 captures of camera 'static'" in capsys.readouterr().out
     folder = load_capture_set(tmp_path / "from_folder")
-    for name in ("from_bag", "from_tf", "from_ros1"):
+    for name in ("from_bag", "from_tf", "from_ros1", "from_png"):
         _same(folder, load_capture_set(tmp_path / name))
     assert np.allclose(folder.views[2].base_T_tcp, cs.views[2].base_T_tcp, atol=1e-12)
 
