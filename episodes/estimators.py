@@ -23,8 +23,13 @@ Plug-pose estimators (`PlugPoseEstimator.estimate(cell) -> tcp_T_tip`):
   without looking, so it is deployable (but off by the grasp error, ~2 mm / 0.04 rad in eval).
 - `truth`: the grasp the cell really holds (privileged).
 
-Each estimator says what ground truth it reads in `privileged` (labels of `episodes.privileged`);
-`privileged_inputs(estimator, plug_pose, options)` gives them by name, without building anything.
+Each estimator says what ground truth it reads in `privileged` (labels of `episodes.privileged`; or
+`privileged_for(options)` where its options decide); `privileged_inputs(estimator, plug_pose, options)`
+gives them by name, without building anything. Estimators are found by name among the built-ins above
+and the entry-point groups `insertkit.port_estimators` and `insertkit.plug_pose_estimators`
+(`insertkit.plugins`): a package adds one without touching insertkit. A class may say how the staged CLI's
+values become its keyword arguments (`cli_options(values)`), and `retracks = True` where the staged
+pipeline may look around and re-track with it.
 
 All draws come from a generator seeded by the cell's trial seed and the estimator's own stream key, so
 the same seed gives the same estimate and estimating never changes the cell's own noise sequence.
@@ -39,6 +44,7 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from insertkit import plugins
 from insertkit.episodes.faults import live_cameras
 from insertkit.episodes.privileged import PLUG_TRUTH, PORT_TRUTH, ordered
 from insertkit.errors import InsertkitError
@@ -50,9 +56,8 @@ class EstimatorUnavailableError(InsertkitError, RuntimeError):
     """The estimator exists by name but its implementation is not installed or not built yet."""
 
 
-class UnknownEstimatorError(InsertkitError, KeyError):
-    def __str__(self) -> str:
-        return str(self.args[0])
+class UnknownEstimatorError(plugins.UnknownPluginError):
+    pass
 
 
 class PortEstimator(Protocol):
@@ -119,6 +124,14 @@ class NoisyPortEstimator:
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"NoisyPortEstimator.{f} must be finite and >= 0, got {v!r}")
 
+    @classmethod
+    def cli_options(cls, values: Mapping[str, Any]) -> dict[str, Any]:
+        """Its keyword arguments from the staged CLI's values (``--port-noise-mm``, ``--port-noise-deg``)."""
+        return {
+            "pos_sigma": values["port_noise_mm"] * 1e-3,
+            "rot_sigma": float(np.deg2rad(values["port_noise_deg"])),
+        }
+
     def estimate(self, cell: RobotIO) -> tuple[Mat4, NDArray[np.float64]]:
         true_port = truth_of(cell, "port estimator 'noisy'").port().world_T_port
         T = perturb(true_port, trial_stream(cell, self.stream), self.pos_sigma, self.rot_sigma)
@@ -139,6 +152,17 @@ class TrackerPortEstimator:
 
     name = "tracker"
     privileged: tuple[str, ...] = ()  # the learned detector reads only the wrist images
+    retracks: ClassVar[bool] = True  # the staged pipeline may look around and re-track with it
+
+    @classmethod
+    def cli_options(cls, values: Mapping[str, Any]) -> dict[str, Any]:
+        """Its keyword arguments from the staged CLI's values (``--tracker-detector``)."""
+        return {"detector": values["tracker_detector"]}
+
+    @classmethod
+    def privileged_for(cls, options: Mapping[str, Any]) -> tuple[str, ...]:
+        """What it reads of the truth with these options, without building it (the detector decides)."""
+        return _tracker_privileged(str(options.get("detector", "learned")))
 
     def __init__(
         self, detector: str = "learned", weights: str | None = None, frames: int = 2, scale: float = 1.0
@@ -322,8 +346,39 @@ class VisionPlugPose:
         )
 
 
+# The built-ins; installed packages add more under the entry-point groups (`insertkit.plugins`).
 PORT_ESTIMATORS = {"truth": TruthPortEstimator, "noisy": NoisyPortEstimator, "tracker": TrackerPortEstimator}
 PLUG_POSE_ESTIMATORS = {"nominal": NominalPlugPose, "truth": TruthPlugPose, "vision": VisionPlugPose}
+PORT_GROUP, PORT_KIND = "insertkit.port_estimators", "port estimator"
+PLUG_POSE_GROUP, PLUG_POSE_KIND = "insertkit.plug_pose_estimators", "plug-pose estimator"
+
+
+def port_estimators() -> dict[str, plugins.PluginSpec]:
+    """Every port estimator name -> where it comes from (built-ins win over a same-named entry point)."""
+    return plugins.available(PORT_KIND, PORT_GROUP, PORT_ESTIMATORS)
+
+
+def plug_pose_estimators() -> dict[str, plugins.PluginSpec]:
+    return plugins.available(PLUG_POSE_KIND, PLUG_POSE_GROUP, PLUG_POSE_ESTIMATORS)
+
+
+def port_estimator_class(name: str) -> type:
+    return plugins.find(port_estimators(), name, PORT_KIND, UnknownEstimatorError).load()
+
+
+def plug_pose_estimator_class(name: str) -> type:
+    return plugins.find(plug_pose_estimators(), name, PLUG_POSE_KIND, UnknownEstimatorError).load()
+
+
+def cli_options(cls: type, values: Mapping[str, Any]) -> dict[str, Any]:
+    """An estimator class's keyword arguments from the staged CLI's values (its ``cli_options``; none)."""
+    make = getattr(cls, "cli_options", None)
+    return dict(make(values)) if make is not None else {}
+
+
+def _privileged_of(cls: type, options: Mapping[str, Any]) -> tuple[str, ...]:
+    by_options = getattr(cls, "privileged_for", None)
+    return tuple(by_options(options)) if by_options is not None else tuple(getattr(cls, "privileged", ()))
 
 
 def _tracker_privileged(detector: str) -> tuple[str, ...]:
@@ -335,27 +390,18 @@ def privileged_inputs(
     estimator: str, plug_pose: str, estimator_options: Mapping[str, Any] | None = None
 ) -> list[str]:
     """The ground truth the named estimators read (`episodes.privileged` labels; [] when deployable),
-    from their classes' `privileged`, without building them (the tracker's depends on its detector)."""
-    labels = [
-        *getattr(PORT_ESTIMATORS.get(estimator), "privileged", ()),
-        *getattr(PLUG_POSE_ESTIMATORS.get(plug_pose), "privileged", ()),
-    ]
-    if estimator == "tracker":
-        labels += _tracker_privileged(str(dict(estimator_options or {}).get("detector", "learned")))
-    return ordered(labels)
+    from their classes' `privileged` (or `privileged_for(options)`), without building them."""
+    return ordered(
+        [
+            *_privileged_of(port_estimator_class(estimator), dict(estimator_options or {})),
+            *_privileged_of(plug_pose_estimator_class(plug_pose), {}),
+        ]
+    )
 
 
 def port_estimator(name: str, **kwargs: Any) -> PortEstimator:
-    if name not in PORT_ESTIMATORS:
-        raise UnknownEstimatorError(
-            f"port estimator {name!r} is not known; use one of {', '.join(PORT_ESTIMATORS)}"
-        )
-    return PORT_ESTIMATORS[name](**kwargs)
+    return port_estimator_class(name)(**kwargs)
 
 
 def plug_pose_estimator(name: str, **kwargs: Any) -> PlugPoseEstimator:
-    if name not in PLUG_POSE_ESTIMATORS:
-        raise UnknownEstimatorError(
-            f"plug-pose estimator {name!r} is not known; use one of {', '.join(PLUG_POSE_ESTIMATORS)}"
-        )
-    return PLUG_POSE_ESTIMATORS[name](**kwargs)
+    return plug_pose_estimator_class(name)(**kwargs)

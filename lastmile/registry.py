@@ -9,21 +9,19 @@ where `MyPolicy` is a class (or any zero-or-keyword-argument factory) whose inst
 `insertkit.api.LastMilePolicy` (the policy API, the one module of insertkit a plugin needs to import).
 Nothing in insertkit changes. insertkit's own built-ins are declared the same way in its pyproject.toml
 and are also known here directly, so they work from a source checkout whose package metadata predates
-them.
+them (the mechanism, shared with the estimators, is `insertkit.plugins`).
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
-from dataclasses import dataclass
-from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
+from insertkit import plugins
 from insertkit.api import LastMilePolicy
-from insertkit.errors import InsertkitError
 
 ENTRY_POINT_GROUP = "insertkit.lastmile"
+KIND = "last-mile policy"
 BUILTIN = {
     "geometric": "insertkit.lastmile.geometric:GeometricDescent",
     "search": "insertkit.lastmile.search:SpiralSearch",
@@ -32,62 +30,25 @@ BUILTIN = {
     "gt_pose": "insertkit.lastmile.learned:GTPosePolicy",
     "bc_probe": "insertkit.lastmile.learned:BCProbePolicy",
 }
+PolicySpec = plugins.PluginSpec
 
 
-class UnknownLastMilePolicyError(InsertkitError, KeyError):
-    def __str__(self) -> str:
-        return str(self.args[0])
+class UnknownLastMilePolicyError(plugins.UnknownPluginError):
+    pass
 
 
-class BrokenLastMilePolicyError(InsertkitError, ImportError):
+class BrokenLastMilePolicyError(plugins.BrokenPluginError):
     """An installed entry point that cannot be imported or does not make a last-mile policy."""
-
-
-@dataclass(frozen=True)
-class PolicySpec:
-    name: str
-    value: str  # "module:attr"
-    source: str  # "builtin" or the distribution that declares it
-
-    def load(self) -> Callable[..., Any]:
-        module, _, attr = self.value.partition(":")
-        try:
-            obj: Any = importlib.import_module(module)
-            for part in attr.split(".") if attr else ():
-                obj = getattr(obj, part)
-        except Exception as e:
-            raise BrokenLastMilePolicyError(
-                f"last-mile policy {self.name!r} ({self.value}, from {self.source}) cannot be loaded: "
-                f"{type(e).__name__}: {e}"
-            ) from e
-        if not callable(obj):
-            raise BrokenLastMilePolicyError(
-                f"last-mile policy {self.name!r} ({self.value}, from {self.source}) is not a class or factory"
-            )
-        return obj
-
-
-def _dist_name(ep: EntryPoint) -> str:
-    dist = getattr(ep, "dist", None)
-    return dist.name if dist is not None else "an installed package"
 
 
 def available() -> dict[str, PolicySpec]:
     """Every last-mile policy name -> where it comes from. Built-ins win over a same-named entry point."""
-    found = {name: PolicySpec(name, value, "builtin") for name, value in BUILTIN.items()}
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        found.setdefault(ep.name, PolicySpec(ep.name, ep.value, _dist_name(ep)))
-    return found
+    return plugins.available(KIND, ENTRY_POINT_GROUP, BUILTIN)
 
 
 def load(name: str) -> Callable[..., Any]:
     """The class (or factory) registered under `name`."""
-    policies = available()
-    if name not in policies:
-        raise UnknownLastMilePolicyError(
-            f"last-mile policy {name!r} is not installed; available: {', '.join(sorted(policies))}"
-        )
-    return policies[name].load()
+    return plugins.find(available(), name, KIND, UnknownLastMilePolicyError).load(BrokenLastMilePolicyError)
 
 
 def create(name: str, **kwargs: Any) -> Any:

@@ -62,9 +62,16 @@ def one_torch_thread():
     torch.set_num_threads(n)
 
 
-def install_plugin_dist(tmp_path: Path, monkeypatch, module: str, source: str, entry_points: str) -> None:
+def install_plugin_dist(
+    tmp_path: Path,
+    monkeypatch,
+    module: str,
+    source: str,
+    entry_points: str,
+    group: str = "insertkit.lastmile",
+) -> None:
     """A distribution holding ``module`` (its ``source``) put on sys.path, declaring ``entry_points``
-    (lines ``name = module:Class``) in the ``insertkit.lastmile`` group: a plugin package as a third party
+    (lines ``name = module:Class``) in the entry-point ``group``: a plugin package as a third party
     ships one, found through importlib.metadata."""
     import textwrap
 
@@ -73,5 +80,5 @@ def install_plugin_dist(tmp_path: Path, monkeypatch, module: str, source: str, e
     info = tmp_path / f"{module}-0.1.dist-info"
     info.mkdir()
     (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(f"[insertkit.lastmile]\n{entry_points}")
+    (info / "entry_points.txt").write_text(f"[{group}]\n{entry_points}")
     monkeypatch.syspath_prepend(str(tmp_path))
