@@ -29,6 +29,7 @@ from insertkit.calib.refine import CameraProblem, RefineResult, refine
 from insertkit.transforms import Mat4, inv
 
 MIN_VIEWS = 8
+RATIONAL_MAX_ITERATIONS = 1000  # per round of the refinement, when a camera has the rational model
 DISTORTION_CHOICES = ("auto", *DISTORTION_TERMS)  # auto: the held-out winner (calib/distortion.py)
 
 
@@ -187,8 +188,11 @@ def _fixed_model(distortion: str) -> str:
 
 
 def _refine(problems: list[CameraProblem], poses: dict[str, Mat4], target0: Mat4, setup: str) -> RefineResult:
+    # the rational terms leave a long flat valley that Levenberg-Marquardt crawls along (the real
+    # ric_circle10x10 set: 677 iterations to converge, at the same RMS to 1e-4 px as after 143)
+    rational = any(len(p.cal9) == 5 + len(DISTORTION_TERMS["rational"]) for p in problems)
     try:
-        return refine(problems, poses, target0)
+        return refine(problems, poses, target0, max_iterations=RATIONAL_MAX_ITERATIONS if rational else 100)
     except DegenerateDataError as exc:
         # a static camera solved as a wrist one (or the reverse) fails this way: say which setup was used
         other = "eye_to_hand" if setup == "eye_in_hand" else "eye_in_hand"

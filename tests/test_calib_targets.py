@@ -243,8 +243,28 @@ def test_real_circle_grid_set_end_to_end(ric_set, capsys):
     assert est["rms_px"] < 1.7 and fix["rms_px"] < 2.5
     assert est["chain_vs_pnp"]["mean_mm"] < 20 and est["chain_vs_pnp"]["mean_deg"] < 3
     assert fix["chain_vs_pnp"]["mean_mm"] < 20 and fix["chain_vs_pnp"]["mean_deg"] < 3
-    # a real lens: held out, the rational model beats k1 k2 p1 p2 (measured 0.225 vs 0.247 px); not applied
+    # a real lens: held out, the rational model beats k1 k2 p1 p2 (measured 0.225 vs 0.247 px); solved with
+    # plumb_bob as asked (the default; --distortion auto: the slow test below)
     d = est["distortion_models"]
     assert d["winner"] == "rational" and d["used"] == "plumb_bob"
     # the estimated camera is near the nominal one (a wrong grid spacing or origin would not be)
     assert abs(est["intrinsics"]["fx"] - 550) < 30 and abs(est["intrinsics"]["cx"] - 320) < 15
+
+
+@needs_ric
+@pytest.mark.slow
+def test_real_set_solved_with_the_rational_model_under_auto(ric_set, capsys):
+    """`--distortion auto` on the real set: rational wins held out and the refinement converges with it
+    (about 20 s: `pytest -m slow tests/test_calib_targets.py -k rational`)."""
+    js = ric_set / "auto.json"
+    main(["calibrate", "run", str(ric_set / "set"), "--out", str(ric_set / "auto.yaml"), "--distortion", "auto",
+          "--json", str(js), "--no-report"])  # fmt: skip
+    capsys.readouterr()
+    doc = json.loads(js.read_text())
+    cam = doc["cameras"]["wrist"]
+    d = cam["distortion_models"]
+    # measured: held out 0.2251 px rational, 0.2344 k3, 0.2467 plumb_bob (8.8 % lower); converged in 677
+    # iterations; RMS 1.588 px; chain vs PnP 16.9 mm / 1.01 deg
+    assert d["winner"] == d["used"] == "rational" and d["gain_vs_plumb_bob"] > 0.05
+    assert doc["refinement"]["converged"]
+    assert cam["rms_px"] < 1.7 and cam["chain_vs_pnp"]["mean_mm"] < 20 and cam["chain_vs_pnp"]["mean_deg"] < 3
