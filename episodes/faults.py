@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from insertkit.errors import UsageError
+from insertkit.errors import UsageError, quoted
 
 FT_VALUES = {"ft_nan": math.nan, "ft_inf": math.inf}
 CAMERAS = ("left", "center", "right")
@@ -73,23 +73,23 @@ def parse_fault(text: str) -> Fault:
     at_s = _number(at)
     if kind not in ARGS or not sep or not math.isfinite(at_s) or at_s < 0:
         raise UsageError(
-            f"--inject {text[:80]!r}: use KIND@SECONDS[:ARG] with KIND one of {', '.join(KINDS)} ({USAGE})"
+            f"--inject {quoted(text)}: use KIND@SECONDS[:ARG] with KIND one of {', '.join(KINDS)} ({USAGE})"
         )
     spec = ARGS[kind]
     if spec is None:
         if colon:
-            raise UsageError(f"--inject {text[:80]!r}: {kind} takes no :ARG (write {kind}@{at_s:g})")
+            raise UsageError(f"--inject {quoted(text)}: {kind} takes no :ARG (write {kind}@{at_s:g})")
         return Fault(kind, at_s)
     what, default = spec
     if not colon:
         return Fault(kind, at_s, default)
     if what == "CAMERA":
         if raw_arg not in CAMERAS:
-            raise UsageError(f"--inject {text[:80]!r}: CAMERA must be one of {', '.join(CAMERAS)}")
+            raise UsageError(f"--inject {quoted(text)}: CAMERA must be one of {', '.join(CAMERAS)}")
         return Fault(kind, at_s, raw_arg)
     value = _number(raw_arg)
     if not (math.isfinite(value) and value > 0):
-        raise UsageError(f"--inject {text[:80]!r}: {what} must be a finite number > 0 ({kind}@{at_s:g}:2)")
+        raise UsageError(f"--inject {quoted(text)}: {what} must be a finite number > 0 ({kind}@{at_s:g}:2)")
     return Fault(kind, at_s, value)
 
 

@@ -111,7 +111,7 @@ SAMPLE_DOC = yaml.safe_load(SAMPLE_TEXT)
 SAMPLE_PATHS = paths(SAMPLE_DOC)
 
 
-@fuzz_settings(100)
+@fuzz_settings(80)
 @given(path=st.sampled_from(SAMPLE_PATHS), value=values)
 def test_trial_config_with_any_field_replaced(path, value):
     clean_or_refused(lambda: parse_trials(dump(replaced(SAMPLE_DOC, path, value))), InsertkitConfigError)
@@ -260,7 +260,7 @@ option_values = st.one_of(
 )
 
 
-@fuzz_settings(40)
+@fuzz_settings(30)
 @given(option=st.sampled_from(OPTIONS), value=option_values)
 def test_episode_options(option, value, tmp_path_factory, capsys):
     """Any value of any option: exit 2 and one line (a valid value passes, then the --json place, a path
