@@ -133,12 +133,15 @@ def camera_info_msg(cam: Any, stamp: Any, frame_id: str) -> Any:
 
     K = np.asarray(cam.K, dtype=float)
     P = np.hstack([K, np.zeros((3, 1))])
+    # ROS's models in OpenCV's order: plumb_bob k1 k2 p1 p2 k3, rational_polynomial adds k4 k5 k6
+    d = [float(v) for v in cam.dist]
+    model, n = ("rational_polynomial", 8) if len(d) > 5 else ("plumb_bob", 5)
     return CameraInfo(
         header=Header(stamp=stamp, frame_id=frame_id),
         height=int(cam.height),
         width=int(cam.width),
-        distortion_model="plumb_bob",
-        d=[float(v) for v in cam.dist] + [0.0],
+        distortion_model=model,
+        d=d + [0.0] * (n - len(d)),
         k=K.reshape(-1),
         r=np.eye(3).reshape(-1),
         p=P.reshape(-1),

@@ -111,3 +111,22 @@ def test_time_and_duration_arithmetic():
         assert (a + Duration(nanoseconds=5)).nanoseconds == 2_000_000_005
         msg = b.to_msg()
         assert (msg.sec, msg.nanosec) == (3, 250_000_000)
+
+
+def test_camera_info_carries_each_distortion_model_in_ros_order():
+    from insertkit.aic.convert import camera_info_msg
+    from insertkit.calib.camera import CameraModel
+
+    with visible():
+        from builtin_interfaces.msg import Time
+
+        for dist, model in (
+            ((0.1, -0.2, 1e-3, 2e-3), "plumb_bob"),
+            ((0.1, -0.2, 1e-3, 2e-3, 0.05), "plumb_bob"),
+            ((0.1, -0.2, 1e-3, 2e-3, 0.05, 0.01, 0.02, 0.03), "rational_polynomial"),
+        ):
+            cam = CameraModel("center", 640, 480, 500.0, 500.0, 320.0, 240.0, dist=dist)
+            info = camera_info_msg(cam, Time(), "center_camera")
+            assert info.distortion_model == model
+            n = 8 if model == "rational_polynomial" else 5
+            assert list(info.d) == pytest.approx([*dist, *[0.0] * (n - len(dist))])
