@@ -5,11 +5,12 @@ the CLI) exit code 2 with nothing written.
 
 Each input is a valid one with one field replaced by an arbitrary value (a 500-digit number, NaN, a
 string, a nested list, None, ...), or its text cut or garbled at an arbitrary byte. The runs are
-derandomized (the same cases every run) and keep no example database. More cases: `INSERTKIT_FUZZ_EXAMPLES=2000 python -m pytest tests/test_fuzz_inputs.py`.
+derandomized (the same cases every run), keep no example database and write nothing into the checkout. More cases: `INSERTKIT_FUZZ_EXAMPLES=2000 python -m pytest tests/test_fuzz_inputs.py`.
 """
 
 import copy
 import os
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
+from hypothesis.configuration import set_hypothesis_home_dir
 
 from insertkit.board.config import load_trials, parse_trials
 from insertkit.board.exceptions import InsertkitConfigError
@@ -30,6 +32,9 @@ from insertkit.calib.io import Calibration, CameraCovariance, calibration_to_dic
 from insertkit.tools.cli import main
 from tests.conftest import SAMPLE_CONFIG
 
+# Hypothesis keeps caches and failure patches under .hypothesis/ of the working directory: here, a
+# temporary folder, so a run writes nothing into the checkout.
+set_hypothesis_home_dir(tempfile.mkdtemp(prefix="insertkit-hypothesis-"))
 SCALE = int(os.environ.get("INSERTKIT_FUZZ_EXAMPLES", "0")) or None
 MAX_MESSAGE = 700  # characters of an error message, at most
 MAX_SECONDS = 5.0  # per case (they take milliseconds; a 2-core machine shared with others is slow)
