@@ -124,16 +124,15 @@ def _staged_options(
 ) -> dict:
     import numpy as np
 
-    from insertkit.episodes.estimators import PLUG_POSE_ESTIMATORS, PORT_ESTIMATORS
+    from insertkit.episodes import estimators
 
     if not np.isfinite(handoff) or not 0.0 <= handoff <= 0.1:
         raise UsageError(f"--handoff {handoff}: use a standoff in [0, 0.1] m (e.g. 0.04, 0.01 or 0)")
-    if estimator not in PORT_ESTIMATORS:
-        raise UsageError(f"--estimator {estimator!r} is not known; use one of {', '.join(PORT_ESTIMATORS)}")
-    if plug_pose not in PLUG_POSE_ESTIMATORS:
-        raise UsageError(
-            f"--plug-pose {plug_pose!r} is not known; use one of {', '.join(PLUG_POSE_ESTIMATORS)}"
-        )
+    ports, plugs = estimators.port_estimators(), estimators.plug_pose_estimators()
+    if estimator not in ports:
+        raise UsageError(f"--estimator {estimator!r} is not known; use one of {', '.join(sorted(ports))}")
+    if plug_pose not in plugs:
+        raise UsageError(f"--plug-pose {plug_pose!r} is not known; use one of {', '.join(sorted(plugs))}")
     for flag, value in (("--port-noise-mm", port_noise_mm), ("--port-noise-deg", port_noise_deg)):
         if not (math.isfinite(value) and value >= 0):
             raise UsageError(f"{flag} {value}: use a finite value >= 0")
@@ -141,11 +140,16 @@ def _staged_options(
         raise UsageError(f"--time-cap {time_cap}: use a finite time > 0 s")
     if tracker_detector not in ("learned", "oracle"):
         raise UsageError(f"--tracker-detector {tracker_detector!r} is not known; use learned or oracle")
-    est_opts: dict = {}
-    if estimator == "noisy":
-        est_opts = {"pos_sigma": port_noise_mm * 1e-3, "rot_sigma": float(np.deg2rad(port_noise_deg))}
-    elif estimator == "tracker":
-        est_opts = {"detector": tracker_detector}
+    try:
+        cls = ports[estimator].load(estimators.EstimatorUnavailableError)
+    except estimators.EstimatorUnavailableError as e:
+        raise UsageError(str(e)) from None
+    values = {
+        "port_noise_mm": port_noise_mm,
+        "port_noise_deg": port_noise_deg,
+        "tracker_detector": tracker_detector,
+    }
+    est_opts = estimators.cli_options(cls, values)  # each estimator takes the values it reads
     out = {
         "handoff": handoff,
         "estimator": estimator,
@@ -153,7 +157,7 @@ def _staged_options(
         "estimator_options": est_opts,
         "time_cap": time_cap,
     }
-    if estimator == "tracker" and not retrack:
+    if getattr(cls, "retracks", False) and not retrack:
         out.update(retrack=False, look_around=False)
     return out
 
@@ -363,15 +367,15 @@ def episode(
                 made, parse_key_values(lastmile_option, "--lastmile-option"), "--lastmile-option"
             )
     make_policy = factory(policy, **options)
-    if staged and estimator == "tracker":
+    engine = None
+    if staged:
         from insertkit.episodes.estimators import port_estimator
 
-        # Fails here, saying why, if not ready; and says which precision the detector runs in.
-        engine = port_estimator("tracker", **options["estimator_options"]).engine()
+        # Fails here, saying why, if not ready; and says which precision a detector runs in.
+        built = port_estimator(estimator, **options["estimator_options"])
+        engine = built.engine() if hasattr(built, "engine") else None
         if engine is not None:
             console.print(f"detector: {engine['precision']} on {engine['cpu']} ({engine['reason']})")
-    else:
-        engine = None
     if config is None:
         _check_trials_and_seed(trials, seed)
     for flag, path, folder in (
