@@ -16,6 +16,7 @@ from insertkit.tracker.engine import (
     PRECISION_ENV,
     PrecisionError,
     choose_precision,
+    int8_module,
     int8_supported,
     load_int8_ranges,
     split_batches,
@@ -105,6 +106,25 @@ def test_fine_windows_split_over_threads_give_the_whole_batchs_numbers(views, pr
         assert torch.equal(whole, split)  # integer kernels: bit for bit
     else:
         torch.testing.assert_close(split, whole, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.skipif(not int8_supported(), reason="no x86 int8 backend on this CPU")
+def test_the_traced_int8_graph_gives_the_fx_graphs_integers_at_every_size(views):
+    cams, rgb, placement = views
+    net = load_net()
+    det = LearnedDetector(cams, net=net, config=LearnedConfig(precision="int8"))
+    assert isinstance(det.engine.module, torch.jit.ScriptModule)
+    fx = int8_module(net, load_int8_ranges(WEIGHTS_DIR / INT8_FILE, net.weights_sha256))
+    windows = det.fine_windows(*placement)
+    size = det.config.fine_crop
+    fine = np.stack([rgb[n][y : y + size, x : x + size] for n in windows for x, y in windows[n]])
+    coarse = np.stack([img[::8, ::8] for img in rgb.values()])  # another size and batch than the trace's
+    with torch.inference_mode():
+        for batch in (fine, coarse, fine[:1]):
+            x = to_input(torch.from_numpy(np.ascontiguousarray(batch))).contiguous(
+                memory_format=torch.channels_last
+            )
+            assert torch.equal(det.engine.module(x), fx(x))
 
 
 def test_int8_ranges_belong_to_the_committed_weights():

@@ -93,6 +93,11 @@ class LearnedConfig:
     # bf16 units, int8 on other x86-64 CPUs with AVX2 (about 2x float32 there), else float32; or force one
     # of "float32", "bfloat16", "int8". The thread count is the caller's (the CLI sets it once).
     precision: str = "auto"
+    # Run the fine windows split over the torch threads, one intra-op thread each (``Engine``'s
+    # ``parallel``), instead of one batch on one OpenMP team. Same numbers either way. On this 2-core AMD
+    # EPYC (`python benchmarks/tracker.py --fine-split`): idle, the split costs 1.28x one batch; with the
+    # other core busy it takes 0.29x. Off by default; on for a machine that is shared while it tracks.
+    split_windows: bool = False
 
 
 def weights_sha256(path: str | Path | None = None) -> str:
@@ -366,7 +371,7 @@ class LearnedDetector:
         for n, w in jobs:
             owned.setdefault(n, set()).update(w[2] if len(w) > 2 else ())
         per_cam: dict[str, tuple[list, list]] = {}
-        for (n, w), dets in zip(jobs, self._run(crops, c.fine_refine, parallel=True), strict=True):
+        for (n, w), dets in zip(jobs, self._run(crops, c.fine_refine, parallel=c.split_windows), strict=True):
             x0, y0 = w[0], w[1]
             mine = w[2] if len(w) > 2 else frozenset()
             dets = [dt for dt in dets if dt[0] in mine or dt[0] not in owned[n]]
