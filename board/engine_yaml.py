@@ -1,10 +1,7 @@
 """PyYAML set up for the engine's trial files (libyaml when available): a safe loader that refuses duplicate
 mapping keys, and a safe dumper that writes booleans as ``True``/``False`` and never emits aliases.
 
-`load_bounded` loads with a budget: aliases share nodes, so a few hundred bytes (a "billion laughs" alias
-bomb) expand to more nodes than memory holds wherever the document is walked or printed. The composed node
-graph is measured first (each shared node once), and a document whose expansion passes `MAX_NODES` or
-`MAX_DEPTH`, or that holds itself, is refused before anything walks it.
+`load_bounded` loads with a budget against alias bombs (`insertkit.bounded_yaml`).
 """
 
 from __future__ import annotations
@@ -12,6 +9,9 @@ from __future__ import annotations
 from typing import Any
 
 import yaml
+
+from insertkit import bounded_yaml
+from insertkit.bounded_yaml import MAX_DEPTH, MAX_NODES
 
 _SafeLoaderBase: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when available (faster)
 _SafeDumperBase: Any = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
@@ -39,70 +39,10 @@ def _construct_mapping(loader: _Loader, node: yaml.MappingNode, deep: bool = Fal
 
 _Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
 
-# The engine's sample config expands to about 1,300 nodes, 9 deep; these leave a wide margin.
-MAX_NODES = 200_000
-MAX_DEPTH = 64
-
-
-class DocumentTooLargeError(ValueError):
-    """The document expands past the budget; `mark` is where (yaml's 0-based mark, or None)."""
-
-    def __init__(self, problem: str, mark: Any) -> None:
-        super().__init__(problem)
-        self.problem, self.mark = problem, mark
-
 
 def load_bounded(text: str, max_nodes: int = MAX_NODES, max_depth: int = MAX_DEPTH) -> Any:
-    """`yaml.load(text, Loader=_Loader)` that raises DocumentTooLargeError for a document past the
-    budget (module docstring), and yaml's own errors for malformed text."""
-    loader = _Loader(text)
-    try:
-        node = loader.get_single_node()
-        if node is None:
-            return None
-        _check_budget(node, max_nodes, max_depth)
-        return loader.construct_document(node)
-    finally:
-        loader.dispose()
-
-
-def _children(node: Any) -> list[Any]:
-    if isinstance(node, yaml.MappingNode):
-        return [n for pair in node.value for n in pair]
-    if isinstance(node, yaml.SequenceNode):
-        return list(node.value)
-    return []
-
-
-def _check_budget(root: Any, max_nodes: int, max_depth: int) -> None:
-    """Count the nodes `root` expands to (a shared node counts each time it is used, but is visited
-    once) without recursion; DocumentTooLargeError past the budget or on a node that contains itself."""
-    size: dict[int, int] = {}
-    path: list[int] = []  # the ids of the nodes above the one being visited
-    stack: list[tuple[Any, bool]] = [(root, False)]
-    while stack:
-        node, leaving = stack.pop()
-        if leaving:
-            path.pop()
-            size[id(node)] = min(max_nodes + 1, 1 + sum(size[id(c)] for c in _children(node)))
-            if size[id(node)] > max_nodes:
-                raise DocumentTooLargeError(
-                    f"the document expands to more than {max_nodes} nodes (aliases of aliases: an alias "
-                    "bomb?); a trial config needs a few thousand",
-                    node.start_mark,
-                )
-            continue
-        if id(node) in size:
-            continue
-        if id(node) in path:
-            raise DocumentTooLargeError("an alias refers to a node that contains it", node.start_mark)
-        if len(path) >= max_depth:
-            raise DocumentTooLargeError(
-                f"nested deeper than {max_depth} levels; a trial config needs about 10", node.start_mark
-            )
-        path.append(id(node))
-        stack.append((node, True))
-        stack.extend((c, False) for c in _children(node) if id(c) not in size)
+    """`insertkit.bounded_yaml.load_bounded` with this module's loader (duplicate keys refused)."""
+    return bounded_yaml.load_bounded(text, max_nodes, max_depth, loader_class=_Loader)
 
 
 class _Dumper(_SafeDumperBase):

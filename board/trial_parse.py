@@ -14,9 +14,10 @@ from typing import Any
 
 import yaml
 
+from insertkit.bounded_yaml import DocumentTooLargeError
 from insertkit.errors import quoted
 
-from .engine_yaml import DocumentTooLargeError, load_bounded
+from .engine_yaml import load_bounded
 from .exceptions import (
     ConfigSyntaxError,
     ConfigTypeError,

@@ -25,7 +25,13 @@ from typing import Any
 import numpy as np
 import yaml
 
-from insertkit.calib.errors import CaptureSetError, OutputExistsError, PoseImageMismatchError
+from insertkit.bounded_yaml import load_file, one_line
+from insertkit.calib.errors import (
+    CalibrationError,
+    CaptureSetError,
+    OutputExistsError,
+    PoseImageMismatchError,
+)
 from insertkit.calib.target import Target, target_from_dict
 from insertkit.errors import quoted
 from insertkit.transforms import Mat4, pose_from_dict, pose_to_dict
@@ -71,10 +77,7 @@ class CaptureSet:
 def _read_yaml(path: Path, what: str) -> Any:
     if not path.is_file():
         raise CaptureSetError(f"{path}: no such file; a capture set needs {what} (see docs/calibrate.md)")
-    try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise CaptureSetError(f"{path}: not valid YAML ({exc.__class__.__name__}: {exc})") from None
+    return load_file(path, CaptureSetError)
 
 
 def _parse_pose(d: Any, where: str) -> Mat4:
@@ -91,8 +94,19 @@ def _parse_pose(d: Any, where: str) -> Mat4:
 
 
 def load_capture_set(root: str | os.PathLike[str]) -> CaptureSet:
-    """Read and check a capture set; every pose must have one image per camera and every image a pose."""
-    root = Path(root)
+    """Read and check a capture set; every pose must have one image per camera and every image a pose.
+    Any malformed value is a one-line CaptureSetError."""
+    try:
+        return _load_capture_set(Path(root))
+    except CalibrationError:
+        raise
+    except (TypeError, ValueError, OverflowError, AttributeError, KeyError) as exc:
+        # a value of the wrong shape or size where the checks above it expect another (a {} for a
+        # number, a 400-digit integer)
+        raise CaptureSetError(f"{root}: a malformed value ({type(exc).__name__}: {one_line(exc)})") from None
+
+
+def _load_capture_set(root: Path) -> CaptureSet:
     if not root.is_dir():
         raise CaptureSetError(f"{root}: no such capture-set folder")
     meta = _read_yaml(root / "capture.yaml", "capture.yaml (format, target, cameras)")

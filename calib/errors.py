@@ -3,11 +3,17 @@ each message says what is missing or wrong and what would be right."""
 
 from __future__ import annotations
 
+from insertkit.bounded_yaml import one_line
 from insertkit.errors import InsertkitError
+
+MESSAGE_LIMIT = 600  # characters: a message quotes what it was given, never all of a garbled file
 
 
 class CalibrationError(InsertkitError):
-    """Base of calibration's bad-input errors."""
+    """Base of calibration's bad-input errors; the message is one line, cut to ``MESSAGE_LIMIT``."""
+
+    def __str__(self) -> str:
+        return one_line(super().__str__(), MESSAGE_LIMIT)
 
 
 class TargetDefinitionError(CalibrationError, ValueError):

@@ -33,8 +33,9 @@ import yaml
 from numpy.typing import NDArray
 
 from insertkit.atomic import atomic_write_text
+from insertkit.bounded_yaml import load_file, one_line
 from insertkit.calib.camera import DISTORTION_TERMS, CameraModel
-from insertkit.calib.errors import CalibrationFileError, ImageSizeMismatchError
+from insertkit.calib.errors import CalibrationError, CalibrationFileError, ImageSizeMismatchError
 from insertkit.transforms import Mat4, pose_from_dict, pose_to_dict
 
 FORMAT = "insertkit-calibration/1"
@@ -191,16 +192,28 @@ def load_calibration(
 ) -> Calibration:
     """Read a calibration YAML. `expect_size` ((width, height) for every camera, or per camera name)
     is checked against each camera's image size: a file made for another resolution raises
-    ImageSizeMismatchError instead of silently projecting to the wrong pixels."""
-    path = Path(path)
+    ImageSizeMismatchError instead of silently projecting to the wrong pixels. Any malformed value is a
+    one-line CalibrationFileError."""
+    try:
+        return _load_calibration(Path(path), expect_size)
+    except CalibrationError:
+        raise
+    except (TypeError, ValueError, OverflowError, AttributeError, KeyError, IndexError) as exc:
+        # a value of the wrong shape or size where the checks expect another (a {} for a number, a
+        # 400-digit integer)
+        raise CalibrationFileError(
+            f"{path}: a malformed value ({type(exc).__name__}: {one_line(exc)})"
+        ) from None
+
+
+def _load_calibration(
+    path: Path, expect_size: tuple[int, int] | dict[str, tuple[int, int]] | None
+) -> Calibration:
     if not path.is_file():
         raise CalibrationFileError(
             f"{path}: no such calibration file; make one with `insertkit calibrate run`"
         )
-    try:
-        d = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise CalibrationFileError(f"{path}: not valid YAML ({exc})") from None
+    d = load_file(path, CalibrationFileError)
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         got = d.get("format") if isinstance(d, dict) else None
         raise CalibrationFileError(f"{path}: format {got!r}; expected {FORMAT!r}")

@@ -173,14 +173,6 @@ def test_the_capture_set_template_loads(tmp_path):
     assert cs.cameras == ("left", "center") and len(cs.views) == 3
 
 
-CALIB_XFAIL = (  # calib/ belongs to another part of issue 14; these are its open cases, found here
-    "calib/captureset.py and calib/io.py: yaml's multi-line messages are quoted whole (the CLI folds them to "
-    "one line), a {} in a pose is a TypeError, a 400-digit number an OverflowError, binary garbage a "
-    "UnicodeDecodeError (`calibrate check` catches that one: tests/test_bad_input.py)"
-)
-
-
-@pytest.mark.xfail(strict=True, reason=CALIB_XFAIL)
 @fuzz_settings(100)
 @given(which=st.sampled_from(["capture", "poses"]), data=st.data())
 def test_capture_set_with_any_field_replaced(which, data, tmp_path):
@@ -194,7 +186,6 @@ def test_capture_set_with_any_field_replaced(which, data, tmp_path):
     clean_or_refused(lambda: load_capture_set(root), CalibrationError)
 
 
-@pytest.mark.xfail(strict=True, reason=CALIB_XFAIL)
 @fuzz_settings(40)
 @given(cut=st.integers(min_value=0), junk=st.binary(max_size=40))
 def test_capture_yaml_cut_or_garbled(cut, junk, tmp_path):
@@ -221,7 +212,6 @@ def test_the_calibration_template_loads(tmp_path):
     assert sorted(load_calibration(path).cameras) == ["center", "left", "right"]
 
 
-@pytest.mark.xfail(strict=True, reason=CALIB_XFAIL)
 @fuzz_settings(100)
 @given(data=st.data())
 def test_calibration_with_any_field_replaced(data, tmp_path):
@@ -231,7 +221,6 @@ def test_calibration_with_any_field_replaced(data, tmp_path):
     clean_or_refused(lambda: load_calibration(file), CalibrationError)
 
 
-@pytest.mark.xfail(strict=True, reason=CALIB_XFAIL)
 @fuzz_settings(40)
 @given(cut=st.integers(min_value=0), junk=st.binary(min_size=1, max_size=40))
 def test_calibration_cut_or_garbled(cut, junk, tmp_path):
