@@ -21,6 +21,23 @@ if TYPE_CHECKING:
     from insertkit.tracker.reassociation import Slot
 
 
+def target_kind(module: str, port: str, role: str = "") -> str:
+    """The kind of a board module that has ``port``, or UnknownTargetError naming what would be valid
+    (``role``: how the message names the pair, e.g. "focus")."""
+    what = f"{role} " if role else ""
+    try:
+        kind, _ = parse_module(module)
+    except ValueError:
+        raise UnknownTargetError(
+            f"{what}module {module!r} is not a board module; use nic_card_mount_0..4 or sc_port_0..1"
+        ) from None
+    if port not in PORT_NAMES[kind]:
+        raise UnknownTargetError(
+            f"{what}port {port!r} is not on a {kind}; its ports: {list(PORT_NAMES[kind])}"
+        )
+    return kind
+
+
 @dataclass(frozen=True)
 class ComponentEstimate:
     module: str
@@ -64,14 +81,7 @@ class TrackResult:
     def port(self, module: str, port: str) -> tuple[Mat4, NDArray[np.float64]]:
         """``(world_T_port, cov6)`` of the named port. cov6 is over [rotation (rad); translation (m)] of a
         right perturbation ``world_T_port @ Exp(delta)`` (the port frame), GTSAM's convention."""
-        try:
-            kind, _ = parse_module(module)
-        except ValueError:
-            raise UnknownTargetError(
-                f"module {module!r} is not a board module; use nic_card_mount_0..4 or sc_port_0..1"
-            ) from None
-        if port not in PORT_NAMES[kind]:
-            raise UnknownTargetError(f"port {port!r} is not on a {kind}; its ports: {list(PORT_NAMES[kind])}")
+        kind = target_kind(module, port)
         if module not in self.components:
             raise UnknownTargetError(
                 f"module {module!r} was not found on the board (found: {list(self.modules) or 'none'}); "

@@ -41,12 +41,11 @@ from insertkit.tracker.association import (
 )
 from insertkit.tracker.config import TrackerConfig
 from insertkit.tracker.detection import Detection
-from insertkit.tracker.errors import CalibrationMismatchError, UnknownTargetError
+from insertkit.tracker.errors import CalibrationMismatchError
 from insertkit.tracker.geometry import cal3ds2
 from insertkit.tracker.inputs import check_detections, check_images
 from insertkit.tracker.keypoints import (
     KIND_RAILS,
-    PORT_NAMES,
     board_T_component,
     catalog,
     parse_module,
@@ -59,7 +58,7 @@ from insertkit.tracker.reassociation import (
     from_lifted,
     residuals,
 )
-from insertkit.tracker.result import ComponentEstimate, TrackResult, estimates
+from insertkit.tracker.result import ComponentEstimate, TrackResult, estimates, target_kind
 from insertkit.tracker.solver import lm, rebuilt_isam, seeded_isam
 from insertkit.transforms import Mat4, inv
 
@@ -105,16 +104,7 @@ class Tracker:
     def set_focus(self, module: str, port: str) -> None:
         """The task's target: a learned detector refines it with full-resolution crops, and a first frame
         that cannot tell which card stands on its rail answers nothing (see ``association.py``)."""
-        try:
-            kind, _ = parse_module(module)
-        except ValueError:
-            raise UnknownTargetError(
-                f"focus module {module!r} is not a board module; use nic_card_mount_0..4 or sc_port_0..1"
-            ) from None
-        if port not in PORT_NAMES[kind]:
-            raise UnknownTargetError(
-                f"focus port {port!r} is not on a {kind}; its ports: {list(PORT_NAMES[kind])}"
-            )
+        target_kind(module, port, "focus")
         self.focus = (module, port)
         if self.detector is not None and hasattr(self.detector, "set_focus"):
             self.detector.set_focus(module, port)
