@@ -22,6 +22,9 @@ start pose does not find the target: views with the cameras centred over where i
 `retrack` (the approach ends at a hover pose on the first estimate's axis, a fresh tracker measures the
 port there, and a short leg moves onto the refined axis at the handoff standoff). `StagedConfig.look_around`
 and `.retrack` switch them off.
+
+One idea in one file (a little over 500 lines): the pipeline's stages in order and the record they leave;
+each stage's own logic lives in the estimators, `geometry_ctrl` and the last-mile plugins.
 """
 
 from __future__ import annotations
