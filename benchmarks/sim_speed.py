@@ -13,6 +13,8 @@ On the sample config's trial_1 (seed 0) it measures:
    controlled loop (a render's cost in control cycles, and the RTF with 3 views at 20 Hz).
 Absolute times on a shared machine are noise; the ratios are the result. `--profile` adds a cProfile of
 `--cycles` controlled steps, free and in contact (top functions by own time).
+
+One script (about 450 lines): the simulation's speed against its peers, measured in one run.
 """
 
 from __future__ import annotations

@@ -29,6 +29,9 @@ windows: the peer is one batch on one OpenMP team of that many threads, ours the
 many worker threads with one intra-op thread each (``Engine(x, parallel=True)``). It prints both medians
 and split / whole (below 1: the split is faster). On a loaded machine the one-team forward stalls at its
 barriers, so the ratio there flatters the split; quote it from an idle machine.
+
+One script (about 550 lines): the tracker's measurements and its peers, one `--flag` each, sharing the set's
+scene setup.
 """
 
 from __future__ import annotations

@@ -1,5 +1,8 @@
 """Read and validate the engine's trial YAML: the parser that walks the loaded document into
 :mod:`insertkit.board.trial` dataclasses, :func:`parse_trials`, :func:`load_trials`.
+
+One idea in one file (about 450 lines): the walk of one document format into the trial dataclasses, field by
+field, with its error messages.
 """
 
 from __future__ import annotations

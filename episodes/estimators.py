@@ -33,6 +33,9 @@ pipeline may look around and re-track with it.
 
 All draws come from a generator seeded by the cell's trial seed and the estimator's own stream key, so
 the same seed gives the same estimate and estimating never changes the cell's own noise sequence.
+
+One idea in one file (about 400 lines): the estimators by name, each a small class behind the same two
+protocols.
 """
 
 from __future__ import annotations

@@ -29,6 +29,9 @@ accumulate instead of being undone.
 A deployed actor is a folder: `actor.pt` (TorchScript: inputs -> mean action in [-1, 1]) and
 `policy.json` (kind, residual scale, image size, action scale, descent profile, provenance). It runs
 without insertkit's training code or the tracker package.
+
+One idea in one file (about 500 lines): the learned kinds share one observation pipeline and one deployed
+actor, and each kind is a few lines of it.
 """
 
 from __future__ import annotations

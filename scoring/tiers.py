@@ -21,6 +21,9 @@ Upstream conventions kept where a plain-words summary could read differently:
 * A smoothness window counts when the speed of its centre sample exceeds 0.01 m/s (not the window mean).
 * Force time: a sample above 20 N adds the gap since the previous sample (t[i] - t[i-1]).
 * Partial-insertion depth still to go is the world-z difference tip - port bottom.
+
+One idea in one file (about 500 lines): the challenge's scoring of one trial, tier by tier, kept in one
+place so it reads against the engine's scorer.
 """
 
 from __future__ import annotations

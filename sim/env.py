@@ -13,6 +13,9 @@ depth, insertion result, off-limit contacts) goes to `info` and into the reward 
 
 Reward: potential-based shaping `Phi(s') - Phi(s) - c` with the funnel potential of `funnel_potential`,
 plus a terminal bonus on the insertion event (+75 in the target port, -12 in another port).
+
+One idea in one file (about 430 lines): the Gymnasium environment of the last mile; its reset options and
+reward live with the step they shape.
 """
 
 from __future__ import annotations

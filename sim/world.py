@@ -3,6 +3,9 @@ plug held at the trial's grasp, three wrist cameras, the task board and its comp
 
 Contact and solver settings follow ../shared/reference/mujoco_notes.md: 1 ms step, implicitfast, Newton,
 elliptic cone with impratio 10, solref 0.004 1, solimp 0.95 0.99 0.0001 0.5 2, friction 0.3, margin 0.
+
+One idea in one file (about 420 lines): the MJCF of one workcell, built from one trial; the pieces only make
+sense assembled.
 """
 
 from __future__ import annotations

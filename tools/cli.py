@@ -1,6 +1,9 @@
 """The `insertkit` command line: thin verbs over the library.
 
 Bad input (a malformed config, an unknown policy or port) prints one line on stderr and exits 2.
+
+One idea in one file (about 600 lines): the root command and the `episode`, `sim` and `policies` verbs, each a thin
+typed front over the library; the other verbs have their own `*_cmd.py`.
 """
 
 from __future__ import annotations

@@ -18,6 +18,9 @@ the end of the episode. SFP and SC mouth-to-seat depths differ (45.8 vs 15.6 mm)
 the seat would start the two plugs at different phases. Images are rendered only inside the segment.
 
 The format is described field by field in `docs/demos.md` and in the manifest's `fields`.
+
+One idea in one file (about 460 lines): recording and loading demonstrations, the two sides of one storage
+format.
 """
 
 from __future__ import annotations
