@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from insertkit.bounded_yaml import load_file, one_line
+from insertkit.bounded_yaml import load_file
 from insertkit.calib.errors import (
     CalibrationError,
     CaptureSetError,
@@ -33,7 +33,7 @@ from insertkit.calib.errors import (
     PoseImageMismatchError,
 )
 from insertkit.calib.target import Target, target_from_dict
-from insertkit.errors import quoted
+from insertkit.errors import one_line, quoted
 from insertkit.transforms import Mat4, pose_from_dict, pose_to_dict
 
 FORMAT = "insertkit-capture/1"
@@ -103,7 +103,9 @@ def load_capture_set(root: str | os.PathLike[str]) -> CaptureSet:
     except (TypeError, ValueError, OverflowError, AttributeError, KeyError) as exc:
         # a value of the wrong shape or size where the checks above it expect another (a {} for a
         # number, a 400-digit integer)
-        raise CaptureSetError(f"{root}: a malformed value ({type(exc).__name__}: {one_line(exc)})") from None
+        raise CaptureSetError(
+            f"{root}: a malformed value ({type(exc).__name__}: {one_line(exc, 240)})"
+        ) from None
 
 
 def _load_capture_set(root: Path) -> CaptureSet:

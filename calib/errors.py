@@ -3,8 +3,7 @@ each message says what is missing or wrong and what would be right."""
 
 from __future__ import annotations
 
-from insertkit.bounded_yaml import one_line
-from insertkit.errors import InsertkitError
+from insertkit.errors import InsertkitError, one_line
 
 MESSAGE_LIMIT = 600  # characters: a message quotes what it was given, never all of a garbled file
 

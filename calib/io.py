@@ -33,9 +33,10 @@ import yaml
 from numpy.typing import NDArray
 
 from insertkit.atomic import atomic_write_text
-from insertkit.bounded_yaml import load_file, one_line
+from insertkit.bounded_yaml import load_file
 from insertkit.calib.camera import DISTORTION_TERMS, CameraModel
 from insertkit.calib.errors import CalibrationError, CalibrationFileError, ImageSizeMismatchError
+from insertkit.errors import one_line
 from insertkit.transforms import Mat4, pose_from_dict, pose_to_dict
 
 FORMAT = "insertkit-calibration/1"
@@ -202,7 +203,7 @@ def load_calibration(
         # a value of the wrong shape or size where the checks expect another (a {} for a number, a
         # 400-digit integer)
         raise CalibrationFileError(
-            f"{path}: a malformed value ({type(exc).__name__}: {one_line(exc)})"
+            f"{path}: a malformed value ({type(exc).__name__}: {one_line(exc, 240)})"
         ) from None
 
 

@@ -12,6 +12,8 @@ from typing import Any
 
 import yaml
 
+from insertkit.errors import one_line
+
 _SafeLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when available (faster)
 
 # The engine's sample config expands to about 1,300 nodes, 9 deep; these leave a wide margin.
@@ -83,13 +85,6 @@ def _check_budget(root: Any, max_nodes: int, max_depth: int) -> None:
         stack.extend((c, False) for c in _children(node) if id(c) not in size)
 
 
-def one_line(exc: BaseException | str, limit: int = 240) -> str:
-    """An exception's message (or a text) folded onto one line and cut to about `limit` characters
-    (yaml's messages span lines and quote the offending text)."""
-    text = " ".join(str(exc).split())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
 def load_file(path: Path, error: type[Exception]) -> Any:
     """The YAML document in a user's file, or `error` with one line saying why: not UTF-8 text, not YAML,
     nested too deep, or past the budget."""
@@ -102,6 +97,6 @@ def load_file(path: Path, error: type[Exception]) -> Any:
     except DocumentTooLargeError as exc:
         raise error(f"{path}: {exc.problem}") from None
     except yaml.YAMLError as exc:
-        raise error(f"{path}: not valid YAML ({one_line(exc)})") from None
+        raise error(f"{path}: not valid YAML ({one_line(exc, 240)})") from None
     except RecursionError:  # deep nesting can exhaust the composer before the budget is checked
         raise error(f"{path}: nested deeper than {MAX_DEPTH} levels") from None

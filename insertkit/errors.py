@@ -12,6 +12,13 @@ class UsageError(InsertkitError, ValueError):
 QUOTE_LIMIT = 80  # characters of a value an error message quotes
 
 
+def one_line(message: BaseException | str, limit: int = 600) -> str:
+    """A message (or an exception's) as one line of at most about `limit` characters: bad input is one
+    line even when a library's message spans lines (yaml's marks) or quotes a large value."""
+    text = " ".join(str(message).split())
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."
+
+
 def quoted(value: object, limit: int = QUOTE_LIMIT) -> str:
     """`repr(value)` for an error message, cut to about `limit` characters: a message quotes what the user
     passed, never megabytes of it (a YAML alias bomb expands to gigabytes). The work is bounded too: nested

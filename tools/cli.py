@@ -20,7 +20,7 @@ import typer
 from rich.console import Console
 
 from insertkit.board.exceptions import InsertkitConfigError
-from insertkit.errors import InsertkitError, UsageError, quoted
+from insertkit.errors import InsertkitError, UsageError, one_line, quoted
 from insertkit.tools.options import check_option_types, check_writable, parse_key_values
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Staged connector insertion toolkit.")
@@ -564,13 +564,6 @@ def _add_sub_apps() -> None:
 
 
 _add_sub_apps()
-
-
-def one_line(message: str, limit: int = 600) -> str:
-    """A message as one line of at most about `limit` characters: bad input is one line on stderr even
-    when a library's message spans lines (yaml's marks) or quotes a large value."""
-    text = " ".join(message.split())
-    return text if len(text) <= limit else f"{text[: limit - 3]}..."
 
 
 def main(argv: list[str] | None = None) -> None:
