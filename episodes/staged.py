@@ -23,6 +23,11 @@ start pose does not find the target: views with the cameras centred over where i
 port there, and a short leg moves onto the refined axis at the handoff standoff). `StagedConfig.look_around`
 and `.retrack` switch them off.
 
+`StagedConfig.start` (`insertkit episode --start s1|s2`) starts the last mile from a failure start instead of
+the nominal handoff (`episodes.starts`: HIL-SERL's S1, the tip pressed on the port face 1-3 mm off the
+axis, and S2, the plug 3-6 deg misoriented in the grasp unbeknownst to the in-hand estimate); the record's
+`staged.start` says what was drawn and where the tip truly was when the last mile took over.
+
 One idea in one file (a little over 500 lines): the pipeline's stages in order and the record they leave;
 each stage's own logic lives in the estimators, `geometry_ctrl` and the last-mile plugins.
 """
@@ -44,6 +49,15 @@ from insertkit.episodes.interrupt import Interrupted, worker_signals
 from insertkit.episodes.privileged import PORT_TRUTH, ordered
 from insertkit.episodes.record import EpisodeRecord
 from insertkit.episodes.runner import RunOptions, failed_record, lost_record, run_episode, worker_pool
+from insertkit.episodes.starts import (
+    STARTS,
+    PressSetup,
+    draw_start,
+    press_on_face,
+    slip_grasp,
+    start_record,
+    start_truth,
+)
 from insertkit.episodes.viewing import expected_port_position, look_poses
 from insertkit.episodes.watchdog import run_watched
 from insertkit.geometry_ctrl.impedance import ImpedanceGains
@@ -56,6 +70,7 @@ from insertkit.geometry_ctrl.standoff import (
 )
 from insertkit.lastmile import registry
 from insertkit.lastmile.interface import DEFAULT_GAINS, Handoff, LastMileExecutor
+from insertkit.lastmile.training.rollout import estimated_axis
 from insertkit.robot_io import RobotIO, oracle_of
 from insertkit.transforms import inv, so3_log
 
@@ -103,8 +118,12 @@ class StagedConfig:
     look_around: bool = True
     look_rises: tuple[float, ...] = (0.0, 0.06)
     look_frames: int = 2
+    # Where the last mile starts: the nominal handoff, or a failure start (`episodes.starts`).
+    start: str = "nominal"
 
     def __post_init__(self) -> None:
+        if self.start not in STARTS:
+            raise ValueError(f"StagedConfig.start {self.start!r} is not known; use one of {list(STARTS)}")
         if not np.isfinite(self.handoff) or self.handoff < 0:
             raise ValueError(f"StagedConfig.handoff must be a standoff >= 0 m, got {self.handoff!r}")
         if not np.isfinite(self.time_cap) or self.time_cap <= 0:
@@ -144,6 +163,7 @@ class StagedConfig:
             "retrack_fresh": self.retrack_fresh,
             "look_around": self.look_around,
             "look_rises_m": list(self.look_rises),
+            "start": self.start,
         }
 
 
@@ -203,6 +223,7 @@ class StagedPolicy:
         wall: dict[str, float] = {}
         w0 = time.perf_counter()
         cell.mark_stage("estimate")
+        start = None if c.start == "nominal" else draw_start(c.start, cell)
         session = self._session(cell)
         if session is None:
             world_T_port, cov = self.port_estimator.estimate(cell)
@@ -217,6 +238,8 @@ class StagedPolicy:
                 diag["wall_s"] = {"estimate": time.perf_counter() - w0}
                 return False
             world_T_port, cov = session.port()
+        if start is not None and start.grasp_offset is not None:  # S2: after the estimate, unbeknownst to it
+            slip_grasp(start_truth(cell, c.start), start.grasp_offset)
         E = cell.entrance_depth()
         true_port = truth.port().world_T_port if truth is not None else None
         if truth is not None:
@@ -268,10 +291,25 @@ class StagedPolicy:
             return True
 
         w0 = time.perf_counter()
+        standoff, world_T_tcp = c.handoff, plan.world_T_tcp_handoff
+        if start is not None and start.lateral is not None:  # S1: pressed on the face beside the mouth
+            cell.mark_stage("start")
+            setup = PressSetup(c.approach, c.travel_gains, c.lastmile_gains, c.policy_dt)
+            world_T_tcp = press_on_face(cell, start_truth(cell, c.start), start, setup)
+            # The handoff believes the tip is on the axis, pressed `press` past the mouth plane (the
+            # pipeline's own in-hand estimate, no simulated error added: zero noise draws nothing).
+            standoff = -start.press
+            no_noise = np.random.default_rng(0)
+            _, world_T_port, _ = estimated_axis(world_T_tcp, tcp_T_tip, standoff, E, no_noise, (0.0, 0.0))
+        if start is not None:
+            diag["start"] = start_record(c.start, start, cell, start_truth(cell, c.start))
+        if cell.done:
+            diag["wall_s"] = wall
+            return True
         cell.mark_stage("lastmile")
         handoff = Handoff(
-            standoff=c.handoff,
-            world_T_tcp=plan.world_T_tcp_handoff,
+            standoff=standoff,
+            world_T_tcp=world_T_tcp,
             world_T_port=world_T_port,
             port_cov=cov,
             tcp_T_tip=tcp_T_tip,

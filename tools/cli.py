@@ -124,10 +124,15 @@ def _staged_options(
     time_cap: float,
     tracker_detector: str = "learned",
     retrack: bool = True,
+    start: str = "nominal",
 ) -> dict:
     import numpy as np
 
     from insertkit.episodes import estimators
+    from insertkit.episodes.starts import STARTS
+
+    if start not in STARTS:
+        raise UsageError(f"--start {start!r} is not known; use one of {', '.join(STARTS)}")
 
     if not np.isfinite(handoff) or not 0.0 <= handoff <= 0.1:
         raise UsageError(f"--handoff {handoff}: use a standoff in [0, 0.1] m (e.g. 0.04, 0.01 or 0)")
@@ -162,13 +167,15 @@ def _staged_options(
     }
     if getattr(cls, "retracks", False) and not retrack:
         out.update(retrack=False, look_around=False)
+    if start != "nominal":  # a nominal run's options (and so its journal's batch key) stay as they were
+        out["start"] = start
     return out
 
 
 # Options the staged pipeline alone reads (an episode policy such as the teacher ignores them), and those
 # that only shape random trials (a --config's trials are the file's).
 STAGED_ONLY = ("handoff", "estimator", "plug_pose", "port_noise_mm", "port_noise_deg", "tracker_detector")
-STAGED_ONLY += ("time_cap", "retrack")
+STAGED_ONLY += ("time_cap", "retrack", "start")
 RANDOM_ONLY = ("trials", "plug")
 
 
@@ -245,6 +252,14 @@ def episode(
             "the port at a hover pose before the handoff (default on).",
         ),
     ] = True,
+    start: Annotated[
+        str,
+        typer.Option(
+            help="Staged: where the last mile starts: nominal (the handoff), s1 (tip pressed on the port "
+            "face 1-3 mm off the axis) or s2 (plug 3-6 deg misoriented in the grasp, unknown to the "
+            "in-hand estimate); docs/episode.md."
+        ),
+    ] = "nominal",
     policy_path: Annotated[
         Path | None,
         typer.Option(help="Staged, learned policies: the deploy folder `insertkit train` exported."),
@@ -330,7 +345,15 @@ def episode(
         )
     options = (
         _staged_options(
-            handoff, estimator, plug_pose, port_noise_mm, port_noise_deg, time_cap, tracker_detector, retrack
+            handoff,
+            estimator,
+            plug_pose,
+            port_noise_mm,
+            port_noise_deg,
+            time_cap,
+            tracker_detector,
+            retrack,
+            start,
         )
         if staged
         else {}
@@ -431,7 +454,8 @@ def episode(
     records = [r.record for r in results]
     summary = summarize(records)
     title = f"policy {policy}" + (
-        f" (staged: estimator {estimator}, plug pose {plug_pose}, handoff {handoff * 1e3:g} mm)"
+        f" (staged: estimator {estimator}, plug pose {plug_pose}, handoff {handoff * 1e3:g} mm"
+        + (f", start {start})" if start != "nominal" else ")")
         if staged
         else ""
     )
