@@ -6,6 +6,10 @@ parallel like any other (`run_staged_batch`). Inside `insert` it makes the stand
 participant's class by its dotted name, constructs it with the node stand-in, sends the `InsertCable`
 goal (`insert_cable(task, get_observation, move_robot, send_feedback)`) and returns the policy's result;
 the cell's clock is the node's. A goal the time limit cancels ends as the engine's does (no task end).
+
+`insert` takes the simulated `Workcell` itself, not `RobotIO`: this is the challenge's side (its engine,
+`aic_model` node and controller), which steps the simulator and publishes its state; the participant's
+policy sees only the messages, and the ground-truth TF frames only with `--ground-truth`.
 """
 
 from __future__ import annotations
@@ -21,11 +25,12 @@ from insertkit.aic.node import AicNode, PolicyLogger
 from insertkit.aic.rostime import SimClock
 from insertkit.aic.standins import visible
 from insertkit.aic.tf import Buffer
+from insertkit.api import Task
 from insertkit.episodes.privileged import LABELS
-from insertkit.sim.workcell import TaskTimeoutError
+from insertkit.sim.workcell import TaskTimeoutError, Workcell
 
 
-def task_message(task: Any) -> Any:
+def task_message(task: Task) -> Any:
     """The trial's `aic_task_interfaces/Task` goal (insertkit's `Task.name` is the message's `id`)."""
     from aic_task_interfaces.msg import Task
 
@@ -88,7 +93,7 @@ class AicEpisodePolicy:
     def privileged(self) -> tuple[str, ...]:
         return LABELS if self.options.ground_truth else ()
 
-    def insert(self, cell: Any) -> bool:
+    def insert(self, cell: Workcell) -> bool:
         cell.time_limit = None  # the bridge cancels the goal itself (GoalCanceled escapes `except Exception`)
         logger = PolicyLogger(lambda: cell.time, echo=self.options.echo_log)
         bridge = CellBridge(cell, self.options, lambda level, msg: getattr(logger, level)(msg))

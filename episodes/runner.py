@@ -3,6 +3,12 @@
 An episode policy has `name` and `insert(cell) -> bool` (the challenge's `insert_cable`: return True
 when done). The runner builds the cell from the trial and a seed, lets the policy drive it until it
 returns, the insertion event fires, or the task's time limit passes, then scores it like the challenge.
+
+The runner hands every policy the simulated `Workcell`, which is both `RobotIO` and `Oracle`. A deployable
+policy (`DeployableEpisodePolicy`: the staged pipeline) takes it as `RobotIO`; a policy that needs the
+simulator (`SimulatedEpisodePolicy`: the teacher reads the Oracle, the AIC bridge plays the challenge's
+engine around the cell) says so by its type. The runner itself reads the truth to record and score the
+trial, as the challenge's engine does.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from insertkit.board.config import ENGINE_SAMPLE_LIMITS, Trial, TrialSet, dump_t
 from insertkit.episodes import privileged
 from insertkit.episodes.faults import Fault, inject
 from insertkit.episodes.record import EpisodeRecord
+from insertkit.robot_io import Oracle, RobotIO
 from insertkit.scoring import score_trial
 from insertkit.sim.trace import scoring_trace
 from insertkit.sim.workcell import SimulationUnstableError, TaskTimeoutError, Workcell
@@ -27,10 +34,28 @@ from insertkit.sim.world import WorldOptions
 from insertkit.transforms import inv, pose_to_dict
 
 
-class EpisodePolicy(Protocol):
-    name: str
+class DeployableEpisodePolicy(Protocol):
+    """Drives the trial through what a real cell gives; the truth, where the cell has it, reaches it only
+    through `oracle_of(cell)`, for diagnostics and labelled privileged parts (`episodes.staged`)."""
+
+    @property
+    def name(self) -> str: ...  # read-only: a class attribute or a property
+
+    def insert(self, cell: RobotIO) -> bool: ...
+
+
+class SimulatedEpisodePolicy(Protocol):
+    """Needs the simulated cell itself: its Oracle (the teacher, `geometry_ctrl.teacher.TeacherCell`) or the
+    simulator under it (`aic.run.AicEpisodePolicy`, the challenge's engine and controller around it)."""
+
+    @property
+    def name(self) -> str: ...
 
     def insert(self, cell: Workcell) -> bool: ...
+
+
+# Both run here: the runner's cell is a Workcell, which is a RobotIO too.
+EpisodePolicy = DeployableEpisodePolicy | SimulatedEpisodePolicy
 
 
 @dataclass(frozen=True)
@@ -101,15 +126,7 @@ def run_episode(
     record.duration_s = duration
     record.success_returned, record.policy_ok = success, policy_ok
     record.stage_times_s = dict(getattr(cell, "stage_times", {}))
-    port = cell.port().world_T_port
-    record.world_T_port = pose_to_dict(port)
-    record.world_T_tip_final = pose_to_dict(cell.world_T_tip())
-    record.tip_in_port_final = pose_to_dict(inv(port) @ cell.world_T_tip())
-    record.grasp_tcp_T_tip = pose_to_dict(cell.tcp_T_tip_true)
-    record.offlimit_contacts = [[t, a, b] for t, a, b in cell.offlimit_contacts[:20]]
-    if cell.event is not None:
-        record.insertion_event = f"{cell.event.module}/{cell.event.port}"
-        record.insertion_correct = record.insertion_event == record.target
+    record_truth(record, cell)
     if record.status == "ok":
         record.arrays = cell.trace.arrays()
         try:
@@ -123,6 +140,21 @@ def run_episode(
     cell.close()
     record.wall_time_s = time.perf_counter() - wall0
     return record
+
+
+def record_truth(record: EpisodeRecord, truth: Oracle) -> None:
+    """How the trial really ended, into `record`: the true port, the tip in it, the grasp, the off-limit
+    contacts and the insertion event. Ground truth on purpose: the record is the engine's view, which
+    scores against it; no policy reads it."""
+    port = truth.port().world_T_port
+    record.world_T_port = pose_to_dict(port)
+    record.world_T_tip_final = pose_to_dict(truth.world_T_tip())
+    record.tip_in_port_final = pose_to_dict(inv(port) @ truth.world_T_tip())
+    record.grasp_tcp_T_tip = pose_to_dict(truth.tcp_T_tip_true)
+    record.offlimit_contacts = [[t, a, b] for t, a, b in truth.offlimit_contacts[:20]]
+    if truth.event is not None:
+        record.insertion_event = f"{truth.event.module}/{truth.event.port}"
+        record.insertion_correct = record.insertion_event == record.target
 
 
 def _duration(cell: Workcell) -> float:
