@@ -2,9 +2,11 @@
 
 `CellBridge` owns the simulated clock and everything a policy's callbacks reach:
 
-- the clock: `now` is the cell's time; `sleep_for(d)` runs the cell for `d`. The challenge's simulation
-  runs in real time, so a policy's computation costs task time there; here the wall time a policy spends
-  between two calls is charged to the simulated clock at the next call (`BridgeOptions.charge_wall_time`);
+- the clock: `now` is the challenge's ROS sim time, the time since the simulator launched: the cell's
+  time plus the sim time the engine spends before it sends the goal (`clock_at_goal`); `sleep_for(d)` runs
+  the cell for `d`. The challenge's simulation runs in real time, so a policy's computation costs task time
+  there; here the wall time a policy spends between two calls is charged to the simulated clock at the
+  next call (`BridgeOptions.charge_wall_time`);
 - observations at 20 Hz: the state is stored at every 1/20 s tick and the latest one is rendered (three
   wrist images) only when the policy asks for it, so a policy that never looks pays no rendering;
 - `move_robot`: a `MotionUpdate` or `JointMotionUpdate` goes to the challenge's controller
@@ -32,6 +34,13 @@ from insertkit.sim.world import WORLD_T_ROBOT_BASE
 from insertkit.transforms import Mat4, inv
 
 OBSERVATION_RATE_HZ = 20.0
+# Sim seconds aic_engine waits on the sim clock before the first goal (intrinsic-dev/aic
+# aic_engine/src/aic_engine.cpp, the steps of ../shared/reference/aic_task_board.md section 5): 1 s after it
+# checks that the configured model rejects a goal, and 0.1 s after the cable spawns; its settle wait (all
+# |joint velocity| < 1e-3) ends at once in the cell, whose arm never moves faster under the plug. The launch
+# before the engine starts (simulator, robot spawn, controller spawners, model discovery) adds sim time
+# the reference gives no number for: `BridgeOptions.clock_at_goal_s` sets the whole reading instead.
+ENGINE_WAITS_S = 1.0 + 0.1
 STAGE_FEEDBACK = "stage "  # feedback that names a stage (insertkit.aic.StagedPolicy sends it)
 TICK_CYCLES = round(1.0 / (OBSERVATION_RATE_HZ * CONTROL_DT))  # control cycles per observation (25)
 
@@ -46,6 +55,14 @@ class BridgeOptions:
     charge_wall_time: bool = True
     time_limit_s: float | None = None  # None: the task's own limit
     echo_log: bool = False
+    # What the node's clock reads when the goal is sent; None: `default_clock_at_goal` of the cell.
+    clock_at_goal_s: float | None = None
+
+
+def default_clock_at_goal(cell_settle_s: float) -> float:
+    """The clock at the goal when no reading is given: the engine's sim-time waits (`ENGINE_WAITS_S`) plus
+    the cell's own run before the goal (`Workcell.reset`'s settle, simulated time that passed too)."""
+    return ENGINE_WAITS_S + float(cell_settle_s)
 
 
 @dataclass
@@ -63,6 +80,7 @@ class Snapshot:
     tcp_error: np.ndarray
     mode: int
     joint_ref: np.ndarray
+    gripper: float  # m, the finger joint (`convert.GRIPPER_JOINT`)
 
 
 @dataclass
@@ -86,6 +104,9 @@ class CellBridge:
         self.options = options
         self.log = log  # (level, message): the policy's own logger, as the node logs there
         self.stats = BridgeStats()
+        self._gripper = convert.gripper_position(cell.trial.cable.cable_type)
+        given = options.clock_at_goal_s
+        self.clock_at_goal = default_clock_at_goal(cell.t0) if given is None else float(given)
         self.controller = AicController(cell.kin, CONTROL_DT)
         self.controller.hold(cell.data.qpos[:6].copy())
         self.node_mode = TargetMode.UNSPECIFIED  # the node's idea of the mode, as aic_model keeps it
@@ -106,6 +127,11 @@ class CellBridge:
 
     # --- clock ------------------------------------------------------------------------------------
     def now(self) -> float:
+        """The node's clock: sim seconds since the simulator launched (stamps, `time_now`, TF)."""
+        return self.clock_at_goal + self.cell.time
+
+    def elapsed(self) -> float:
+        """Seconds since the goal was sent (the task's time limit counts these)."""
         return self.cell.time
 
     def time_limit(self) -> float:
@@ -120,7 +146,7 @@ class CellBridge:
         n = int(self._carry / CONTROL_DT + 1e-9)
         self._carry -= n * CONTROL_DT
         while n > 0:
-            left = self.time_limit() - self.now()
+            left = self.time_limit() - self.elapsed()
             if left <= 1e-9:
                 raise GoalCanceled(f"time limit {self.time_limit():g} s reached")
             k = min(
@@ -145,7 +171,7 @@ class CellBridge:
             self._render_wall = 0.0
             self.stats.charged_wall_s += spent
             self.advance(spent)
-        elif self.now() >= self.time_limit():
+        elif self.elapsed() >= self.time_limit():
             raise GoalCanceled(f"time limit {self.time_limit():g} s reached")
 
     def leave(self) -> None:
@@ -176,6 +202,7 @@ class CellBridge:
             tcp_error=c.last_error.copy(),
             mode=int(c.mode),
             joint_ref=joint_ref,
+            gripper=self._gripper,
         )
 
     def observation(self) -> Any:
@@ -247,8 +274,9 @@ class CellBridge:
         return inv(WORLD_T_ROBOT_BASE) @ self.cell.world_T_tcp()
 
     def _torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        # The tared wrench the tool applies to its surroundings (the sensor reads the reaction), TCP axes.
-        return self.controller.torque(q, dq, -self.cell.ft_tared())
+        # aic_controller feeds back the tared sensor reading itself, in the published convention (Gazebo's
+        # default child_to_parent: what the tool side applies to the sensor), which is the cell's ft_raw.
+        return self.controller.torque(q, dq, self.cell.ft_tared())
 
     def send_feedback(self, message: str) -> None:
         text = str(message)

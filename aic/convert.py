@@ -28,8 +28,29 @@ BASE_FRAME = "base_link"
 TCP_FRAME = "gripper/tcp"
 FT_FRAME = "ati/tool_link"
 N_ARM = len(JOINT_NAMES)
+# The Hand-E's one ros2_control joint, which the challenge's /joint_states carries after the arm's. The
+# challenge gives no gripper command, so it stays where aic_gz_bringup.launch.py starts it (its
+# gripper_initial_pos: 7.3 mm for sfp_sc_cable, 6.55 mm otherwise); the cell's fingers are rigid.
+GRIPPER_JOINT = "gripper/left_finger_joint"
+GRIPPER_INITIAL_POS = {"sfp_sc_cable": 0.0073}
+GRIPPER_DEFAULT_POS = 0.00655
 
-__all__ = ["CAMERAS", "cartesian_command", "joint_target", "observation", "pose_matrix", "stamp_key"]
+
+def gripper_position(cable_type: str) -> float:
+    """The finger joint's position (m) for a trial's cable type, as the challenge's launch sets it."""
+    return GRIPPER_INITIAL_POS.get(cable_type, GRIPPER_DEFAULT_POS)
+
+
+__all__ = [
+    "CAMERAS",
+    "GRIPPER_JOINT",
+    "cartesian_command",
+    "gripper_position",
+    "joint_target",
+    "observation",
+    "pose_matrix",
+    "stamp_key",
+]
 
 
 # --- out ------------------------------------------------------------------------------------------
@@ -180,9 +201,9 @@ def observation(snap: Any, render: Callable[[str], bytes | np.ndarray], cameras:
     )
     joints = JointState(
         header=Header(stamp=stamp),
-        name=list(JOINT_NAMES),
-        position=[float(v) for v in q],
-        velocity=[float(v) for v in dq],
+        name=[*JOINT_NAMES, GRIPPER_JOINT],
+        position=[*(float(v) for v in q), float(snap.gripper)],
+        velocity=[*(float(v) for v in dq), 0.0],
         effort=[],
     )
     return Observation(

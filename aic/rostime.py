@@ -2,7 +2,8 @@
 
 Integer nanoseconds as rclpy keeps them; `Time - Time` is a `Duration`, `Time + Duration` a `Time`,
 both compare, `to_msg()` gives `builtin_interfaces` messages. The clock is the simulated one: `now()`
-reads the cell's time and `sleep_for(d)` runs the cell for `d` (`SimClock`, built by the bridge).
+reads the challenge's sim time (since the simulator launched) and `sleep_for(d)` runs the cell for `d`
+(`SimClock`, built by the bridge).
 """
 
 from __future__ import annotations
@@ -131,7 +132,7 @@ def _msg(msg_class: Any, name: str, sec: int, nsec: int) -> Any:
 
 @dataclass
 class SimClock:
-    """The node's clock: `now()` is the cell's time, `sleep_for(d)` runs the cell for `d`."""
+    """The node's clock: `now()` is the bridge's sim time, `sleep_for(d)` runs the cell for `d`."""
 
     now_s: Callable[[], float]
     advance: Callable[[float], None]

@@ -3,13 +3,17 @@
 Two target modes, as `ChangeTargetMode` switches them: Cartesian (`CartesianCommand`) and joint
 (`JointTarget`, `joint_impedance.py`). The Cartesian law is
 
-    tau = J^T clamp(K e + D de/dt + W_ff + G (W_ff - W_applied), +-max_wrench) + g(q)
+    tau = J^T clamp(K e + D de/dt + W_ff + G (W_ff - W_sensed), +-max_wrench) + g(q)
 
 with full 6x6 stiffness K and damping D (row-major in the message) smoothed toward the commanded ones at
 c = 0.1 per cycle, the pose error e and its discrete-time derivative as in `impedance.py`, the feedforward
 wrench W_ff clamped to 40 N / 5 N m and rate-limited to 500 N/s and 25 N m/s, and the wrench feedback
-gains G in [0, 0.95] (clipped) on the force error, W_applied being the tared wrench the tool applies to
-its surroundings. The feedforward wrench and the feedback act at the TCP in the TCP's axes. A position
+gains G in [0, 0.95] (clipped) on the force error, W_sensed being the tared F/T reading as the challenge
+publishes it (`wrist_wrench` less `fts_tare_offset`: Gazebo's default child_to_parent direction, what the
+tool side applies to the sensor, so a contact force F on the tool reads F). aic_controller subtracts that
+reading as it is, so a contact is fed back with the sign it reads: pressing the plug down on a face reads an
+upward force, and G times it is added downward (the [0, 0.95] bound keeps that loop's 1 / (1 - G) gain
+finite). The feedforward wrench and the feedback act at the TCP in the TCP's axes. A position
 target is applied as a step (as aic_controller does: no interpolation); in velocity mode the reference pose
 is integrated every cycle from the commanded twist, clamped to 0.25 m/s per axis and 2 rad/s, given in
 base_link axes or (frame `gripper/tcp`) in the TCP's. A target the arm cannot reach is dropped as
@@ -121,7 +125,7 @@ def integrate_pose(base_T_ref: Mat4, twist: NDArray[np.float64], dt: float, in_t
 
 @dataclass
 class AicController:
-    """The challenge's controller: `torque(q, dq, wrench_applied_tcp)` every cycle, commands in between."""
+    """The challenge's controller: `torque(q, dq, wrench_sensed_tcp)` every cycle, commands in between."""
 
     kin: ArmKinematics
     dt: float
@@ -177,14 +181,14 @@ class AicController:
         self.joint = target
 
     def torque(
-        self, q: NDArray[np.float64], dq: NDArray[np.float64], wrench_applied_tcp: NDArray[np.float64]
+        self, q: NDArray[np.float64], dq: NDArray[np.float64], wrench_sensed_tcp: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         if self.mode == TargetMode.JOINT and self.joint is not None:
             return self._joint_law.torque(q, dq, self.joint)
-        return self._cartesian_torque(q, dq, wrench_applied_tcp)
+        return self._cartesian_torque(q, dq, wrench_sensed_tcp)
 
     def _cartesian_torque(
-        self, q: NDArray[np.float64], dq: NDArray[np.float64], wrench_applied_tcp: NDArray[np.float64]
+        self, q: NDArray[np.float64], dq: NDArray[np.float64], wrench_sensed_tcp: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         cmd = self.cartesian
         if cmd is None or self.base_T_ref is None:
@@ -214,7 +218,7 @@ class AicController:
         d_err = -J @ dq if self._prev_err is None else (err - self._prev_err) / self.dt
         self._prev_err = err
         self.last_error = err
-        tcp_wrench = self._w_ff + cmd.feedback_gains * (self._w_ff - wrench_applied_tcp)
+        tcp_wrench = self._w_ff + cmd.feedback_gains * (self._w_ff - wrench_sensed_tcp)
         R = base_T_tcp[:3, :3]
         wrench = self._K @ err + self._D @ d_err + np.concatenate([R @ tcp_wrench[:3], R @ tcp_wrench[3:]])
         wrench = saturate(wrench, np.asarray(self.max_wrench, dtype=float))

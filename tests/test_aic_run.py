@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from insertkit.aic.bridge import BridgeOptions
+from insertkit.aic.bridge import ENGINE_WAITS_S, BridgeOptions
 from insertkit.aic.run import AicFactory
 from insertkit.episodes.runner import RunOptions, run_episode
 from insertkit.sim.world import WORLD_T_ROBOT_BASE, WorldOptions
@@ -49,14 +49,16 @@ def test_wavearm_runs_unmodified_and_scores_no_penalty(sample_trials):
     assert diag["bridge"]["observations"] == 40 and diag["bridge"]["motion_updates"] == 40
     assert feedback(diag) == ["waving the arm around"]
     times = [float(m.split(": ")[1]) for _, _, m in diag["log"] if m.startswith("observation time")]
-    assert times[:3] == [0.25, 0.5, 0.75]  # the 20 Hz observations' stamps, sim seconds
+    at_goal = ENGINE_WAITS_S + 0.3  # the clock at the goal: the engine's waits and the cell's settle
+    assert np.allclose(times[:3], np.array([0.25, 0.5, 0.75]) + at_goal)  # 20 Hz stamps, sim seconds
     y = rec.arrays["tcp_pos"][:, 1]
     assert np.ptp(y) > 0.2  # it waved: world y = 0.2 - base y, swept over 0.15..0.75 m
 
 
 @needs_examples
 def test_cheatcode_inserts_with_ground_truth(sample_trials):
-    rec, _ = run(sample_trials.trials[2], "CheatCode", seed=2, ground_truth=True)
+    # Uncharged: its timeline is then the same on a loaded machine (the charge has its own test).
+    rec, _ = run(sample_trials.trials[2], "CheatCode", seed=2, ground_truth=True, charge_wall_time=False)
     assert rec.score["tier3_kind"] == "full" and rec.insertion_correct
     assert rec.score["force_penalty"] == 0 and rec.score["contact_penalty"] == 0
     assert rec.privileged == ["port truth", "plug truth"]
@@ -86,10 +88,13 @@ def test_wall_time_is_charged_to_the_simulated_clock(sample_trials):
     busy_ns, sleep_ns, sec, nanosec = (int(v) for v in feedback(diag)[0].split())
     assert busy_ns >= 0.3e9  # the 0.3 s it computed without a call cost 0.3 s of task time
     assert sleep_ns == 500_000_000
-    assert abs(sec + nanosec * 1e-9 - (busy_ns + sleep_ns) * 1e-9) < 0.05  # the latest 20 Hz stamp
-    _, diag = run(trial, "aic_probes.ClockProbe", time_limit_s=2.0, charge_wall_time=False)
+    since_goal = sec + nanosec * 1e-9 - (ENGINE_WAITS_S + 0.3)
+    assert abs(since_goal - (busy_ns + sleep_ns) * 1e-9) < 0.05  # the latest 20 Hz stamp
+    _, diag = run(
+        trial, "aic_probes.ClockProbe", time_limit_s=2.0, charge_wall_time=False, clock_at_goal_s=60
+    )
     busy_ns, sleep_ns, sec, nanosec = (int(v) for v in feedback(diag)[0].split())
-    assert busy_ns == 0 and sleep_ns == 500_000_000 and (sec, nanosec) == (0, 500_000_000)
+    assert busy_ns == 0 and sleep_ns == 500_000_000 and (sec, nanosec) == (60, 500_000_000)
 
 
 def test_the_time_limit_cancels_a_policy_that_swallows_exceptions(sample_trials):

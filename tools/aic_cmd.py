@@ -68,6 +68,13 @@ def run(
         list[Path] | None,
         typer.Option(help="Folder put on the Python path to find the policy's package, repeatable."),
     ] = None,
+    clock_at_goal: Annotated[
+        float | None,
+        typer.Option(
+            help="What the node's clock (sim time since the simulator launched) reads when the goal is "
+            "sent; default: the engine's own sim-time waits before a goal plus the cell's settle (1.4 s)."
+        ),
+    ] = None,
     workers: Annotated[int, typer.Option(help="Parallel worker processes (spawned).")] = 1,
     grasp_noise: Annotated[
         bool,
@@ -92,6 +99,8 @@ def run(
         raise UsageError(f"--camera-scale {camera_scale}: use a value in [0.05, 1.0]")
     if time_limit is not None and not (math.isfinite(time_limit) and time_limit > 0):
         raise UsageError(f"--time-limit {time_limit}: use a finite time > 0 s")
+    if clock_at_goal is not None and not (math.isfinite(clock_at_goal) and clock_at_goal >= 0):
+        raise UsageError(f"--clock-at-goal {clock_at_goal}: use a finite time >= 0 s")
     if workers < 1:
         raise UsageError(f"--workers {workers}: need at least 1")
     folders = tuple(str(p.resolve()) for p in path or ())
@@ -108,7 +117,7 @@ def run(
             )
     out.mkdir(parents=True, exist_ok=True)
     share_threads(workers)
-    options = BridgeOptions(ground_truth, charge_wall_time, time_limit, echo_log)
+    options = BridgeOptions(ground_truth, charge_wall_time, time_limit, echo_log, clock_at_goal)
     factory = AicFactory(policy, options, folders)
     run_options = RunOptions(grasp_noise=grasp_noise, world=WorldOptions(camera_scale=camera_scale))
 

@@ -9,8 +9,8 @@ from trajectory_msgs.msg import JointTrajectoryPoint
 
 class JointPress(Policy):
     def insert_cable(self, task, get_observation, move_robot, send_feedback):
-        q0 = list(get_observation().joint_states.position)
-        target = list(q0)
+        # The arm's joints only: joint_states ends with the gripper's, which the controller does not drive.
+        target = list(get_observation().joint_states.position)[:6]
         target[1] -= 0.6  # shoulder lift: the tool goes down into the board and the table
         move_robot(
             joint_motion_update=JointMotionUpdate(
