@@ -5,6 +5,9 @@ is a handful of batched matrix products (`torch.matmul` for the first layer on a
 `torch.baddbmm`), not a Python loop over critics. Each hidden layer is Linear -> LayerNorm (per-member
 scale and bias) -> activation, as RLPD's critic; weights are xavier-uniform and biases zero.
 
+`mean_minus_spread(q, k)` is the ensemble's lower confidence bound, the pessimistic alternative to the
+subset-min in the TD target (`SACConfig.target_pessimism`) and in the actor's objective (`.pessimism`).
+
 `member(i)` builds an ordinary `nn.Sequential` critic carrying member i's weights (a copy): tests use it to
 show the batched module equals a loop over independent critics.
 """
@@ -132,6 +135,12 @@ def sample_subset(n: int, k: int, generator: torch.Generator) -> Tensor:
 def subset_min(q: Tensor, members: Tensor) -> Tensor:
     """min over the chosen members of a (n, B) ensemble output; with one member, that member's Q."""
     return q.index_select(0, members).min(dim=0).values
+
+
+def mean_minus_spread(q: Tensor, k: float) -> Tensor:
+    """The ensemble's lower confidence bound over a (n, B) output: mean - k x the (unbiased) standard
+    deviation across its members. Needs n >= 2 (one member has no spread)."""
+    return q.mean(0) - k * q.std(0)
 
 
 @torch.no_grad()

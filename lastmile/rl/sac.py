@@ -8,6 +8,9 @@ and one temperature update on the last slice (RLPD's `update`). It returns a fla
 Per critic update, with a random subset M of the target critics drawn from the agent's generator:
     y = r + gamma (1 - terminated) (min_{i in M} Q'_i(s', a') - [backup_entropy] alpha log pi(a'|s')),
     a' ~ pi(. | enc(s')),  L_i = mean_B (Q_i(enc(s), a) - y)^2,  L = mean_i L_i.
+With `target_pessimism` k set, min_{i in M} Q'_i is replaced by the whole target ensemble's
+mean_i Q'_i - k std_i Q'_i (no subset is drawn): a lower bound whose pessimism is a number, not the
+subset size's side effect (`td_target`).
 Actor: mean_B (alpha log pi(a|z) - mean_i Q_i(z, a)) with z = enc(s) detached (the critic loss alone shapes
 the encoder). Temperature: mean_B alpha (-log pi - target_entropy), on log alpha.
 
@@ -31,7 +34,7 @@ import torch
 from torch import Tensor, nn
 
 from insertkit.errors import InsertkitError
-from insertkit.lastmile.rl.ensemble import CriticEnsemble, ema_update, sample_subset
+from insertkit.lastmile.rl.ensemble import CriticEnsemble, ema_update, mean_minus_spread, sample_subset
 from insertkit.lastmile.rl.nets import TanhGaussianActor, seeded
 from insertkit.lastmile.rl.samplers import SymmetricSampler
 
@@ -80,6 +83,10 @@ class SACConfig:
     # members, so the actor is not drawn to actions only some critics like (where online RL has
     # collapsed: mean Q peaking, then falling). 0: the mean (RLPD).
     pessimism: float = 0.0
+    # Pessimistic TD target: the target ensemble's mean Q' minus this many standard deviations across
+    # all its members, in place of the random subset-min. The subset-min's pessimism grows with the
+    # spread only through the subset size; this sets it directly. None: the subset-min (RLPD, unchanged).
+    target_pessimism: float | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_min_critics <= self.num_critics:
@@ -100,6 +107,11 @@ class SACConfig:
             raise ValueError(f"SACConfig.pessimism must be finite and >= 0, got {self.pessimism}")
         if self.pessimism > 0 and self.num_critics < 2:
             raise ValueError("SACConfig.pessimism needs num_critics >= 2 (a spread across members)")
+        k = self.target_pessimism
+        if k is not None and not (isinstance(k, (int, float)) and math.isfinite(k) and k >= 0):
+            raise ValueError(f"SACConfig.target_pessimism must be None or finite and >= 0, got {k!r}")
+        if k is not None and self.num_critics < 2:
+            raise ValueError("SACConfig.target_pessimism needs num_critics >= 2 (a spread across members)")
 
 
 def _frozen_memo(module: nn.Module) -> dict[int, Any]:
@@ -227,20 +239,30 @@ class SACAgent:
         return a.numpy()
 
     # --- learning ---------------------------------------------------------------------------------
+    @torch.no_grad()
+    def td_target(self, batch: Mapping[str, Any], next_obs: Mapping[str, Tensor]) -> Tensor:
+        """The TD target y (B,) of a batch whose `next_obs` is preprocessed (module docstring): the
+        subset-min of the target critics, or their mean - k std with `target_pessimism` k."""
+        cfg = self.config
+        alpha = self.log_alpha.detach().exp()
+        next_a, next_logp = self.actor.sample(self.encoder(next_obs), self.generator)
+        if cfg.target_pessimism is None:
+            members = sample_subset(cfg.num_critics, cfg.num_min_critics, self.generator)
+            zt = self.target_encoder(next_obs)
+            next_q = self.target_critic(torch.cat([zt, next_a], -1), members=members).min(0).values
+        else:
+            zt = self.target_encoder(next_obs)
+            next_q = mean_minus_spread(self.target_critic(torch.cat([zt, next_a], -1)), cfg.target_pessimism)
+        if cfg.backup_entropy:
+            next_q = next_q - alpha * next_logp
+        mask = 1.0 - batch["terminated"].to(torch.float32)
+        return batch["reward"].to(torch.float32) + cfg.gamma * mask * next_q
+
     def critic_step(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """One critic update on a (B, ...) batch of tensors, then the EMA step of the targets."""
         cfg = self.config
         obs, next_obs = self.preprocess(batch["obs"]), self.preprocess(batch["next_obs"])
-        alpha = self.log_alpha.detach().exp()
-        with torch.no_grad():
-            next_a, next_logp = self.actor.sample(self.encoder(next_obs), self.generator)
-            members = sample_subset(cfg.num_critics, cfg.num_min_critics, self.generator)
-            zt = self.target_encoder(next_obs)
-            next_q = self.target_critic(torch.cat([zt, next_a], -1), members=members).min(0).values
-            if cfg.backup_entropy:
-                next_q = next_q - alpha * next_logp
-            mask = 1.0 - batch["terminated"].to(torch.float32)
-            target = batch["reward"].to(torch.float32) + cfg.gamma * mask * next_q
+        target = self.td_target(batch, next_obs)
         q = self.critic(torch.cat([self.encoder(obs), batch["action"]], -1))
         per_critic = (q - target).square().mean(1)
         loss = per_critic.mean()
@@ -268,9 +290,9 @@ class SACAgent:
             z = self.encoder(obs)
         a, logp = self.actor.sample(z, self.generator)
         members = self.critic(torch.cat([z, a], -1), detach=True)
-        q = members.mean(0)
-        if cfg.pessimism > 0:  # the lower confidence bound of the ensemble
-            q = q - cfg.pessimism * members.std(0)
+        # The lower confidence bound of the ensemble with `pessimism`; the plain mean otherwise (one
+        # member's std is NaN, and the default stays the RLPD objective op for op).
+        q = mean_minus_spread(members, cfg.pessimism) if cfg.pessimism > 0 else members.mean(0)
         alpha = self.log_alpha.detach().exp()
         actor_loss = (alpha * logp - q).mean()
         bc = q.new_zeros(())
