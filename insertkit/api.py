@@ -5,7 +5,10 @@ that deploys it on a cell need only what is here: the observation it receives (k
 frames, the bounds values are clipped to, the camera order, the plug-type index), what it may command
 (`LastMileAction`, `ImpedanceGains`, the action scale and the wrench cap), what the staged pipeline tells
 it at the handoff (`Task`, `Handoff`), the protocol it implements (`LastMilePolicy`) and the parsing of
-what it returns (`parse_action`, `InvalidActionError`).
+what it returns (`parse_action`, `InvalidActionError`). The two protocols of a cell are here too, typing
+only: `RobotIO`, what a real cell gives the staged pipeline, its estimators and policies, and `Oracle`,
+the simulator's ground truth that only labelled privileged code is handed (`insertkit.robot_io` has the
+view of the simulated cell that refuses the Oracle, and `oracle_of`).
 
 This module is a leaf: it imports the standard library, numpy and insertkit's numpy-only root modules
 (`insertkit.transforms`, `insertkit.errors`), never the simulator (mujoco, gymnasium), the kinematics
@@ -247,6 +250,98 @@ class LastMilePolicy(Protocol):
     def act(self, obs: Mapping[str, Any]) -> ArrayLike | LastMileAction: ...
 
 
+# --- what a cell gives, and its ground truth -------------------------------------------------------
+@runtime_checkable
+class RobotIO(Protocol):
+    """What a cell provides to a deployable policy or estimator."""
+
+    task: Task  # target module and port, plug type, time limit (what the eval gives)
+    plug_type: str  # "sfp" or "sc"
+    tcp_T_tip_nominal: Mat4  # the trial's configured grasp: known from the task, without looking
+    rng: np.random.Generator  # the cell's random stream; its seed keys each estimator's own stream
+
+    @property
+    def time(self) -> float:
+        """Seconds since the episode started."""
+        ...
+
+    @property
+    def done(self) -> bool:
+        """The cell ended the trial (the challenge's engine does so on an insertion): stop commanding."""
+        ...
+
+    def world_T_tcp(self) -> Mat4: ...
+
+    def tcp_twist_world(self) -> NDArray[np.float64]:
+        """[linear; angular] TCP velocity in world axes (m/s, rad/s)."""
+        ...
+
+    def ft_raw(self) -> NDArray[np.float64]: ...
+
+    def ft_tared(self) -> NDArray[np.float64]: ...
+
+    def tare(self, samples: int = 50) -> None: ...
+
+    def render(self, camera: str, width: int | None = None, height: int | None = None) -> NDArray[np.uint8]:
+        """A wrist camera's image now (H x W x 3)."""
+        ...
+
+    def calibration(self, scale: float = 1.0) -> Mapping[str, Any]:
+        """The wrist cameras' models (calib.camera.CameraModel) at `scale` of the full 1152 x 1024."""
+        ...
+
+    def gripper_occluders(self) -> list[Any]:
+        """The hand's CAD (F/T body, hand, fingers) as convex parts in the TCP frame, as they are now."""
+        ...
+
+    def entrance_depth(self) -> float:
+        """The plug's engagement depth (m): the CAD of the task's port type."""
+        ...
+
+    def board_top_z(self) -> float:
+        """World z of the highest point of the board with its tallest part: the cell's fixed geometry (the
+        randomization moves the board in x, y and yaw only; a real cell gives its configured value)."""
+        ...
+
+    def move(
+        self, world_T_target: Mat4, gains: ImpedanceGains | None = None, duration: float = 0.05
+    ) -> None: ...
+
+    def mark_stage(self, name: str) -> None: ...
+
+
+@runtime_checkable
+class Oracle(Protocol):
+    """Ground truth of the simulated cell: only for the teacher, diagnostics, privileged estimators and
+    training aids, never for what a real cell runs."""
+
+    trial: Any  # the whole trial, the board's layout included
+    spec: Any  # the built world (true ports, the rig the images were rendered with)
+    tcp_T_tip_true: Mat4  # the grasp the hand really holds
+    event: Any  # the insertion event (module, port, time) or None
+    offlimit_contacts: list[Any]
+    world_T_tip_start: Mat4  # the true plug tip when the episode started
+    port_keys: list[Any]  # the ports of the plug's type on this board: the layout
+    plate_port: Any  # which contact plate is which port, and the touch under way (the event's making)
+    touch_port: Any
+    touch_start: Any
+    touch_last: Any
+    model: Any  # the simulator's model and state
+    data: Any
+
+    def port(self, module: str | None = None, port: str | None = None) -> Any:
+        """The true port (`world_T_port` and its frames)."""
+        ...
+
+    def world_T_tip(self) -> Mat4: ...
+
+    def tip_in_port(self, module: str | None = None, port: str | None = None) -> Mat4: ...
+
+
+class SimulatedCell(RobotIO, Oracle, Protocol):
+    """A cell that is both: the simulated workcell."""
+
+
 __all__ = [
     "CAMERAS",
     "DEFAULT_ACTION_SCALE",
@@ -266,6 +361,9 @@ __all__ = [
     "LastMileAction",
     "LastMilePolicy",
     "ObservationField",
+    "Oracle",
+    "RobotIO",
+    "SimulatedCell",
     "Task",
     "parse_action",
     "state_observation",

@@ -3,6 +3,10 @@
 (`--estimator tracker --plug-pose vision`) runs on that view, so it reads no ground truth at all; on the
 full cell the same episode moves the arm identically and only the diagnostics gain the truth."""
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -18,6 +22,7 @@ from insertkit.robot_io import (
     robot_view,
 )
 from insertkit.sim.workcell import Workcell
+from tests.test_api_leaf import HEAVY
 from tests.test_staged import _tracker_weights
 
 # Members of the workcell that are neither what a real cell gives nor ground truth: the simulator's
@@ -40,6 +45,22 @@ def cell(request):
     c = Workcell(load_trials(SAMPLE_CONFIG).trials[0], seed=3)
     yield c
     c.close()
+
+
+def test_the_protocols_live_in_the_numpy_only_api():
+    """A backend types against RobotIO with insertkit.api alone; insertkit.robot_io re-exports the one
+    definition."""
+    import insertkit.api as api
+    import insertkit.robot_io as robot_io
+
+    assert robot_io.RobotIO is api.RobotIO and robot_io.Oracle is api.Oracle
+    assert api.RobotIO.__module__ == api.Oracle.__module__ == "insertkit.api"
+    probe = (
+        "import json, sys; from insertkit.api import Oracle, RobotIO; print(json.dumps(sorted(sys.modules)))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    loaded = {m.split(".")[0] for m in json.loads(out.stdout)}
+    assert not loaded & set(HEAVY)
 
 
 def test_the_workcell_is_both_and_every_member_is_classified(cell):
