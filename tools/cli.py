@@ -571,6 +571,7 @@ SUB_APPS = (
     ("datasets", "insertkit.tools.datasets_cmd"),
     ("doctor", "insertkit.tools.doctor_cmd"),
     ("aic", "insertkit.tools.aic_cmd"),
+    ("classify", "insertkit.tools.classify_cmd"),
 )
 
 

@@ -1,0 +1,261 @@
+"""The learned success classifier, the reward a real cell has: from the three wrist views (frozen trunk
+features, `WRIST_TRUNK`) and the tared F/T of the last `ft_window` steps (and the plug type), whether
+the plug is seated. Positives are the recorded frames of seated episodes with the tip at the seat;
+everything else is negative (failed episodes' frames, a tip at the seat without the event included).
+
+It replaces the simulator's insertion event in training (`SuccessRewardEnv`: the bonus when it says
+seated, the episode then ends: the policy's own "done") and is measured against that event on held-out
+episodes (`evaluate_success`). It reads deploy inputs only: `SuccessDetector.update` takes the
+observation's `images`, `ft` and `plug_type` and nothing else."""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from insertkit.lastmile.learned import FT_SCALE
+from insertkit.lastmile.training.classify.heads import (
+    FitConfig,
+    Head,
+    fit_head,
+    load_model,
+    precision_recall,
+    predict_proba,
+    save_model,
+)
+from insertkit.lastmile.training.classify.record import (
+    ClassifierDataError,
+    EpisodeSet,
+    split_episodes,
+)
+from insertkit.lastmile.training.classify.trunks import WRIST_TRUNK, FrameFeatures
+from insertkit.lastmile.training.rewards import terminal_bonus
+
+KIND = "success"
+DEPLOY_KEYS = ("images", "ft", "plug_type")  # all the classifier reads of an observation
+
+
+@dataclass(frozen=True)
+class SuccessFitConfig:
+    validation_fraction: float = 0.25
+    ft_window: int = 4  # steps of F/T history
+    threshold: float = 0.5  # probability of "seated" above which a frame says seated
+    confirm: int = 2  # consecutive seated frames before the verdict (one noisy frame is not a seat)
+    fit: FitConfig = FitConfig(epochs=40)
+
+
+def inputs_of(wrist_features: NDArray, ft_window: NDArray[np.float32], plug_type: int) -> NDArray[np.float32]:
+    """One frame's input row: wrist features flattened, the F/T window scaled to unit size, plug one-hot."""
+    ft = (np.asarray(ft_window, np.float32) / np.asarray(FT_SCALE, np.float32)).reshape(-1)
+    return np.concatenate(
+        [np.asarray(wrist_features, np.float32).reshape(-1), ft, np.eye(2, dtype=np.float32)[int(plug_type)]]
+    )
+
+
+def ft_windows(ft: NDArray[np.float32], steps: NDArray[np.int64], window: int) -> NDArray[np.float32]:
+    """(len(steps), window, 6): the F/T of each step and the `window - 1` before it (the first repeated)."""
+    idx = np.clip(np.asarray(steps)[:, None] - np.arange(window - 1, -1, -1)[None, :], 0, None)
+    return np.asarray(ft, np.float32)[idx]
+
+
+def success_frames(
+    data: EpisodeSet, episodes: NDArray[np.int64], window: int
+) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.int64]]:
+    """(inputs (N, D), privileged label (N,), episode of each row) of the episodes' wrist frames."""
+    xs, ys, es = [], [], []
+    for k in episodes:
+        ep = data.episode(int(k))
+        steps = ep["wrist_step"]
+        fts = ft_windows(ep["ft"], steps, window)
+        plug = int(ep["plug_type"])
+        xs.append(np.stack([inputs_of(f, w, plug) for f, w in zip(ep["wrist_features"], fts, strict=True)]))
+        ys.append(ep["priv_at_seat"][steps] & bool(ep["priv_seated"]))
+        es.append(np.full(len(steps), int(k)))
+    return np.concatenate(xs), np.concatenate(ys), np.concatenate(es)
+
+
+def first_verdict(seated: NDArray[np.bool_], confirm: int) -> int | None:
+    """Index of the frame at which `confirm` consecutive seated frames are complete, or None."""
+    run = 0
+    for i, s in enumerate(np.asarray(seated, bool)):
+        run = run + 1 if s else 0
+        if run >= confirm:
+            return i
+    return None
+
+
+def fit_success(
+    data: EpisodeSet, config: SuccessFitConfig = SuccessFitConfig()
+) -> tuple[Head, dict[str, Any]]:
+    """The head fitted on the training episodes and its figures on the held-out ones."""
+    train, val = split_episodes(len(data), config.validation_fraction, config.fit.seed)
+    x, y, _ = success_frames(data, train, config.ft_window)
+    if y.all() or not y.any():
+        raise ClassifierDataError(
+            f"{data.root}: the training episodes hold {'no' if not y.any() else 'only'} seated frames; record "
+            "more episodes (seated ones come from the `search` recipe, failures from the S1/S2 starts)"
+        )
+    head = fit_head(x, y.astype(np.int64), 2, config.fit)
+    return head, evaluate_success(head, data, val, config) | {"train_episodes": train.tolist()}
+
+
+def evaluate_success(
+    head: Head, data: EpisodeSet, episodes: NDArray[np.int64], config: SuccessFitConfig
+) -> dict[str, Any]:
+    """Frame-level precision/recall of "seated", and per episode the classifier's verdict against the
+    simulator's insertion event: the reward each would give (the bonus or none) on the same episodes."""
+    x, y, ep_of = success_frames(data, episodes, config.ft_window)
+    said = predict_proba(head, x)[:, 1] > config.threshold
+    rows = []
+    for k in episodes:
+        sel = ep_of == int(k)
+        fired = first_verdict(said[sel], config.confirm)
+        ep = data.episode(int(k))
+        steps = ep["wrist_step"]
+        rows.append(
+            {
+                "episode": int(k),
+                "seated": bool(ep["priv_seated"]),
+                "fired": fired is not None,
+                # steps before the simulator's event (the episode's last step) the verdict came
+                "lead_steps": None if fired is None else int(steps[-1] - steps[fired]),
+            }
+        )
+    seated = np.array([r["seated"] for r in rows])
+    fired = np.array([r["fired"] for r in rows])
+    leads = [r["lead_steps"] for r in rows if r["seated"] and r["fired"]]
+    episode_pr = precision_recall(seated, fired)
+    return {
+        "validation_episodes": [int(k) for k in episodes],
+        "frames": precision_recall(y, said),
+        "episodes": episode_pr,
+        "reward": {
+            # the same episodes' terminal reward: the classifier's bonus against the simulator's event
+            "agreement": float(np.mean(seated == fired)),
+            "false_positives": episode_pr["fp"],
+            "false_negatives": episode_pr["fn"],
+            "seated_episodes": int(seated.sum()),
+            "failed_episodes": int((~seated).sum()),
+            "median_lead_steps": float(np.median(leads)) if leads else None,
+        },
+        "per_episode": rows,
+        "threshold": config.threshold,
+        "confirm": config.confirm,
+    }
+
+
+def save_success_model(
+    directory: str | os.PathLike[str],
+    head: Head,
+    data: EpisodeSet,
+    metrics: dict[str, Any],
+    config: SuccessFitConfig,
+) -> Path:
+    manifest = {
+        "inputs": {
+            "wrist_views": {"image_size": WRIST_TRUNK.image_size, "trunk": data.manifest["wrist_trunk"]},
+            "ft": {"window_steps": config.ft_window, "scale": list(FT_SCALE)},
+            "plug_type": {"one_hot": 2},
+        },
+        "threshold": config.threshold,
+        "confirm": config.confirm,
+        "data": {"path": str(data.root), "episodes": len(data)},
+        "validation_fraction": config.validation_fraction,
+        "metrics": metrics,
+    }
+    return save_model(directory, head, KIND, manifest, config.fit)
+
+
+class SuccessDetector:
+    """A saved success classifier over a stream of observations: `reset()` per episode, then
+    `update(obs) -> bool` (seated, after `confirm` consecutive seated frames) every step."""
+
+    def __init__(self, path: str | os.PathLike[str], features: FrameFeatures | None = None) -> None:
+        self.head, self.meta = load_model(path, KIND)
+        self.features = features or FrameFeatures(WRIST_TRUNK, 3)
+        want = self.meta["inputs"]["wrist_views"]["trunk"]["sha256"]
+        if self.features.sha256() != want:
+            raise ClassifierDataError(
+                f"{path}: fitted on features of another trunk (sha256 {want[:12]}...); refit it with "
+                "`insertkit classify success` on a set recorded with this trunk"
+            )
+        self.window = int(self.meta["inputs"]["ft"]["window_steps"])
+        self.threshold, self.confirm = float(self.meta["threshold"]), int(self.meta["confirm"])
+        self.image_size = int(self.meta["inputs"]["wrist_views"]["image_size"])
+        self.reset()
+
+    def reset(self) -> None:
+        self._ft: deque[NDArray[np.float32]] = deque(maxlen=self.window)
+        self._run = 0
+        self.probability = 0.0
+
+    @torch.no_grad()
+    def update(self, obs: Mapping[str, Any]) -> bool:
+        images, ft, plug = (obs[k] for k in DEPLOY_KEYS)
+        ft = np.nan_to_num(np.asarray(ft, np.float32))
+        self._ft.append(ft)
+        while len(self._ft) < self.window:  # the first step's F/T repeated, as in `ft_windows`
+            self._ft.appendleft(self._ft[0])
+        feats = self.features(np.asarray(images, np.uint8)[None])[0]
+        x = inputs_of(feats.astype(np.float16), np.stack(self._ft), int(plug))
+        self.probability = float(predict_proba(self.head, x[None])[0, 1])
+        self._run = self._run + 1 if self.probability > self.threshold else 0
+        return self._run >= self.confirm
+
+
+class SuccessRewardEnv:
+    """Stands in for a `LastMileEnv` with the classifier's verdict in place of the insertion event: the
+    shaping term is kept, the event's bonus is taken out, the success bonus is paid when the classifier
+    says seated and the episode ends there (terminated). `info["insertion"]` stays the simulator's, so
+    evaluations still count real seats."""
+
+    def __init__(self, env: Any, detector: SuccessDetector) -> None:
+        if int(env.config.image_size) != detector.image_size:
+            raise ClassifierDataError(
+                f"the success classifier reads {detector.image_size} px wrist views, the env renders "
+                f"{env.config.image_size} px; train with --image-size {detector.image_size}"
+            )
+        self.env, self.detector = env, detector
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        self.detector.reset()
+        self.detector.update(obs)
+        return obs, info
+
+    def step(self, action: Any):
+        obs, reward, _, truncated, info = self.env.step(action)
+        cfg = self.env.config
+        reward -= terminal_bonus(info["insertion"], cfg)  # the simulator's event pays nothing here
+        seated = self.detector.update(obs)
+        if seated:
+            reward += cfg.success_bonus
+        truncated = truncated or (not seated and int(info["step"]) >= cfg.max_steps)
+        info = {**info, "classifier_seated": seated, "classifier_probability": self.detector.probability}
+        return obs, float(reward), seated, bool(truncated and not seated), info
+
+
+__all__ = [
+    "DEPLOY_KEYS",
+    "SuccessDetector",
+    "SuccessFitConfig",
+    "SuccessRewardEnv",
+    "evaluate_success",
+    "first_verdict",
+    "fit_success",
+    "ft_windows",
+    "inputs_of",
+    "save_success_model",
+    "success_frames",
+]
