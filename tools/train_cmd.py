@@ -154,6 +154,15 @@ def train(
         str | None,
         typer.Option(help="spacemouse: an operator may take over online episodes (a 3D mouse over hidapi)."),
     ] = None,
+    reward: Annotated[
+        str,
+        typer.Option(
+            help="Insertion reward: sim (the simulator's event) or classifier (--success-model's verdict)."
+        ),
+    ] = "sim",
+    success_model: Annotated[
+        Path | None, typer.Option(help="With --reward classifier: a folder of `insertkit classify success`.")
+    ] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
     evaluate the axial base vs the initial vs the trained actor on fresh trials (privileged: the ladder's
@@ -233,6 +242,8 @@ def train(
             select_episodes=select_episodes,
             recovery_fraction=recovery_fraction,
             intervened_to_prior=intervened_to_prior,
+            reward=reward,
+            success_model=None if success_model is None else str(success_model),
         )
     except (TrainingError, DaggerError, ValueError) as e:
         raise UsageError(str(e)) from None

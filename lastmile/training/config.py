@@ -112,6 +112,11 @@ class TrainConfig:
     # checkpoint's deploy/ is the result).
     select_episodes: int = 0
     health: QPeakConfig = QPeakConfig()  # the learner-health warning on mean Q peaking and falling
+    # The insertion term of the training reward: "sim", the simulator's insertion event; "classifier", the
+    # verdict of a learned success classifier (`success_model`, a folder of `insertkit classify success`),
+    # which also ends the episode, as on a real cell without ground truth (`classify/success.py`).
+    reward: str = "sim"
+    success_model: str | None = None
 
     def __post_init__(self) -> None:
         if self.policy not in KINDS:
@@ -130,6 +135,13 @@ class TrainConfig:
         if not 0.0 <= self.recovery_fraction < 1.0:
             raise TrainingError(
                 f"TrainConfig.recovery_fraction must be in [0, 1), got {self.recovery_fraction}"
+            )
+        if self.reward not in ("sim", "classifier"):
+            raise TrainingError(f"TrainConfig.reward {self.reward!r} is not known; use sim or classifier")
+        if (self.reward == "classifier") != (self.success_model is not None):
+            raise TrainingError(
+                "TrainConfig.success_model goes with reward='classifier' (--reward classifier "
+                "--success-model DIR, a folder of `insertkit classify success`), and only with it"
             )
         if not self.ladder_rungs:
             raise TrainingError("TrainConfig.ladder_rungs is empty; name at least one rung (e.g. axial_base)")

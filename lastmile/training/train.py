@@ -217,6 +217,10 @@ class Trainer:
                 f = vision.features(torch.zeros(1, 3, c.image_size, c.image_size, 3, dtype=torch.uint8))
             self.feature_shape = tuple(int(s) for s in f.shape[1:])
         self.rollout = Rollout(c.env_config(), c.inhand_noise, self._features if kind.images else None)
+        if c.reward == "classifier":  # the learned verdict in place of the insertion event (and its done)
+            from insertkit.lastmile.training.classify.success import SuccessDetector, SuccessRewardEnv
+
+            self.rollout.env = SuccessRewardEnv(self.rollout.env, SuccessDetector(c.success_model))
         self.prior = self._load_prior(prior)
 
     # trunk features of one observation's images, float16 like the buffers
