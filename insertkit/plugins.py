@@ -9,13 +9,23 @@ package adds one by declaring, in its own pyproject.toml,
 
 Built-ins are known directly too (a source checkout whose package metadata predates them still has
 them), and a built-in wins over a same-named entry point.
+
+A group's entry points are scanned once per import path (`declared`): scanning every installed
+distribution's metadata costs tens of ms, and the staged pipeline and the CLI look names up per trial.
+The scan is memoized (`functools.lru_cache`) rather than held in a registry object because it is a pure
+function of the group and the import path, whose answer never depends on what was looked up before; an
+object built once would have to be passed through the CLI, the factories and the spawned workers, or be a
+module global. A distribution put on `sys.path` later is a new path, so it is found; one installed into a
+folder already on the path while the process runs is not, until the next process.
 """
 
 from __future__ import annotations
 
 import importlib
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
@@ -64,13 +74,22 @@ def _dist_name(ep: EntryPoint) -> str:
     return dist.name if dist is not None else "an installed package"
 
 
+@lru_cache(maxsize=64)
+def declared(group: str, path: tuple[str, ...]) -> tuple[tuple[str, str, str], ...]:
+    """(name, "module:attr", distribution) of each entry point in `group` found on the import path `path`
+    (importlib.metadata scans `sys.path` itself: `path` is its value, and the cache key). Immutable, so no
+    caller can change what the next one gets."""
+    return tuple((ep.name, ep.value, _dist_name(ep)) for ep in entry_points(group=group))
+
+
 def available(
     kind: str, group: str, builtin: Mapping[str, str | Callable[..., Any]]
 ) -> dict[str, PluginSpec]:
-    """Every name -> where it comes from: the built-ins, then the group's entry points."""
+    """Every name -> where it comes from: the built-ins, then the group's entry points (scanned once per
+    import path, `declared`)."""
     found = {name: PluginSpec(kind, name, value, "builtin") for name, value in builtin.items()}
-    for ep in entry_points(group=group):
-        found.setdefault(ep.name, PluginSpec(kind, ep.name, ep.value, _dist_name(ep)))
+    for name, value, source in declared(group, tuple(sys.path)):
+        found.setdefault(name, PluginSpec(kind, name, value, source))
     return found
 
 
