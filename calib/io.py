@@ -100,6 +100,17 @@ def _matrix(m: NDArray[np.float64]) -> list[list[float]]:
     return [[float(f"{v:.10g}") for v in row] for row in np.asarray(m, dtype=float)]
 
 
+def _target_pose_to_dict(key: str, pose: Mat4 | None, cov: NDArray[np.float64] | None) -> dict[str, Any]:
+    """A target's pose (`base_T_target`: the board fixed in the cell; `tool_T_target`: on the tool) and
+    its covariance, under `key` and `key`_covariance; what is None is left out."""
+    out: dict[str, Any] = {}
+    if pose is not None:
+        out[key] = pose_to_dict(pose)
+    if cov is not None:
+        out[f"{key}_covariance"] = {"order": list(POSE_ORDER), "matrix": _matrix(cov)}
+    return out
+
+
 def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
     cams = {}
     for name, c in cal.cameras.items():
@@ -126,20 +137,8 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
         "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "cameras": cams,
     }
-    if cal.base_T_target is not None:
-        out["base_T_target"] = pose_to_dict(cal.base_T_target)
-    if cal.base_T_target_cov is not None:
-        out["base_T_target_covariance"] = {
-            "order": list(POSE_ORDER),
-            "matrix": _matrix(cal.base_T_target_cov),
-        }
-    if cal.tool_T_target is not None:
-        out["tool_T_target"] = pose_to_dict(cal.tool_T_target)
-    if cal.tool_T_target_cov is not None:
-        out["tool_T_target_covariance"] = {
-            "order": list(POSE_ORDER),
-            "matrix": _matrix(cal.tool_T_target_cov),
-        }
+    out.update(_target_pose_to_dict("base_T_target", cal.base_T_target, cal.base_T_target_cov))
+    out.update(_target_pose_to_dict("tool_T_target", cal.tool_T_target, cal.tool_T_target_cov))
     if cal.info:
         out["info"] = cal.info
     return out
@@ -266,19 +265,20 @@ def _load_calibration(
         if "sigma_px" in c:
             sig[name] = _get(c, "sigma_px", w, float)
     _check_size(path, cameras, expect_size)
-    B = _pose(d["base_T_target"], f"{path}: base_T_target") if "base_T_target" in d else None
-    B_cov = None
-    if "base_T_target_covariance" in d:
-        B_cov = _square(
-            d["base_T_target_covariance"].get("matrix"), 6, f"{path}: base_T_target_covariance.matrix"
-        )
-    tool_T_target = _pose(d["tool_T_target"], f"{path}: tool_T_target") if "tool_T_target" in d else None
-    tt_cov = None
-    if "tool_T_target_covariance" in d:
-        tt_cov = _square(
-            d["tool_T_target_covariance"].get("matrix"), 6, f"{path}: tool_T_target_covariance.matrix"
-        )
+    B, B_cov = _target_pose_of(d, "base_T_target", path)
+    tool_T_target, tt_cov = _target_pose_of(d, "tool_T_target", path)
     return Calibration(cameras, covs, B, B_cov, sig, rms, d.get("info") or {}, tool_T_target, tt_cov)
+
+
+def _target_pose_of(
+    d: dict[str, Any], key: str, path: Path
+) -> tuple[Mat4 | None, NDArray[np.float64] | None]:
+    """The pose and covariance `_target_pose_to_dict` wrote under `key`, each None when absent."""
+    pose = _pose(d[key], f"{path}: {key}") if key in d else None
+    cov = None
+    if f"{key}_covariance" in d:
+        cov = _square(d[f"{key}_covariance"].get("matrix"), 6, f"{path}: {key}_covariance.matrix")
+    return pose, cov
 
 
 def _check_size(path: Path, cameras: dict[str, CameraModel], expect) -> None:
