@@ -6,6 +6,8 @@ classifier over the global observer's view (`sim.world.GLOBAL_CAMERA`, a fixed s
 - `search`: at the mouth plane (within `face_band`) but off the axis by more than the capture radius,
   the tip on the port face;
 - `insert`: on the axis at the mouth, or past it.
+
+`classify/record.py` stores these labels per recorded step and `classify/stage.py` fits the classifier.
 """
 
 from __future__ import annotations
