@@ -1,5 +1,7 @@
 """Learned last-mile policies: the observation pipeline, the deploy export, training runs that resume
-exactly, the privileged expert, and a deployed actor run by the staged pipeline as a plugin.
+exactly, the privileged expert, and a deployed actor run by the staged pipeline as a plugin. Priors and
+the warm start: tests/test_train_prior.py; the ladder's rungs, the shadow teacher and DAgger:
+tests/test_train_ladder.py (both use `tiny` from here).
 
 Small networks and short episodes keep this file near a minute on 2 cores; the ladder itself is measured
 by `insertkit train` (docs/train.md)."""
@@ -11,7 +13,6 @@ import numpy as np
 import pytest
 import torch
 
-from insertkit.geometry_ctrl.teacher import PrivilegedTeacher
 from insertkit.lastmile.learned import (
     KINDS,
     STATE_DIM,
@@ -23,9 +24,6 @@ from insertkit.lastmile.learned import (
 )
 from insertkit.lastmile.rl.nets import TinyConvTrunk
 from insertkit.lastmile.rl.sac import SACConfig
-from insertkit.lastmile.training.demos import DemoConfig, record_demos
-from insertkit.lastmile.training.prior import prior_from_demos
-from insertkit.lastmile.training.rewards import label_transitions
 from insertkit.lastmile.training.rollout import Rollout, tier3_of
 from insertkit.lastmile.training.train import TrainConfig, Trainer, TrainingError
 from insertkit.sim.workcell import Workcell
@@ -44,6 +42,7 @@ def tiny(policy="residual_sac", **kw):
         batch_size=16,
         sac=TINY,
         eval_episodes=2,
+        eval_handoff="privileged",  # the env's handoff (fast); the staged one: test_train_eval_handoff.py
         checkpoint_every=1,
         image_size=16,
         state_latent=16,
@@ -286,61 +285,6 @@ def test_deployed_actor_matches_the_agent_and_runs_as_a_plugin(tmp_path, capsys)
     assert e.value.code == 2
 
 
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    from insertkit.board.config import random_trial
-
-    rng = np.random.default_rng(12)
-    trials = [random_trial(rng, ("sfp", "sc")[i % 2], name=f"trial_{i + 1}") for i in range(2)]
-    out = tmp_path_factory.mktemp("demos")
-    record_demos(trials, out, PrivilegedTeacher, seed=30, config=DemoConfig(handoff=0.01, image_size=16))
-    return out
-
-
-def test_prior_from_demonstrations_keeps_every_transition_labelled(demos):
-    from insertkit.lastmile.training.demos import DemoSet
-
-    ds = DemoSet(demos)
-    cfg = tiny("gt_pose")
-    prior = prior_from_demos(demos, cfg.kind, cfg.base, cfg.is_residual, cfg.env_config().action_scale)
-    assert len(prior) == len(ds)
-    expected = np.concatenate(
-        [
-            label_transitions(
-                t["priv"]["tip_in_port"],
-                t["priv"]["next_tip_in_port"],
-                t["obs"]["plug_type"],
-                [("none", "correct", "wrong")[int(v)] for v in t["priv"]["insertion"]],
-                t["terminated"],
-            )
-            for t in ds.transitions()
-        ]
-    )
-    np.testing.assert_allclose(np.sort(prior.column("reward")), np.sort(expected), rtol=1e-6)
-    assert prior.column("terminated").sum() == 2  # both episodes end seated
-    assert set(np.unique(prior.column("obs/plug_type"))) == {0, 1}
-    gt = prior.column("obs/gt")
-    assert np.all(np.isfinite(gt)) and np.abs(gt[:, :3]).max() < 3  # port within 15 cm of the TCP
-    rc = tiny("residual_sac")
-    residual = prior_from_demos(demos, rc.kind, rc.base, True, rc.env_config().action_scale)
-    assert np.all(np.abs(residual.column("action")) <= 1.0)
-
-
-def test_image_kinds_store_trunk_features_and_bc_trains(demos, tmp_path):
-    trunk = TinyConvTrunk(8)
-    cfg = tiny("bc_probe", steps=100, eval_episodes=1)
-    trainer = Trainer(cfg, tmp_path / "bc", prior=demos, trunk=trunk, trunk_channels=8)
-    assert trainer.prior.column("obs/features").dtype == np.float16
-    trainer.run()
-    rows = (tmp_path / "bc" / "learner.csv").read_text().splitlines()
-    header = rows[0].split(",")
-    first, last = (dict(zip(header, r.split(","), strict=True)) for r in (rows[1], rows[-1]))
-    assert float(last["bc_loss"]) < float(first["bc_loss"])
-    assert "val_rms_mm" in header
-    deployed = LearnedLastMile(tmp_path / "bc" / "deploy")
-    assert deployed.kind.name == "bc_probe" and deployed.image_size == 16
-
-
 @pytest.mark.parametrize(
     "args,needle",
     [
@@ -379,197 +323,6 @@ def test_a_run_folder_refuses_other_settings(tmp_path):
         Trainer(dataclasses.replace(tiny(), intervene=0.0), tmp_path)
 
 
-def _prior_mse(agent, prior):
-    from insertkit.lastmile.rl.sac import to_torch
-
-    b = to_torch(prior.gather(np.arange(len(prior))))
-    with torch.no_grad():
-        det = agent.actor.deterministic(agent.encoder(agent.preprocess(b["obs"])))
-    return float((det - b["action"].float()).square().mean())
-
-
-def _prior_q(agent, prior):
-    from insertkit.lastmile.rl.sac import to_torch
-
-    b = to_torch(prior.gather(np.arange(len(prior))))
-    with torch.no_grad():
-        z = agent.encoder(agent.preprocess(b["obs"]))
-        q = agent.critic(torch.cat([z, b["action"].float()], -1)).mean(0)
-    return q.numpy(), b["terminated"].numpy().astype(bool)
-
-
-def test_warm_start_clones_the_prior_into_the_actor_and_fits_the_critic(demos, tmp_path):
-    from insertkit.lastmile.training.warmstart import WarmStartConfig, warm_start
-
-    ws = WarmStartConfig(actor_steps=300, critic_steps=1000)
-    # alpha 0.01 as in real runs: at 1.0 the entropy backup of a cloned, narrow actor swamps the rewards
-    sac = dataclasses.replace(TINY, init_temperature=0.01)
-    cfg = tiny("gt_pose", warm_start=ws, steps=30, eval_episodes=0, sac=sac)
-    trainer = Trainer(cfg, tmp_path / "ws", prior=demos)
-    agent = trainer._agent()
-    before = _prior_mse(agent, trainer.prior)
-    log = warm_start(agent, trainer.prior, ws, cfg.batch_size, "plug_type", seed=3)
-    after = _prior_mse(agent, trainer.prior)
-    assert after < 0.2 * before
-    assert log["critic"][-1]["bc_mse"] < 0.2 * before  # the actor followed the encoder the critic moved
-    # The warmed critic has found the seat: Q of the seating transitions (+75) above the others.
-    q, term = _prior_q(agent, trainer.prior)
-    assert q[term].mean() > q[~term].mean() + 2.0
-    for t, o in zip(agent.target_critic.parameters(), agent.critic.parameters(), strict=True):
-        assert torch.equal(t, o)  # targets synced to the warmed critic
-    # In a run, the warm start happens once, before the initial export: deploy_initial is the cloned actor.
-    trainer.run()
-    assert json.loads((tmp_path / "ws" / "warm_start.json").read_text())["actor"][-1]["step"] == 300
-    initial = LearnedLastMile(tmp_path / "ws" / "deploy_initial")
-    feat = Featurizer(cfg.kind, cfg.base, cfg.is_residual)
-    assert initial.featurizer.kind.name == feat.kind.name
-    with pytest.raises(TrainingError, match="--prior"):
-        Trainer(cfg, tmp_path / "no_prior")
-    with pytest.raises(TrainingError, match="SAC policy"):
-        Trainer(
-            tiny("bc_probe", warm_start=ws),
-            tmp_path / "bc",
-            prior=demos,
-            trunk=TinyConvTrunk(8),
-            trunk_channels=8,
-        )
-
-
-def test_expert_prior_holds_seated_expert_episodes_as_actor_outputs(tmp_path):
-    cfg = tiny("gt_pose", residual=True, expert_prior=1, max_episode_steps=160, eval_episodes=0)
-    trainer = Trainer(cfg, tmp_path / "ep")
-    prior = trainer.prior
-    assert prior.column("terminated").sum() == 1 and bool(prior.column("terminated")[-1])
-    assert np.all(np.abs(prior.column("action")) <= 1.0)
-    fine = prior.column("obs/gt")[:, 6:]  # the handoff's error, what the residual has to correct
-    assert np.abs(fine).max() > 0.05
-    assert (tmp_path / "ep" / "prior.npz").is_file()
-    with pytest.raises(TrainingError, match="not both"):
-        Trainer(cfg, tmp_path / "both", prior=tmp_path)
-
-
-def test_a_plugin_prior_is_what_an_actor_output_reproduces(tmp_path):
-    """The classical `search` records the prior from deploy inputs alone; its actions are executed
-    through the actor's composition, so replaying the recorded actor outputs open-loop in the same
-    trial gives the same episode, seat included (at the default residual scale its spiral and presses
-    are clipped: executed unclipped, the replay would not seat)."""
-    base = BaseConfig()
-    cfg = tiny(
-        expert_prior=1,
-        prior_policy="search",
-        prior_options=(("follow_gain", 0.0),),
-        max_episode_steps=160,
-        eval_episodes=0,
-        base=base,
-    )
-    trainer = Trainer(cfg, tmp_path / "search")
-    prior = trainer.prior
-    actions = prior.column("action")
-    assert prior.column("terminated").sum() == 1 and np.all(np.abs(actions) <= 1.0)
-    assert np.abs(actions[:, :2]).max() > 0  # it corrected laterally, not only the base descent
-    from insertkit.lastmile.training.train import EXPERT_SEED_OFFSET
-
-    replay = iter(actions)
-    res = trainer.rollout.episode(
-        0, lambda x: next(replay), Featurizer(KINDS["residual_sac"], base), cfg.seed + EXPERT_SEED_OFFSET
-    )
-    assert res.insertion == "correct" and res.steps == len(actions)
-    states = np.stack([t[3]["state"] for t in res.transitions])
-    np.testing.assert_allclose(states, prior.column("next_obs/state"), atol=1e-5)
-
-
-def test_a_plugin_rung_runs_on_the_ladder_trials_and_gains_must_be_the_envs(tmp_path):
-    from insertkit.geometry_ctrl.impedance import ImpedanceGains
-    from insertkit.lastmile.search import SpiralSearch
-    from insertkit.lastmile.training.rollout import PluginTakeover
-
-    cfg = tiny(max_episode_steps=160, eval_episodes=1, ladder_rungs=("axial_base", "search"))
-    trainer = Trainer(cfg, tmp_path / "rungs")
-    lad = trainer.ladder()
-    assert list(lad)[-2:] == ["axial_base", "search"] and lad["search"]["n"] == 1
-    soft = SpiralSearch(gains=ImpedanceGains.uniform(300.0, 10.0, 50.0, 1.0))
-    with pytest.raises(ValueError, match="env's gains"):
-        trainer.rollout.episode(
-            0,
-            lambda x: np.zeros(6),
-            Featurizer(KINDS["residual_sac"], cfg.base),
-            1,
-            intervene_after=0,
-            takeover=lambda: PluginTakeover(soft),
-        )
-
-
-def test_a_teacher_in_shadow_labels_the_learners_states(tmp_path):
-    """Driven along the teacher's own episode, the shadow teacher labels every step with exactly the
-    action it took there (it is told the executed command); driven by the bare base, its labels are
-    its corrections, not what was executed."""
-    from insertkit.lastmile.search import SpiralSearch
-    from insertkit.lastmile.training.rollout import PluginTakeover
-
-    base = BaseConfig(residual_scale=1.0)
-    ro = Rollout(dataclasses.replace(tiny().env_config(), max_steps=160), (0.0003, 0.005))
-    feat = Featurizer(KINDS["residual_sac"], base)
-    search = lambda: PluginTakeover(SpiralSearch())
-    own = ro.episode(3, lambda x: np.zeros(6), feat, 5, intervene_after=0, takeover=search)
-    replay = iter([t[1] for t in own.transitions])
-    shadowed = ro.episode(3, lambda x: next(replay), feat, 5, shadow=search)
-    np.testing.assert_allclose(
-        np.stack([t[1] for t in shadowed.transitions]), np.stack([t[1] for t in own.transitions]), atol=1e-6
-    )
-    bare = ro.episode(3, lambda x: np.zeros(6), feat, 5, shadow=search)
-    labels = np.stack([t[1] for t in bare.transitions])
-    assert np.abs(labels).max() > 0.05  # executed: all zeros
-
-    class Unsynced(PluginTakeover):
-        def sync(self, world_T_cmd):  # believes its own commands were executed
-            pass
-
-    unsynced = ro.episode(3, lambda x: np.zeros(6), feat, 5, shadow=lambda: Unsynced(SpiralSearch()))
-    assert np.abs(np.stack([t[1] for t in unsynced.transitions]) - labels).max() > 0.05
-    ro.close()
-
-
-def test_dagger_rounds_label_the_clone_and_leave_the_prior_alone(tmp_path):
-    from insertkit.lastmile.training.dagger import DaggerConfig, DaggerError, aggregate
-
-    cfg = tiny(
-        expert_prior=1,
-        prior_policy="search",
-        base=BaseConfig(residual_scale=1.0),
-        max_episode_steps=160,
-        eval_episodes=0,
-        steps=1,
-        warm_start=dataclasses.replace(tiny().warm_start, actor_steps=20),
-        dagger=DaggerConfig(rounds=2, episodes=1, updates=5),
-    )
-    trainer = Trainer(cfg, tmp_path / "dagger")
-    n_prior = len(trainer.prior)
-    trainer.run()
-    log = json.loads((tmp_path / "dagger" / "warm_start.json").read_text())["dagger"]
-    assert [row["round"] for row in log] == [0, 1]
-    assert 0 < log[0]["labels"] < log[1]["labels"] <= 2 * 160  # one clone episode a round, aggregated
-    assert len(trainer.prior) == n_prior  # labels are not executed actions: never in the critic's prior
-    assert (tmp_path / "dagger" / "dagger.png").stat().st_size > 0
-    both = aggregate(
-        trainer.prior,
-        [
-            (
-                trainer.prior.gather(np.array(0))["obs"],
-                np.ones(6),
-                0.0,
-                trainer.prior.gather(np.array(0))["obs"],
-                False,
-                False,
-            )
-        ],
-    )
-    assert len(both) == n_prior + 1 and np.all(both.column("action")[-1] == 1.0)
-    with pytest.raises(DaggerError, match="episodes"):
-        DaggerConfig(rounds=1, episodes=0)
-    with pytest.raises(TrainingError, match="dagger-rounds"):
-        Trainer(dataclasses.replace(tiny(), dagger=DaggerConfig(rounds=1)), tmp_path / "noprior")
-
-
 def test_a_resume_with_other_steps_keeps_the_ring_and_the_anneal_and_says_so(tmp_path):
     """--steps sized the online ring and drives the intervention anneal: a run resumed with other steps
     keeps both as the run started them (and says so) instead of re-annealing from a new horizon."""
@@ -590,92 +343,3 @@ def test_a_resume_with_other_steps_keeps_the_ring_and_the_anneal_and_says_so(tmp
     ckpt = latest_checkpoint(tmp_path / "run" / "checkpoints")
     assert json.loads((ckpt / "state.json").read_text())["extra"]["anneal_steps"] == 30
     assert ReplayBuffer.load(ckpt / "online.npz").capacity == 30 + cfg.max_episode_steps
-
-
-def test_the_cached_prior_is_keyed_by_its_inputs(demos, tmp_path, monkeypatch):
-    """prior.npz is reused only for the same inputs: another demonstration folder's contents, another
-    seed or other trunk weights rebuild it (a copy of the same folder does not)."""
-    import shutil
-
-    import insertkit.lastmile.training.train as train_mod
-
-    built = []
-    real = train_mod.prior_from_demos
-    monkeypatch.setattr(train_mod, "prior_from_demos", lambda *a, **k: built.append(a[0]) or real(*a, **k))
-    cfg, run = tiny("residual_sac", eval_episodes=0), tmp_path / "run"
-    first = Trainer(cfg, run, prior=demos).prior
-    Trainer(cfg, run, prior=demos)
-    copy = tmp_path / "copy"
-    shutil.copytree(demos, copy)
-    Trainer(cfg, run, prior=copy)
-    assert len(built) == 1 and json.loads((run / "prior.json").read_text())["inputs"]["source"] == "demos"
-    shard = copy / json.loads((copy / "manifest.json").read_text())["shards"][0]["file"]
-    with np.load(shard, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    arrays["action"] = arrays["action"] * 0.5  # other demonstrations, same folder layout
-    np.savez(shard, **arrays)
-    other = Trainer(cfg, run, prior=copy).prior
-    assert len(built) == 2 and not np.array_equal(other.column("action"), first.column("action"))
-    Trainer(dataclasses.replace(cfg, seed=1), run, prior=copy)
-    assert len(built) == 3
-    bc, run2 = tiny("bc_probe", eval_episodes=0), tmp_path / "bc"
-    trunks = [TinyConvTrunk(8, seed=s) for s in (0, 0, 1)]
-    feats = [
-        Trainer(bc, run2, prior=demos, trunk=t, trunk_channels=8).prior.column("obs/features") for t in trunks
-    ]
-    assert len(built) == 5  # the same weights twice: one build; other weights: another
-    assert np.array_equal(feats[0], feats[1]) and not np.array_equal(feats[0], feats[2])
-
-
-def test_the_ladder_names_the_axial_base_and_runs_the_geometric_plugin(tmp_path, monkeypatch):
-    """The rung that runs the residual's base descent alone is `axial_base`; `geometric` is the plugin."""
-    import insertkit.lastmile.training.train as train_mod
-
-    made = []
-    real = train_mod.plugin_takeover
-    monkeypatch.setattr(
-        train_mod, "plugin_takeover", lambda name, options=(): made.append(name) or real(name, options)
-    )
-    assert TrainConfig().ladder_rungs == ("axial_base", "initial", "trained")
-    lad = Trainer(
-        tiny(eval_episodes=1, ladder_rungs=("axial_base", "geometric")), tmp_path / "rungs"
-    ).ladder()
-    assert {"axial_base", "geometric"} <= set(lad) and lad["geometric"]["n"] == 1
-    # The plugin is checked at construction and run on its rung; the base is no plugin.
-    assert made.count("geometric") == 2 and "axial_base" not in made
-
-
-def test_gt_pose_in_the_staged_pipeline_reads_the_true_port_labelled_privileged(
-    tmp_path, monkeypatch, sample_trials
-):
-    """In the staged pipeline gt_pose is handed the true port (its correction input is the estimate's
-    error, not the estimate compared with itself: zero), and the run says `privileged: port truth`."""
-    from insertkit.episodes.staged import run_staged_batch, staged_factory
-    from insertkit.lastmile.learned import GT_FINE_SCALE, GTPosePolicy, PortTruthMissingError
-
-    Trainer(tiny("gt_pose", steps=1, eval_episodes=0), tmp_path / "run").run()
-    deploy = tmp_path / "run" / "deploy"
-    with pytest.raises(PortTruthMissingError, match="privileged"):
-        GTPosePolicy(path=deploy).act({})
-    seen = []
-    real = GTPosePolicy.actor_action
-    monkeypatch.setattr(
-        GTPosePolicy, "actor_action", lambda self, x: seen.append(x["gt"].copy()) or real(self, x)
-    )
-    factory = staged_factory(
-        "gt_pose",
-        estimator="noisy",
-        plug_pose="nominal",
-        handoff=0.01,
-        time_cap=0.2,
-        lastmile_options={"path": str(deploy)},
-    )
-    (res,) = run_staged_batch([sample_trials.trials[2]], factory, seed=4)
-    assert res.record.privileged == ["port truth"] and res.diagnostics["pipeline"]["privileged"] == [
-        "port truth"
-    ]
-    fine = np.stack(seen)[:, 6:] * np.asarray(GT_FINE_SCALE)  # the true port in the estimate's frame
-    assert len(seen) >= 2 and np.abs(fine).max() > 0
-    np.testing.assert_allclose(
-        np.linalg.norm(fine[:, :3], axis=1) * 1e3, res.diagnostics["port_estimate"]["pos_err_mm"], rtol=1e-3
-    )

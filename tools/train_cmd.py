@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -106,6 +107,14 @@ def train(
             "trained or a plugin name (geometric, search, ...)."
         ),
     ] = "axial_base,initial,trained",
+    eval_handoff: Annotated[
+        str,
+        typer.Option(
+            help="Ladder handoffs: deploy (the staged pipeline with the tracker and the wrist-image plug "
+            "pose, as `insertkit episode` runs) or privileged (the env's, simulated from the true port and "
+            "grasp; fast)."
+        ),
+    ] = "deploy",
     residual_scale: Annotated[
         float, typer.Option(help="Env action units of a residual at |a| = 1 (1 = 2 mm / 0.02 rad per step).")
     ] = 0.3,
@@ -152,7 +161,11 @@ def train(
     ] = False,
     teleop: Annotated[
         str | None,
-        typer.Option(help="spacemouse: an operator may take over online episodes (a 3D mouse over hidapi)."),
+        typer.Option(
+            help="An operator may take over online episodes: spacemouse (a 3D mouse over hidapi), "
+            "keyboard (keys typed in this terminal) or keyboard:/dev/input/eventN (a Linux keyboard device, "
+            "whose key releases drop the deadman at once)."
+        ),
     ] = None,
     reward: Annotated[
         str,
@@ -165,8 +178,9 @@ def train(
     ] = None,
 ) -> None:
     """Train POLICY from a HANDOFF standoff, checkpointing and exporting `deploy/` as it goes, then
-    evaluate the axial base vs the initial vs the trained actor on fresh trials (privileged: the ladder's
-    handoffs are simulated from the true port and grasp)."""
+    evaluate the axial base vs the initial vs the trained actor on fresh trials (by default in the staged
+    pipeline with deployable estimators; --eval-handoff privileged: from handoffs simulated from the
+    truth, labelled so)."""
     import dataclasses
 
     from tqdm import tqdm
@@ -198,8 +212,8 @@ def train(
             "--actor-bc-weight, --anchor-weight, --anchor-log-std, --pessimism, --target-pessimism (finite) "
             "and --select-episodes >= 0"
         )
-    if teleop not in (None, "spacemouse"):
-        raise UsageError(f"--teleop {teleop!r}: use spacemouse (the keyboard source needs a key-event hook)")
+    if teleop not in (None, "spacemouse", "keyboard") and not teleop.startswith("keyboard:"):
+        raise UsageError(f"--teleop {teleop!r}: use spacemouse, keyboard or keyboard:/dev/input/eventN")
     sac = dataclasses.replace(
         TrainConfig().sac,
         utd_ratio=utd,
@@ -238,6 +252,7 @@ def train(
             dagger=DaggerConfig(dagger_rounds, dagger_episodes, dagger_updates),
             prior_options=tuple(parse_key_values(prior_option or [], "--prior-option").items()),
             ladder_rungs=tuple(r.strip() for r in rungs.split(",") if r.strip()),
+            eval_handoff=eval_handoff,
             base=dataclasses.replace(TrainConfig().base, residual_scale=residual_scale),
             select_episodes=select_episodes,
             recovery_fraction=recovery_fraction,
@@ -293,13 +308,18 @@ def train(
         elif event == "select":
             console.print(
                 f"held-out at episode {data['episode']}: {data['full']}/{data['n']} full, mean Tier 3 "
-                f"{data['mean_tier3']:.1f}" + (" (best so far)" if data["selected"] else "")
+                f"{data['mean_tier3']:.1f}"
+                + (" (best so far)" if data["selected"] else "")
+                + f" (privileged: {', '.join(data['privileged'])})"
             )
         elif event == "eval":
             console.print(
                 f"ladder {data['rung']:>9}: {data['full']}/{data['n']} full, {data['partial']} partial, "
-                f"mean Tier 3 {data['mean_tier3']:.1f}"
+                f"mean Tier 3 {data['mean_tier3']:.1f}, {data['seconds_per_episode']:.1f} s/episode "
+                f"({_rung_label(data)})"
             )
+        elif event == "eval_handoff":
+            console.print(f"ladder: {data['now']} handoffs (this folder's last ladder ran {data['was']})")
 
     operator = None
     if teleop == "spacemouse":
@@ -309,6 +329,20 @@ def train(
             operator = SpaceMouseSource(hid_reader())
         except SpaceMouseError as e:
             raise UsageError(str(e)) from None
+    elif teleop is not None:
+        from insertkit.lastmile.training.keyboard import EvdevEvents, TerminalEvents
+        from insertkit.lastmile.training.teleop import KeyboardSource, TeleopError
+
+        try:
+            device = teleop.partition(":")[2]
+            operator = KeyboardSource(EvdevEvents(device) if device else TerminalEvents(sys.stdin))
+        except TeleopError as e:
+            raise UsageError(str(e)) from None
+    staged = None
+    if config.eval_handoff == "deploy":
+        from insertkit.episodes.rungs import StagedRungs
+
+        staged = StagedRungs()
     try:
         trainer = Trainer(
             config,
@@ -318,6 +352,7 @@ def train(
             trunk_channels=channels,
             progress=progress,
             operator=operator,
+            staged=staged,
         )
         summary = trainer.run()
     except TrainingError as e:
@@ -328,11 +363,21 @@ def train(
         f"wrote {run_dir}: deploy/ (TorchScript actor), ladder.json, curves.png, episodes.csv, learner.csv"
     )
     lad = summary["ladder"]
-    if lad.get("privileged"):
-        console.print(f"ladder privileged: {', '.join(lad['privileged'])} (handoffs {lad['handoff']})")
+    console.print(
+        f"ladder: {lad['eval_handoff']} handoffs ({lad['handoff']})"
+        + (f"; privileged: {', '.join(lad['privileged'])}" if lad.get("privileged") else "")
+    )
     for rung in config.ladder_rungs:
         if rung in lad:
             r = lad[rung]
             console.print(
                 f"{rung:>9}: {r['full']}/{r['n']} full, {r['partial']} partial, mean Tier 3 {r['mean_tier3']:.1f}"
+                f" ({_rung_label(r)})"
             )
+
+
+def _rung_label(row: dict) -> str:
+    """What a rung ran from: its estimators (deploy handoffs), and the ground truth it read, if any."""
+    parts = [f"estimator {row['estimator']}, plug pose {row['plug_pose']}"] if "estimator" in row else []
+    parts.append(f"privileged: {', '.join(row['privileged'])}" if row["privileged"] else "deployable")
+    return "; ".join(parts)

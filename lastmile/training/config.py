@@ -43,6 +43,11 @@ LADDER_HANDOFF = (
     "simulated from the true port and grasp plus noise (insertkit/LastMile-v0); the deployable figure is "
     "`insertkit episode --policy NAME --policy-path RUN/deploy`"
 )
+# Where the ladder's episodes start (`TrainConfig.eval_handoff`): "deploy", the staged pipeline with the
+# deployable estimators (what `insertkit episode --policy NAME` runs); "privileged", the last-mile env's
+# simulated handoff above (fast, but it reads the truth). The held-out selection at every checkpoint runs
+# privileged handoffs either way: a staged episode costs several times a simulated one.
+EVAL_HANDOFFS = ("deploy", "privileged")
 
 
 class TrainingError(InsertkitError, ValueError):
@@ -82,6 +87,7 @@ class TrainConfig:
     # The evaluation ladder's rungs, in order: "axial_base", "initial", "trained" or any plugin name (it
     # runs from the handoff in the same env, on the same trials; "geometric" is the plugin).
     ladder_rungs: tuple[str, ...] = BUILTIN_RUNGS
+    eval_handoff: str = "deploy"  # the ladder's handoffs: EVAL_HANDOFFS
     batch_size: int = 256
     warmup_steps: int = 200  # online transitions before the first update
     intervene: float = 0.5  # probability of a privileged takeover per online episode (0: the research's RLPD)
@@ -136,6 +142,10 @@ class TrainConfig:
             raise TrainingError(
                 f"TrainConfig.recovery_fraction must be in [0, 1), got {self.recovery_fraction}"
             )
+        if self.eval_handoff not in EVAL_HANDOFFS:
+            raise TrainingError(
+                f"TrainConfig.eval_handoff {self.eval_handoff!r} is not known; use one of {', '.join(EVAL_HANDOFFS)}"
+            )
         if self.reward not in ("sim", "classifier"):
             raise TrainingError(f"TrainConfig.reward {self.reward!r} is not known; use sim or classifier")
         if (self.reward == "classifier") != (self.success_model is not None):
@@ -178,7 +188,8 @@ def check_same_run(config: TrainConfig, logdir: Path) -> None:
     # Settings added since that run was made read as their defaults (which is what it ran).
     theirs = _with_defaults(theirs, TrainConfig(policy=config.policy).to_json())
     # Free: what does not shape the learning (steps: a resume keeps the ring and anneal it started with).
-    free = {"steps", "eval_episodes", "threads", "checkpoint_every", "ladder_rungs"}
+    # eval_handoff: the final ladder only (the selection's handoffs do not follow it); ladder.json says which ran.
+    free = {"steps", "eval_episodes", "threads", "checkpoint_every", "ladder_rungs", "eval_handoff"}
     diff = sorted(k for k in set(mine) | set(theirs) if k not in free and mine.get(k) != theirs.get(k))
     if diff:
         raise TrainingError(

@@ -1,19 +1,29 @@
 """The evaluation ladder: the axial base alone, the exported initial and trained actors and any plugin,
-run from the handoff in the last-mile env on the same fresh trials.
+on the same fresh trials, from one of two handoffs (`TrainConfig.eval_handoff`):
 
-`evaluate_actor` is also the held-out evaluation that selects the trainer's best checkpoint.
+- `deploy` (the default): each rung is a last-mile plugin run by the staged pipeline with the deployable
+  estimators, what `insertkit episode --policy NAME` runs. The staged pipeline is a higher layer
+  (episodes), so the trainer is handed it (`StagedRungs`, e.g. `insertkit.episodes.rungs.StagedRungs`);
+- `privileged`: from the last-mile env's handoff, simulated from the true port and grasp plus noise.
+
+Every rung is labelled with the ground truth it read. `evaluate_actor` is also the held-out evaluation
+that selects the trainer's best checkpoint, from privileged handoffs whatever the ladder's.
 """
 
 from __future__ import annotations
 
+import csv
 import os
 import shutil
+import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from insertkit.board.config import Trial, random_trial
 from insertkit.lastmile.learned import KINDS, Featurizer, LearnedLastMile
 from insertkit.lastmile.training.config import (
     BEST_RUNG,
@@ -23,13 +33,66 @@ from insertkit.lastmile.training.config import (
     SELECT_SEED_OFFSET,
     SELECTION_CSV,
     TrainConfig,
+    TrainingError,
 )
-from insertkit.lastmile.training.rollout import EpisodeResult, ExpertTakeover, Rollout, Takeover, ladder_row
+from insertkit.lastmile.training.rollout import (
+    EpisodeResult,
+    ExpertTakeover,
+    Rollout,
+    Takeover,
+    episode_seed,
+    ladder_row,
+)
 from insertkit.lastmile.training.runlog import append_csv
 
 # The exported actors of a run folder by rung: the initial, the last checkpoint's, the held-out best.
 DEPLOY_DIRS = {"initial": "deploy_initial", "trained": "deploy", BEST_RUNG: "deploy_best"}
 BEST_DEPLOY = DEPLOY_DIRS[BEST_RUNG]
+# The axial base alone as a deploy artifact (a residual_sac actor whose mean is zero), so the staged
+# pipeline runs that rung through the `residual_sac` plugin like any other.
+AXIAL_BASE_DEPLOY = "deploy_axial_base"
+DEPLOY_HANDOFF = (
+    "the staged pipeline's (estimate, approach, re-track, descend to the standoff), as `insertkit episode "
+    "--policy NAME` runs it"
+)
+
+
+@dataclass(frozen=True)
+class RungRequest:
+    """One rung through the staged pipeline: the plugin `lastmile` made with `options`, handed over at the
+    standoff `handoff` (m) for `time_cap` s, on `trials` (trial i seeded `seed + i`)."""
+
+    rung: str
+    lastmile: str
+    options: tuple[tuple[str, Any], ...]
+    trials: tuple[Trial, ...]
+    seed: int
+    handoff: float
+    time_cap: float
+    image_size: int
+
+
+@dataclass(frozen=True)
+class RungEpisode:
+    """What the ladder keeps of one staged episode (`abort_reason`: why it has no score)."""
+
+    plug_type: str
+    tier3: float
+    tier3_kind: str
+    abort_reason: str | None = None
+
+
+@dataclass(frozen=True)
+class RungRun:
+    """A rung's staged episodes, the estimators the pipeline recorded, the ground truth it read."""
+
+    episodes: list[RungEpisode]
+    estimators: dict[str, str]
+    privileged: list[str]
+
+
+# Runs a rung's episodes through the staged pipeline (`insertkit.episodes.rungs.StagedRungs`).
+StagedRungs = Callable[[RungRequest], RungRun]
 
 
 def evaluate_actor(
@@ -57,43 +120,132 @@ def evaluate_actor(
     ]
 
 
+def plugin_options(config: TrainConfig, name: str) -> tuple[tuple[str, Any], ...]:
+    """The keyword arguments of plugin `name`: the prior policy's options on its rung, none otherwise."""
+    return config.prior_options if name == config.prior_policy else ()
+
+
+def ladder_trials(config: TrainConfig, seed: int) -> tuple[Trial, ...]:
+    """The boards of the env's episodes 0..eval_episodes-1 of stream `seed` (its first draw after
+    `reset(seed=episode_seed(seed, i))`), so a staged rung runs the boards a privileged rung runs."""
+    plug = config.env_config().plug_type
+    return tuple(
+        random_trial(np.random.default_rng(episode_seed(seed, i)), plug, name=f"eval_{i}")
+        for i in range(config.eval_episodes)
+    )
+
+
+def check_staged(config: TrainConfig, staged: StagedRungs | None) -> None:
+    """A deploy ladder with episodes needs the staged pipeline handed in."""
+    if config.eval_handoff == "deploy" and config.eval_episodes and staged is None:
+        raise TrainingError(
+            "TrainConfig.eval_handoff 'deploy' runs the ladder through the staged pipeline: pass "
+            "Trainer(..., staged=insertkit.episodes.rungs.StagedRungs()) (the CLI does), or eval_handoff "
+            "'privileged'"
+        )
+
+
 def evaluate_ladder(
     config: TrainConfig,
     logdir: Path,
     rollout: Rollout,
     plugin: Callable[[str], Callable[[], Takeover]],
     progress: Callable[[str, dict[str, Any]], None],
+    staged: StagedRungs | None = None,
 ) -> dict[str, Any]:
     """Every rung of `config.ladder_rungs` on the same fresh trials, each labelled with the ground truth
-    its simulated handoff reads. `plugin(name)` makes a plugin rung's takeover."""
+    it read and the handoff it started from (module docstring). `plugin(name)` makes a plugin rung's
+    takeover (privileged handoffs); `staged` runs a rung through the staged pipeline (deploy handoffs)."""
     c = config
+    deploy = c.eval_handoff == "deploy"
+    check_staged(c, staged)
     out: dict[str, Any] = {
         "episodes": c.eval_episodes,
         "handoff_m": c.handoff,
         "seed": c.seed,
-        "privileged": list(LADDER_PRIVILEGED),
-        "handoff": LADDER_HANDOFF,
+        "eval_handoff": c.eval_handoff,
+        "privileged": [] if deploy else list(LADDER_PRIVILEGED),
+        "handoff": DEPLOY_HANDOFF if deploy else LADDER_HANDOFF,
     }
+    if c.select_episodes:  # the checkpoint evaluations: always privileged handoffs (train.py)
+        out["selection"] = {"eval_handoff": "privileged", "privileged": list(LADDER_PRIVILEGED)}
     if c.eval_episodes == 0:
         return out
     rungs = list(c.ladder_rungs)
     if c.select_episodes and BEST_RUNG not in rungs and (logdir / BEST_DEPLOY).is_dir():
         rungs.append(BEST_RUNG)  # the selected checkpoint beside the last one
+    seed = c.seed + EVAL_SEED_OFFSET
+    trials = ladder_trials(c, seed) if deploy else ()
     for name in rungs:
-        takeover, after = ExpertTakeover, None
-        if name in DEPLOY_DIRS:
-            deployed = LearnedLastMile(logdir / DEPLOY_DIRS[name])
-            actor, feat = deployed.actor_action, deployed.featurizer
-        else:  # the base alone, or a plugin from the handoff through the base's featurizer
-            actor, feat = (lambda x: np.zeros(6)), Featurizer(KINDS["residual_sac"], c.base, residual=True)
-            if name != "axial_base":
-                takeover, after = plugin(name), 0
-        results = evaluate_actor(
-            rollout, actor, feat, range(c.eval_episodes), c.seed + EVAL_SEED_OFFSET, takeover, after
+        t0 = time.perf_counter()
+        if deploy:
+            assert staged is not None
+            row = _staged_rung(c, logdir, name, staged, trials, seed)
+        else:
+            row = _privileged_rung(c, logdir, name, rollout, plugin, seed)
+        row["seconds_per_episode"] = (time.perf_counter() - t0) / c.eval_episodes
+        out[name] = row
+        progress("eval", {"rung": name, **row})
+    if deploy:  # a privileged-by-design plugin (gt_pose) on a deploy ladder
+        seen = {lab for name in rungs for lab in out[name]["privileged"]}
+        out["privileged"] = [lab for lab in LADDER_PRIVILEGED if lab in seen] + sorted(
+            seen - set(LADDER_PRIVILEGED)
         )
-        out[name] = {**ladder_row(results), "privileged": list(LADDER_PRIVILEGED)}
-        progress("eval", {"rung": name, **out[name]})
     return out
+
+
+def _privileged_rung(
+    c: TrainConfig,
+    logdir: Path,
+    name: str,
+    rollout: Rollout,
+    plugin: Callable[[str], Callable[[], Takeover]],
+    seed: int,
+) -> dict[str, Any]:
+    """A rung from the last-mile env's simulated handoff."""
+    takeover, after = ExpertTakeover, None
+    if name in DEPLOY_DIRS:
+        deployed = LearnedLastMile(logdir / DEPLOY_DIRS[name])
+        actor, feat = deployed.actor_action, deployed.featurizer
+    else:  # the base alone, or a plugin from the handoff through the base's featurizer
+        actor, feat = (lambda x: np.zeros(6)), Featurizer(KINDS["residual_sac"], c.base, residual=True)
+        if name != "axial_base":
+            takeover, after = plugin(name), 0
+    results = evaluate_actor(rollout, actor, feat, range(c.eval_episodes), seed, takeover, after)
+    return {**ladder_row(results), "eval_handoff": "privileged", "privileged": list(LADDER_PRIVILEGED)}
+
+
+def staged_plugin(config: TrainConfig, logdir: Path, name: str) -> tuple[str, tuple[tuple[str, Any], ...]]:
+    """(the last-mile plugin, its options) the staged pipeline runs for rung `name`."""
+    if name == "axial_base":
+        return "residual_sac", (("path", str(logdir / AXIAL_BASE_DEPLOY)),)
+    if name in DEPLOY_DIRS:
+        return config.policy, (("path", str(logdir / DEPLOY_DIRS[name])),)
+    return name, plugin_options(config, name)
+
+
+def _staged_rung(
+    c: TrainConfig, logdir: Path, name: str, staged: StagedRungs, trials: tuple[Trial, ...], seed: int
+) -> dict[str, Any]:
+    """A rung through the staged pipeline: the plugin's time cap is the env's episode length."""
+    lastmile, options = staged_plugin(c, logdir, name)
+    time_cap = c.max_episode_steps * c.env_config().policy_dt
+    req = RungRequest(name, lastmile, options, trials, seed, c.handoff, time_cap, c.image_size)
+    run = staged(req)
+    aborted = [e.abort_reason for e in run.episodes if e.abort_reason is not None]
+    if run.episodes and len(aborted) == len(run.episodes):  # a broken setup, not a policy's failure
+        raise TrainingError(
+            f"ladder rung {name!r}: every staged episode aborted ({aborted[0]}); fix that, or evaluate with "
+            "--eval-handoff privileged"
+        )
+    return {
+        **ladder_row(run.episodes),  # type: ignore[arg-type]  # the fields ladder_row reads
+        "aborted": len(aborted),
+        "eval_handoff": "deploy",
+        "lastmile": lastmile,
+        **run.estimators,
+        "privileged": list(run.privileged),
+    }
 
 
 def select_checkpoint(
@@ -120,9 +272,18 @@ def select_checkpoint(
     better = best is None or (score["full"], score["mean_tier3"]) > (best["full"], best["mean_tier3"])
     if better:
         copy_tree(logdir / deploy, logdir / BEST_DEPLOY)
-    append_csv(logdir / SELECTION_CSV, {**score, "selected": int(better)})
-    progress("select", {**score, "selected": better})
+    labels = {"privileged": "; ".join(LADDER_PRIVILEGED)}  # its handoffs are simulated from the truth
+    path = logdir / SELECTION_CSV
+    if path.exists() and "privileged" not in _header(path):  # a run resumed from before the column
+        labels = {}
+    append_csv(path, {**score, "selected": int(better), **labels})
+    progress("select", {**score, "selected": better, "privileged": list(LADDER_PRIVILEGED)})
     return score if better else best
+
+
+def _header(path: Path) -> list[str]:
+    with path.open(newline="") as f:
+        return next(csv.reader(f), [])
 
 
 def copy_tree(src: Path, dst: Path) -> None:

@@ -24,9 +24,11 @@ One `Trainer.run()`:
    each checkpoint and, with `select_episodes`, keeps the best on held-out trials in deploy_best/;
 5. evaluates the ladder on fresh trials through the exported artifacts: the axial base descent alone
    (`axial_base`), the initial actor, the trained actor, or any plugin by name (`geometric`, `search`);
-   writes `ladder.json` and `curves.png`. The ladder's handoffs are simulated from the true port and grasp
-   plus noise, so every rung is labelled `privileged` (the deployable figure is the staged pipeline's,
-   `insertkit episode --policy NAME --policy-path RUN/deploy`).
+   writes `ladder.json` and `curves.png`. By default (`eval_handoff="deploy"`) each rung runs in the
+   staged pipeline with the deployable estimators (`staged`, handed in: the pipeline is a higher layer);
+   `eval_handoff="privileged"` runs them from the env's handoff, simulated from the true port and grasp
+   plus noise, and labels every rung so. The held-out selection at checkpoints is always privileged
+   (labelled too): a staged episode costs several simulated ones.
 
 The prior is cached in `prior.npz`, keyed by everything it is built from (`prior.json`: the demonstration
 folder's contents or the recording policy and its options, the trunk's weights, the featurizer, the
@@ -43,6 +45,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import os
 import time
 from collections.abc import Callable
@@ -59,6 +62,7 @@ from insertkit.atomic import atomic_write_json
 from insertkit.lastmile import registry
 from insertkit.lastmile.learned import (
     GT_DIM,
+    KINDS,
     STATE_DIM,
     BCHead,
     Featurizer,
@@ -90,7 +94,14 @@ from insertkit.lastmile.training.config import (
     check_same_run,
 )
 from insertkit.lastmile.training.dagger import dagger
-from insertkit.lastmile.training.ladder import evaluate_ladder, select_checkpoint
+from insertkit.lastmile.training.ladder import (
+    AXIAL_BASE_DEPLOY,
+    StagedRungs,
+    check_staged,
+    evaluate_ladder,
+    plugin_options,
+    select_checkpoint,
+)
 from insertkit.lastmile.training.prior import (
     load_cached_prior,
     obs_specs,
@@ -158,7 +169,9 @@ def start_at_base(actor_mlp: nn.Module, log_std: float) -> None:
 # --- the trainer -----------------------------------------------------------------------------------
 class Trainer:
     """See the module docstring. `trunk` is the frozen image trunk (B, 3, H, W) -> (B, C, h, w) for the
-    image kinds (the CLI passes the tracker's ResNet18-GN); `prior` a demonstration folder."""
+    image kinds (the CLI passes the tracker's ResNet18-GN); `prior` a demonstration folder; `staged` runs
+    a ladder rung through the staged pipeline (`insertkit.episodes.rungs.StagedRungs`: needed for the
+    default `eval_handoff="deploy"`)."""
 
     def __init__(
         self,
@@ -171,8 +184,11 @@ class Trainer:
         operator: TeleopSource | None = None,
         curriculum: InterventionCurriculum | None = None,
         ask: Callable[[EpisodeResult], bool] | None = None,
+        staged: StagedRungs | None = None,
     ) -> None:
         self.config = c = config
+        self.staged = staged
+        check_staged(c, staged)  # now, not after the run
         # A teleoperation source (keyboard, SpaceMouse): the operator may take over any online episode
         # (the automatic takeover is then off), within the curriculum's phase; `ask`: the operator's y/n
         # of the recovery gate instead of the automatic one.
@@ -278,8 +294,7 @@ class Trainer:
 
     def _plugin(self, name: str) -> Callable[[], Takeover]:
         """The takeover of `name`; the prior's plugin gets the prior's options (on its rung too)."""
-        c = self.config
-        return plugin_takeover(name, c.prior_options if name == c.prior_policy else ())
+        return plugin_takeover(name, plugin_options(self.config, name))
 
     def _dagger(self, agent: SACAgent) -> Callable[[], list[dict[str, float]]]:
         c = self.config
@@ -356,6 +371,9 @@ class Trainer:
 
     def run(self) -> dict[str, Any]:
         c = self.config
+        earlier = self._earlier_eval_handoff()
+        if earlier is not None and earlier != c.eval_handoff:  # free on resume; ladder.json is replaced
+            self.progress("eval_handoff", {"was": earlier, "now": c.eval_handoff})
         atomic_write_json(self.logdir / "config.json", c.to_json())
         if c.kind.learner == "bc":
             summary = self._run_bc()
@@ -554,7 +572,37 @@ class Trainer:
 
     def ladder(self) -> dict[str, Any]:
         """The ladder's rungs on the same fresh trials (`ladder.evaluate_ladder`)."""
-        return evaluate_ladder(self.config, self.logdir, self.rollout, self._plugin, self.progress)
+        c = self.config
+        if c.eval_handoff == "deploy" and c.eval_episodes and "axial_base" in c.ladder_rungs:
+            self._export_axial_base()
+        return evaluate_ladder(c, self.logdir, self.rollout, self._plugin, self.progress, self.staged)
+
+    def _export_axial_base(self) -> Path:
+        """The axial base alone as a deploy artifact: a residual_sac actor whose mean head is zero (the
+        action is the base's, exactly), for the staged pipeline's `residual_sac` plugin."""
+        c, kind = self.config, KINDS["residual_sac"]
+        encoder = build_encoder(kind, None, None, c.seed, c.state_latent, c.visual_latent)
+        agent = SACAgent(encoder, 6, c.sac, c.seed)
+        start_at_base(agent.actor.net, c.residual_init_log_std)
+        return export_actor(
+            self.logdir / AXIAL_BASE_DEPLOY,
+            agent.encoder,
+            agent.actor,
+            "sac",
+            kind,
+            True,
+            c.base,
+            c.image_size,
+            tuple(c.env_config().action_scale),
+            {"policy": kind.name, "seed": c.seed, "stage": "axial_base"},
+        )
+
+    def _earlier_eval_handoff(self) -> str | None:
+        """The handoffs of the ladder this folder holds (runs from before the option: privileged)."""
+        path = self.logdir / "ladder.json"
+        if not path.is_file():
+            return None
+        return json.loads(path.read_text()).get("eval_handoff", "privileged")
 
 
 @dataclass

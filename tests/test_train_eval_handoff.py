@@ -1,0 +1,97 @@
+"""The ladder's handoffs (`--eval-handoff`): by default each rung runs in the staged pipeline with the
+deployable estimators (the learned tracker and the wrist-image plug pose), as `insertkit episode --policy
+NAME` does; the privileged env handoff is an opt-in and labelled; a resume may switch between them.
+
+Real parts: the MuJoCo workcell, the tracker's learned detector, a tiny trained actor. One staged episode
+of a few seconds (1 cm handoff, 1.5 s time cap) is the bulk of this file's ~30 s."""
+
+import json
+
+import numpy as np
+import pytest
+
+from insertkit.episodes.rungs import StagedRungs
+from insertkit.lastmile.learned import STATE_DIM, LearnedLastMile
+from insertkit.lastmile.training.config import EVAL_SEED_OFFSET, TrainConfig, TrainingError
+from insertkit.lastmile.training.ladder import AXIAL_BASE_DEPLOY, ladder_trials
+from insertkit.lastmile.training.rollout import episode_seed
+from insertkit.lastmile.training.train import Trainer
+from insertkit.tools.cli import main
+from tests.test_train import tiny
+
+PRIVILEGED = ["port truth", "plug truth"]
+
+
+def deploy_cfg(**kw):
+    return tiny(**{"eval_handoff": "deploy", "eval_episodes": 1, "steps": 1, **kw})
+
+
+def test_the_default_ladder_is_staged_with_the_deployable_estimators_on_the_envs_boards(tmp_path):
+    assert TrainConfig().eval_handoff == "deploy"
+    cfg = deploy_cfg(ladder_rungs=("axial_base",))
+    trainer = Trainer(cfg, tmp_path / "run", staged=StagedRungs())
+    lad = trainer.ladder()
+    row = lad["axial_base"]
+    # What the staged pipeline recorded it ran: the tracker and the vision plug pose, nothing privileged.
+    assert (row["estimator"], row["plug_pose"], row["lastmile"]) == ("tracker", "vision", "residual_sac")
+    assert row["eval_handoff"] == "deploy" and row["privileged"] == [] and lad["privileged"] == []
+    assert lad["eval_handoff"] == "deploy" and "staged pipeline" in lad["handoff"]
+    assert row["n"] == 1 and row["aborted"] == 0 and row["seconds_per_episode"] > 0
+    # Both handoffs start on the same boards: the staged rung's trial is the env's episode board.
+    seed = cfg.seed + EVAL_SEED_OFFSET
+    trainer.rollout.env.reset(seed=episode_seed(seed, 0))
+    assert trainer.rollout.env.cell.trial.board == ladder_trials(cfg, seed)[0].board
+    trainer.rollout.close()
+
+
+def test_the_axial_base_rung_deploys_the_base_alone(tmp_path):
+    """The staged axial_base rung runs the `residual_sac` plugin on an actor whose output is exactly 0,
+    so its action is the base descent's (`AxialBase`), not a trained residual's."""
+    trainer = Trainer(deploy_cfg(ladder_rungs=("axial_base",)), tmp_path / "run", staged=StagedRungs())
+    base = LearnedLastMile(trainer._export_axial_base())
+    assert (
+        base.path.name == AXIAL_BASE_DEPLOY and base.kind.name == "residual_sac" and base.featurizer.residual
+    )
+    rng = np.random.default_rng(0)
+    x = {"state": rng.normal(size=STATE_DIM).astype(np.float32), "plug_type": 1}
+    assert np.array_equal(base.actor_action(x), np.zeros(6))
+
+
+def test_a_deploy_ladder_needs_the_staged_pipeline_and_a_broken_rung_is_not_a_zero(tmp_path):
+    with pytest.raises(TrainingError, match=r"eval_handoff 'deploy'.*StagedRungs"):
+        Trainer(deploy_cfg(), tmp_path / "a")
+    with pytest.raises(TrainingError, match="eval_handoff"):
+        TrainConfig(eval_handoff="truth")
+    # No deploy/ in the folder: every staged episode aborts, which is an error naming why, not 0/1 seated.
+    trainer = Trainer(deploy_cfg(ladder_rungs=("trained",)), tmp_path / "b", staged=StagedRungs())
+    with pytest.raises(TrainingError, match=r"every staged episode aborted.*deploy"):
+        trainer.ladder()
+
+
+def test_the_cli_labels_a_privileged_ladder_a_resume_may_switch_and_an_unknown_handoff_is_refused(
+    tmp_path, capsys
+):
+    run = tmp_path / "run"
+    args = [
+        "train", "--policy", "residual_sac", "--handoff", "0.01", "--steps", "1", "--max-episode-steps", "10",
+        "--utd", "1", "--critics", "2", "--batch", "8", "--image-size", "16", "--rungs", "axial_base",
+        "--logdir", str(run),
+    ]  # fmt: skip
+    main([*args, "--eval-episodes", "1", "--eval-handoff", "privileged"])
+    out = " ".join(capsys.readouterr().out.split())  # rich wraps long lines
+    assert "ladder: privileged handoffs" in out and "privileged: port truth, plug truth" in out
+    lad = json.loads((run / "ladder.json").read_text())
+    assert lad["eval_handoff"] == "privileged" and lad["axial_base"]["privileged"] == PRIVILEGED
+    episodes = (run / "episodes.csv").read_text()
+    # The finished run resumed with the default (deploy) ladder: nothing is trained again, the switch is
+    # said, ladder.json is replaced and says which handoffs it ran.
+    main([*args, "--eval-episodes", "0"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "ladder: deploy handoffs (this folder's last ladder ran privileged)" in out
+    lad = json.loads((run / "ladder.json").read_text())
+    assert lad["eval_handoff"] == "deploy" and lad["privileged"] == [] and "axial_base" not in lad
+    assert (run / "episodes.csv").read_text() == episodes
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--eval-handoff", "truth"])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and "\n" not in err and "eval_handoff" in err and "deploy" in err
