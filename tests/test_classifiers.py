@@ -252,3 +252,21 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
             main(argv)
         err = capsys.readouterr().err.strip()
         assert e.value.code == 2 and len(err.splitlines()) == 1 and words in err, err
+
+
+def test_the_cli_fits_both_models_on_a_recorded_set(recorded, tmp_path, capsys):
+    from insertkit.tools.cli import main
+
+    main(["classify", "stages", "--data", str(recorded), "--out", str(tmp_path / "s"), "--epochs", "3",
+          "--validation", "0.5", "--json", str(tmp_path / "s.json")])  # fmt: skip
+    main(["classify", "success", "--data", str(recorded), "--out", str(tmp_path / "w"), "--epochs", "3",
+          "--validation", "0.5", "--seed", "1", "--json", str(tmp_path / "w.json")])  # fmt: skip
+    out = capsys.readouterr().out
+    assert "validation accuracy" in out and "confusion" in out and "reward agreement" in out
+    stages = json.loads((tmp_path / "s.json").read_text())
+    assert len(stages["confusion"]["counts"]) == len(STAGES)
+    success = json.loads((tmp_path / "w.json").read_text())
+    assert {"frames", "episodes", "reward"} <= set(success)
+    for name in ("s", "w"):
+        meta = json.loads((tmp_path / name / "manifest.json").read_text())
+        assert meta["inputs"] and meta["metrics"] and (tmp_path / name / "head.pt").is_file()
