@@ -129,6 +129,8 @@ def test_cli_bad_policy_is_one_line_and_exit_2(tmp_path, capsys):
     assert code == 2 and err.count("\n") == 1 and "class aic_probes not in module aic_probes" in err
     code, err = _cli("WaveArm", "--camera-scale", "3", *args, cwd=tmp_path, capsys=capsys)
     assert code == 2 and "--camera-scale" in err
+    code, err = _cli("WaveArm", "--clock-at-goal", "-1", *args, cwd=tmp_path, capsys=capsys)
+    assert code == 2 and err.count("\n") == 1 and "--clock-at-goal -1.0" in err
     assert not (tmp_path / "o").exists()  # nothing written before the input is known good
 
 
@@ -172,22 +174,22 @@ def test_cli_writes_the_engines_scoring_yaml(tmp_path, capsys):
 @needs_examples
 def test_sample_config_figures(sample_trials):
     """The figures of docs/experiments/2026-12-17-aic-bridge.md, on the clock without wall-time charge (so
-    they repeat): WaveArm runs all three trials without penalty; CheatCode never takes a penalty, inserts
-    the SC trial on every seed and each SFP trial on at least one of seeds 0-2 (its aim at the seat's x, y
-    jams on the rim of the slightly tilted SFP port on the others)."""
+    they repeat): WaveArm runs all three trials without penalty; CheatCode never takes a penalty and inserts
+    the SC trial on every seed, while on the SFP trials it stops on the cage's rim: it aims the tip at the
+    seat's x, y, and the port axis leans 0.72 deg, so at the mouth the tip is ~0.6 mm off the axis with
+    0.5 mm of clearance (its gains of 0.5 press it on the rim harder, as aic_controller does)."""
     for trial in sample_trials.trials:
         rec, _ = run(trial, "WaveArm", charge_wall_time=False)
         assert rec.policy_ok and rec.score["force_penalty"] == 0 and rec.score["contact_penalty"] == 0
     for trial in sample_trials.trials:
-        kinds = []
         for seed in range(3):
             rec, _ = run(trial, "CheatCode", seed=seed, ground_truth=True, charge_wall_time=False)
             assert rec.score["force_penalty"] == 0 and rec.score["contact_penalty"] == 0
-            kinds.append(rec.score["tier3_kind"])
-        if trial.task.plug_type == "sc":
-            assert kinds == ["full"] * 3, kinds
-        else:
-            assert "full" in kinds, (trial.name, kinds)
+            if trial.task.plug_type == "sc":
+                assert rec.score["tier3_kind"] == "full", (trial.name, seed)
+                continue
+            x, y, z = pose_from_dict(rec.tip_in_port_final)[:3, 3]
+            assert abs(z + 0.0458) < 0.0005 and 0.0004 < abs(y) < 0.0008, (trial.name, seed, x, y, z)
 
 
 def test_rendering_the_images_a_policy_reads_costs_it_no_task_time(sample_trials):
