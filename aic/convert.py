@@ -28,7 +28,8 @@ BASE_FRAME = "base_link"
 TCP_FRAME = "gripper/tcp"
 FT_FRAME = "ati/tool_link"
 N_ARM = len(JOINT_NAMES)
-# The Hand-E's one ros2_control joint, which the challenge's /joint_states carries after the arm's. The
+# The Hand-E's one ros2_control joint, which the challenge's /joint_states carries too (here after the
+# arm's; the challenge's order is its joint_state_broadcaster's, so a policy reads joints by name). The
 # challenge gives no gripper command, so it stays where aic_gz_bringup.launch.py starts it (its
 # gripper_initial_pos: 7.3 mm for sfp_sc_cable, 6.55 mm otherwise); the cell's fingers are rigid.
 GRIPPER_JOINT = "gripper/left_finger_joint"

@@ -32,6 +32,8 @@ def stamp_s(stamp) -> float:
 
 
 def test_the_clock_reads_sim_time_since_launch_and_the_limit_counts_from_the_goal(cell):
+    # The engine's settle wait (all |joint velocity| < 1e-3) would end at once here: no sim time for it.
+    assert cell.time == 0.0 and np.max(np.abs(cell.data.qvel[:6])) < 1e-3
     with visible(InterfaceRegistry()):
         b = bridge(cell)
         at_goal = ENGINE_WAITS_S + cell.t0  # the engine's sim-time waits plus the cell's own settle
