@@ -18,7 +18,8 @@ from insertkit.lastmile.rl.health import QPeakConfig
 from insertkit.lastmile.rl.replay import ReplayBuffer
 from insertkit.lastmile.training.train import Trainer
 from insertkit.tools.cli import main
-from tests.test_train import demos, tiny  # noqa: F401  (demos: the recorded-demonstrations fixture)
+from tests.test_train import tiny
+from tests.test_train_prior import demos  # noqa: F401  (demos: the recorded-demonstrations fixture)
 
 
 def _rows(path):
