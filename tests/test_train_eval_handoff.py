@@ -13,7 +13,7 @@ import pytest
 from insertkit.episodes.rungs import StagedRungs
 from insertkit.lastmile.learned import STATE_DIM, LearnedLastMile
 from insertkit.lastmile.training.config import EVAL_SEED_OFFSET, TrainConfig, TrainingError
-from insertkit.lastmile.training.ladder import AXIAL_BASE_DEPLOY, ladder_trials
+from insertkit.lastmile.training.ladder import AXIAL_BASE_DEPLOY, ladder_trials, staged_plugin
 from insertkit.lastmile.training.rollout import episode_seed
 from insertkit.lastmile.training.train import Trainer
 from insertkit.tools.cli import main
@@ -55,6 +55,14 @@ def test_the_axial_base_rung_deploys_the_base_alone(tmp_path):
     rng = np.random.default_rng(0)
     x = {"state": rng.normal(size=STATE_DIM).astype(np.float32), "plug_type": 1}
     assert np.array_equal(base.actor_action(x), np.zeros(6))
+    # Every other rung runs what it is named for: the plugin itself (with the prior's options on the
+    # prior policy's rung), or the kind's plugin on the actor of that stage.
+    cfg = deploy_cfg(prior_policy="search", prior_options=(("follow_gain", 0.0),))
+    run = tmp_path / "run"
+    assert staged_plugin(cfg, run, "geometric") == ("geometric", ())
+    assert staged_plugin(cfg, run, "search") == ("search", (("follow_gain", 0.0),))
+    assert staged_plugin(cfg, run, "trained") == ("residual_sac", (("path", str(run / "deploy")),))
+    assert staged_plugin(cfg, run, "initial") == ("residual_sac", (("path", str(run / "deploy_initial")),))
 
 
 def test_a_deploy_ladder_needs_the_staged_pipeline_and_a_broken_rung_is_not_a_zero(tmp_path):

@@ -127,7 +127,8 @@ def plugin_options(config: TrainConfig, name: str) -> tuple[tuple[str, Any], ...
 
 def ladder_trials(config: TrainConfig, seed: int) -> tuple[Trial, ...]:
     """The boards of the env's episodes 0..eval_episodes-1 of stream `seed` (its first draw after
-    `reset(seed=episode_seed(seed, i))`), so a staged rung runs the boards a privileged rung runs."""
+    `reset(seed=episode_seed(seed, i))`; the env redraws a board whose handoff is out of reach), so a
+    staged rung runs the boards a privileged rung runs."""
     plug = config.env_config().plug_type
     return tuple(
         random_trial(np.random.default_rng(episode_seed(seed, i)), plug, name=f"eval_{i}")
