@@ -270,3 +270,38 @@ def test_the_cli_fits_both_models_on_a_recorded_set(recorded, tmp_path, capsys):
     for name in ("s", "w"):
         meta = json.loads((tmp_path / name / "manifest.json").read_text())
         assert meta["inputs"] and meta["metrics"] and (tmp_path / name / "head.pt").is_file()
+
+
+def test_the_zoomed_global_view_is_a_crop_around_the_plug_of_a_larger_render():
+    import dataclasses
+
+    from insertkit.lastmile.training.classify.global_view import (
+        GlobalView,
+        crop_around,
+        project,
+        render_global,
+    )
+    from insertkit.sim.env import LastMileConfig, LastMileEnv
+
+    image = np.arange(10 * 12).reshape(10, 12, 1).astype(np.uint8)
+    assert crop_around(image, 6, 5, 4)[0, 0, 0] == image[3, 4, 0]
+    assert crop_around(image, -50, 99, 4)[0, 0, 0] == image[6, 0, 0]  # shifted inside, never cut
+    env = LastMileEnv(LastMileConfig(image_size=16, handoff=0.01))
+    env._world_options = dataclasses.replace(env._world_options, overview_size=(96, 96))
+    obs, _ = env.reset(seed=3)
+    cell, view = env.cell, GlobalView(size=32, zoom=3)
+    crop = render_global(cell, obs["tcp_pose"], view)
+    whole = cell.render("global", 96, 96)
+    env_tip = cell.world_T_tip()[:3, 3]
+    u, v = project(cell.model, cell.data, env_tip, 96)
+    env.close()
+    # The crop is a window of the 3x render, and the (true) plug tip is inside it.
+    hits = [
+        (r, c)
+        for r in range(0, 96 - 31)
+        for c in range(0, 96 - 31)
+        if np.array_equal(whole[r : r + 32, c : c + 32], crop)
+    ]
+    assert hits, "the zoomed view is not a window of the larger render"
+    r, c = hits[0]
+    assert c <= u < c + 32 and r <= v < r + 32, (u, v, hits[0])

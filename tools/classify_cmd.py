@@ -40,6 +40,9 @@ def record(
         int, typer.Option(help="Steps between global views (224 px, trunk features).")
     ] = 6,
     wrist_every: Annotated[int, typer.Option(help="Steps between wrist views' trunk features.")] = 2,
+    global_zoom: Annotated[
+        int, typer.Option(help="> 1: render the global view this much larger and crop 224 px around the TCP.")
+    ] = 1,
     json_path: JsonOption = None,
 ) -> None:
     """Record last-mile episodes with per-step trunk features, F/T and privileged stage labels, and the
@@ -58,6 +61,7 @@ def record(
         max_steps=max_steps,
         global_every=global_every,
         wrist_every=wrist_every,
+        global_zoom=global_zoom,
     )
     bar = tqdm(total=episodes, desc="record", unit="episode", disable=None)
 

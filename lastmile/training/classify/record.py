@@ -4,7 +4,8 @@ deploy-time inputs as frozen trunk features and its privileged labels, one shard
 Per step (the reset observation is step 0): the tared F/T, the three wrist views' trunk features
 (`WRIST_TRUNK`, float16 like the replay buffers; every `wrist_every`-th step and the last), and, privileged (`priv_` fields, training labels only):
 the true tip pose in the port frame, its stage (`stages.stage_label`) and whether the tip is at the seat.
-Every `global_every`-th step (and the last), the global observer's 224 px view (`sim.world.GLOBAL_CAMERA`)
+Every `global_every`-th step (and the last), the global observer's 224 px view (`global_view.py`: the whole
+side view of `sim.world.GLOBAL_CAMERA`, or with `global_zoom` a crop around the TCP of a larger render)
 as trunk features (`GLOBAL_TRUNK`, float32). Per episode: the recipe, its seed and the privileged outcome
 (the simulator's insertion event in the target port).
 
@@ -31,11 +32,11 @@ from numpy.typing import NDArray
 from insertkit.atomic import atomic_write, atomic_write_json
 from insertkit.errors import InsertkitError
 from insertkit.lastmile.learned import KINDS, BaseConfig, Featurizer
+from insertkit.lastmile.training.classify.global_view import GlobalView, render_global
 from insertkit.lastmile.training.classify.trunks import GLOBAL_TRUNK, WRIST_TRUNK, FrameFeatures
 from insertkit.lastmile.training.rollout import Rollout, plugin_takeover
 from insertkit.lastmile.training.stages import STAGES, StageConfig, stage_label
 from insertkit.sim.env import LastMileConfig, LastMileEnv
-from insertkit.sim.world import GLOBAL_CAMERA
 
 FORMAT = "insertkit.classifier-episodes"
 VERSION = 1
@@ -64,6 +65,7 @@ class RecordConfig:
     max_steps: int = 160  # 8 s per episode
     wrist_size: int = WRIST_TRUNK.image_size  # px, the wrist views (the env's image size)
     global_size: int = GLOBAL_TRUNK.image_size  # px, the global view
+    global_zoom: int = 1  # > 1: the global view rendered this much larger, cropped around the TCP
     global_every: int = 6  # steps between global views (the trunk at 224 px is the costly part)
     wrist_every: int = 2  # steps between wrist views' features (F/T is kept at every step)
     seat_tolerance: float = 0.002  # m: the tip within this of the seat (on the axis) counts as at the seat
@@ -76,7 +78,7 @@ class RecordConfig:
             raise ClassifierDataError(
                 f"RecordConfig.recipes {list(self.recipes)}: unknown {unknown}; use some of {sorted(RECIPES)}"
             )
-        for name in ("episodes", "max_steps", "global_every", "wrist_every"):
+        for name in ("episodes", "max_steps", "global_every", "wrist_every", "global_zoom"):
             if int(getattr(self, name)) < 1:
                 raise ClassifierDataError(f"RecordConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.wrist_size != WRIST_TRUNK.image_size or self.global_size != GLOBAL_TRUNK.image_size:
@@ -99,13 +101,13 @@ class _FrameTap:
     """Stands in for the rollout's env: passes everything through and keeps each observation's wrist
     views, F/T and privileged tip pose, and the global view every `every`-th step."""
 
-    def __init__(self, env: LastMileEnv, global_size: int, every: int) -> None:
-        self.env, self.size, self.every = env, int(global_size), int(every)
+    def __init__(self, env: LastMileEnv, view: GlobalView, every: int) -> None:
+        self.env, self.view, self.every = env, view, int(every)
         # The env sizes the offscreen framebuffer for its wrist views (72 px at 64); the 224 px global view
         # needs a larger one, and the world options are the only place that sets it.
         opts = env._world_options
         env._world_options = dataclasses.replace(
-            opts, overview_size=tuple(max(s, self.size) for s in opts.overview_size)
+            opts, overview_size=tuple(max(s, view.render_size) for s in opts.overview_size)
         )
         self.frames: list[dict[str, Any]] = []
 
@@ -122,9 +124,12 @@ class _FrameTap:
             "entrance_depth": float(cell.entrance_depth()),
             "insertion": info["insertion"],
             "plug_type": int(obs["plug_type"]),
-            "global": cell.render(GLOBAL_CAMERA, self.size, self.size) if k % self.every == 0 else None,
+            "global": self._global(obs) if k % self.every == 0 else None,
         }
         self.frames.append(frame)
+
+    def _global(self, obs: Mapping[str, Any]) -> NDArray[np.uint8]:
+        return render_global(self.env.cell, obs["tcp_pose"], self.view)
 
     def reset(self, **kwargs: Any):
         self.frames = []
@@ -136,8 +141,7 @@ class _FrameTap:
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._keep(obs, info)
         if (terminated or truncated) and self.frames[-1]["global"] is None:  # the final view, always
-            cell = self.env.cell
-            self.frames[-1]["global"] = cell.render(GLOBAL_CAMERA, self.size, self.size)
+            self.frames[-1]["global"] = self._global(obs)
         return obs, reward, terminated, truncated, info
 
 
@@ -216,7 +220,9 @@ def record_episodes(
     manifest = fresh
     if (root / MANIFEST).is_file():
         manifest = read_manifest(root)
-        theirs = {k: v for k, v in manifest["config"].items() if k != "episodes"}
+        # settings added since a set was recorded read as their defaults (what it was recorded with)
+        theirs = {**RecordConfig().to_json(), **manifest["config"]}
+        theirs = {k: v for k, v in theirs.items() if k != "episodes"}
         mine = {k: v for k, v in fresh["config"].items() if k != "episodes"}
         if theirs != mine or manifest["wrist_trunk"] != json.loads(json.dumps(fresh["wrist_trunk"])):
             raise ClassifierDataError(
@@ -231,7 +237,7 @@ def record_episodes(
         LastMileConfig(image_size=config.wrist_size, handoff=config.handoff, max_steps=config.max_steps),
         config.inhand_noise,
     )
-    tap = _FrameTap(rollout.env, config.global_size, config.global_every)
+    tap = _FrameTap(rollout.env, GlobalView(config.global_size, config.global_zoom), config.global_every)
     rollout.env = tap
     # Recipes act through a non-residual featurizer: a plugin's action is executed as it asked (the box
     # still bounds it), none of it is cut to a residual's range.
