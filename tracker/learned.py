@@ -337,10 +337,20 @@ class LearnedDetector:
         n_both = self.config.both_ports_updates
         both = self.config.both_ports and (n_both is None or self.fine_updates < n_both)
         groups = focus_groups(module, port) if both else [focus_type_ids(module, port)]
-        for tids in groups:
-            pts = np.array([world_T_comp[:3, :3] @ cat[t].model[0] + world_T_comp[:3, 3] for t in tids])
+        pts = [
+            np.array([world_T_comp[:3, :3] @ cat[t].model[0] + world_T_comp[:3, 3] for t in tids])
+            for tids in groups
+        ]
+        ends = np.cumsum([len(p) for p in pts])
+        types = [frozenset(int(t) for t in tids) for tids in groups]
+        # one projection per camera for every group's points, not one per group and camera
+        uv_all = {
+            n: np.split(project_world(cam, inv(world_T_tcp @ cam.tool_T_cam), np.concatenate(pts)), ends[:-1])
+            for n, cam in self.cameras.items()
+        }
+        for g in range(len(groups)):
             for n, cam in self.cameras.items():
-                uv = project_world(cam, inv(world_T_tcp @ cam.tool_T_cam), pts)
+                uv = uv_all[n][g]
                 ok = np.all(np.isfinite(uv), axis=1)
                 ok &= (
                     (uv[:, 0] > 0) & (uv[:, 0] < cam.width - 1) & (uv[:, 1] > 0) & (uv[:, 1] < cam.height - 1)
@@ -348,11 +358,9 @@ class LearnedDetector:
                 if ok.sum() < 2:
                     continue
                 c = uv[ok].mean(0)
-                x0 = int(np.clip(round(c[0] - size / 2), 0, cam.width - size))
-                y0 = int(np.clip(round(c[1] - size / 2), 0, cam.height - size))
-                out.setdefault(n, []).append(
-                    (x0, y0, frozenset(int(t) for t in tids)) if with_groups else (x0, y0)
-                )
+                x0 = min(max(round(c[0] - size / 2), 0), cam.width - size)
+                y0 = min(max(round(c[1] - size / 2), 0), cam.height - size)
+                out.setdefault(n, []).append((x0, y0, types[g]) if with_groups else (x0, y0))
         return out
 
     def fine(

@@ -124,6 +124,9 @@ def to_input(images: torch.Tensor) -> torch.Tensor:
 
 
 REFINE = ("peak", "vote3")
+# row and column steps to the 3 x 3 neighbourhood of a cell, row-major
+_ROW_STEPS = torch.tensor([-1, -1, -1, 0, 0, 0, 1, 1, 1])
+_COL_STEPS = torch.tensor([-1, 0, 1, -1, 0, 1, -1, 0, 1])
 
 
 @torch.no_grad()
@@ -145,20 +148,19 @@ def decode(
     if refine not in REFINE:
         raise ValueError(f"refine {refine!r}; use one of {REFINE}")
     prob = torch.sigmoid(heat)
-    peak = prob == F.max_pool2d(prob, 3, 1, 1)
-    keep = peak & (prob > threshold)
+    keep = (prob == F.max_pool2d(prob, 3, 1, 1)) & (prob > threshold)
     b_all, t_all, i_all, j_all = torch.nonzero(keep, as_tuple=True)
     s_all = prob[b_all, t_all, i_all, j_all]
     if refine == "vote3" and len(b_all):
-        # the 3 x 3 neighbourhood of each peak only (zero-padded maps: cells outside do not vote)
+        # the 3 x 3 neighbourhood of each peak only, gathered in place (cells outside the map do not vote;
+        # padding the whole maps to the same end cost a third of the decode)
         h, w = prob.shape[-2:]
-        d = torch.tensor([-1, 0, 1])
-        ii = (i_all[:, None] + d.repeat_interleave(3)[None, :]).clamp(-1, h)  # (K, 9)
-        jj = (j_all[:, None] + d.repeat(3)[None, :]).clamp(-1, w)
-        bb, tt = b_all[:, None].expand_as(ii), t_all[:, None].expand_as(ii)
-        p = F.pad(prob, (1, 1, 1, 1))[bb, tt, ii + 1, jj + 1].double()
-        o = F.pad(offset, (1, 1, 1, 1))
-        ou, ov = o[bb, tt, 0, ii + 1, jj + 1].double(), o[bb, tt, 1, ii + 1, jj + 1].double()
+        ii, jj = i_all[:, None] + _ROW_STEPS, j_all[:, None] + _COL_STEPS  # (K, 9)
+        inside = (ii >= 0) & (ii < h) & (jj >= 0) & (jj < w)
+        ic, jc = ii.clamp(0, h - 1), jj.clamp(0, w - 1)
+        bb, tt = b_all[:, None], t_all[:, None]
+        p = torch.where(inside, prob[bb, tt, ic, jc], 0.0).double()
+        ou, ov = offset[bb, tt, 0, ic, jc].double(), offset[bb, tt, 1, ic, jc].double()
         u_all = ((p * ((jj + 0.5 + ou) * STRIDE - 0.5)).sum(1) / p.sum(1)).tolist()
         v_all = ((p * ((ii + 0.5 + ov) * STRIDE - 0.5)).sum(1) / p.sum(1)).tolist()
     else:
