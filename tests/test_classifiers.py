@@ -231,6 +231,17 @@ def test_reward_classifier_replaces_the_event_and_reads_deploy_inputs_only(datas
         "plug_type": 0,
     }
     assert det.update(_DeployOnly(obs)) is False and det.update(_DeployOnly(obs)) is True
+    # Online, at every step of a fresh episode, against the simulator's event: a bonus paid 1 cm before
+    # the mouth is a false positive and premature (the true tip is not at the seat).
+    from insertkit.lastmile.training.classify.record import RecordConfig
+    from insertkit.lastmile.training.classify.success import evaluate_online
+
+    online = evaluate_online(
+        SuccessDetector(model), RecordConfig(episodes=1, recipes=("search",), handoff=0.01, max_steps=4)
+    )
+    row = online["per_episode"][0]
+    assert row["fired"] and row["fired_step"] == 1 and row["fired_at_seat"] is False and not row["seated"]
+    assert online["reward"]["false_positives"] == 1 == online["reward"]["premature"]
     with pytest.raises(TrainingError, match="success_model"):
         TrainConfig(reward="classifier")
     with pytest.raises(TrainingError, match="sim or classifier"):

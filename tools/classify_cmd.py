@@ -163,3 +163,47 @@ def success(
     _write_json(
         json_path, {k: v for k, v in m.items() if k != "per_episode"} | {"per_episode": m["per_episode"]}
     )
+
+
+@app.command("reward")
+def reward(
+    model: Annotated[Path, typer.Option(help="A success classifier of `insertkit classify success`.")],
+    episodes: Annotated[int, typer.Option(help="Fresh recipe episodes to run.")] = 24,
+    seed: Annotated[int, typer.Option(help="Seed of the episodes (apart from the training set's).")] = 1,
+    recipes: Annotated[str, typer.Option(help="Comma-separated recipes, cycled (as `record`).")] = (
+        "search,geometric_s1,search_s2,geometric_s2,search,search_s1"
+    ),
+    handoff: Annotated[float, typer.Option(help="Standoff before the port mouth at the start, m.")] = 0.04,
+    max_steps: Annotated[int, typer.Option(help="Steps before an episode is cut (50 ms each).")] = 160,
+    json_path: JsonOption = None,
+) -> None:
+    """Run the success classifier at every step of fresh episodes and compare the reward it would pay
+    with the simulator's insertion event on the same episodes (agreement, false positives, premature)."""
+    from tqdm import tqdm
+
+    from insertkit.lastmile.training.classify.record import RecordConfig
+    from insertkit.lastmile.training.classify.success import SuccessDetector, evaluate_online
+
+    if seed < 0 or not 0.0 <= handoff <= 0.1:
+        raise UsageError(f"--seed {seed} / --handoff {handoff}: use a seed >= 0 and a standoff in [0, 0.1] m")
+    config = RecordConfig(
+        episodes=episodes,
+        seed=seed,
+        recipes=tuple(r.strip() for r in recipes.split(",") if r.strip()),
+        handoff=handoff,
+        max_steps=max_steps,
+    )
+    detector = SuccessDetector(model)
+    bar = tqdm(total=episodes, desc="reward", unit="episode", disable=None)
+    try:
+        m = evaluate_online(detector, config, lambda row: bar.update(1))
+    finally:
+        bar.close()
+    r = m["reward"]
+    console.print(
+        f"{episodes} episodes ({r['seated_episodes']} seated by the simulator): reward agreement "
+        f"{r['agreement']:.3f}, {r['false_positives']} false positive(s), {r['false_negatives']} false "
+        f"negative(s), {r['premature']} verdict(s) with the tip not at the seat; median lead over the event "
+        f"{r['median_lead_steps']} steps"
+    )
+    _write_json(json_path, m)

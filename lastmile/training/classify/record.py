@@ -34,7 +34,7 @@ from insertkit.errors import InsertkitError
 from insertkit.lastmile.learned import KINDS, BaseConfig, Featurizer
 from insertkit.lastmile.training.classify.global_view import GlobalView, render_global
 from insertkit.lastmile.training.classify.trunks import GLOBAL_TRUNK, WRIST_TRUNK, FrameFeatures
-from insertkit.lastmile.training.rollout import Rollout, plugin_takeover
+from insertkit.lastmile.training.rollout import EpisodeResult, Rollout, plugin_takeover
 from insertkit.lastmile.training.stages import STAGES, StageConfig, stage_label
 from insertkit.sim.env import LastMileConfig, LastMileEnv
 
@@ -233,29 +233,14 @@ def record_episodes(
     done = len(manifest["episodes"])
     if done >= config.episodes:
         return manifest
-    rollout = Rollout(
-        LastMileConfig(image_size=config.wrist_size, handoff=config.handoff, max_steps=config.max_steps),
-        config.inhand_noise,
+    runner = RecipeRunner(config)
+    tap = _FrameTap(
+        runner.rollout.env, GlobalView(config.global_size, config.global_zoom), config.global_every
     )
-    tap = _FrameTap(rollout.env, GlobalView(config.global_size, config.global_zoom), config.global_every)
-    rollout.env = tap
-    # Recipes act through a non-residual featurizer: a plugin's action is executed as it asked (the box
-    # still bounds it), none of it is cut to a residual's range.
-    feat = Featurizer(KINDS["residual_sac"], BaseConfig(), residual=False)
-    takeovers = {name: plugin_takeover(RECIPES[name][0]) for name in set(config.recipes)}
+    runner.rollout.env = tap
     try:
         for i in range(done, config.episodes):
-            recipe = config.recipes[i % len(config.recipes)]
-            res = rollout.episode(
-                i,
-                lambda x: np.zeros(6),
-                feat,
-                config.seed,
-                intervene_after=0,
-                record=False,
-                takeover=takeovers[recipe],
-                scenario=RECIPES[recipe][1],
-            )
+            recipe, res = runner.episode(i)
             arrays = episode_arrays(tap.frames, wrist, global_, config)
             name = f"episode-{i:06d}.npz"
             atomic_write(root / name, lambda f, a=arrays: np.savez_compressed(f, **a))
@@ -273,8 +258,42 @@ def record_episodes(
             atomic_write_json(root / MANIFEST, manifest)
             progress(row)
     finally:
-        rollout.close()
+        runner.close()
     return manifest
+
+
+class RecipeRunner:
+    """Episodes of a config's recipes: episode i runs `recipes[i % len(recipes)]` from
+    `Rollout.episode(i, seed=config.seed)`; `rollout.env` may be replaced by a stand-in (a tap, a detector)."""
+
+    def __init__(self, config: RecordConfig) -> None:
+        self.config = config
+        self.rollout = Rollout(
+            LastMileConfig(image_size=config.wrist_size, handoff=config.handoff, max_steps=config.max_steps),
+            config.inhand_noise,
+        )
+        # Recipes act through a non-residual featurizer: a plugin's action is executed as it asked (the
+        # box still bounds it), none of it is cut to a residual's range.
+        self.feat = Featurizer(KINDS["residual_sac"], BaseConfig(), residual=False)
+        self.takeovers = {name: plugin_takeover(RECIPES[name][0]) for name in set(config.recipes)}
+
+    def episode(self, i: int) -> tuple[str, EpisodeResult]:
+        c = self.config
+        recipe = c.recipes[i % len(c.recipes)]
+        res = self.rollout.episode(
+            i,
+            lambda x: np.zeros(6),
+            self.feat,
+            c.seed,
+            intervene_after=0,
+            record=False,
+            takeover=self.takeovers[recipe],
+            scenario=RECIPES[recipe][1],
+        )
+        return recipe, res
+
+    def close(self) -> None:
+        self.rollout.close()
 
 
 class EpisodeSet:
@@ -315,6 +334,7 @@ __all__ = [
     "RECIPES",
     "ClassifierDataError",
     "EpisodeSet",
+    "RecipeRunner",
     "RecordConfig",
     "at_seat",
     "episode_arrays",

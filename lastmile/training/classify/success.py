@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,6 +34,9 @@ from insertkit.lastmile.training.classify.heads import (
 from insertkit.lastmile.training.classify.record import (
     ClassifierDataError,
     EpisodeSet,
+    RecipeRunner,
+    RecordConfig,
+    at_seat,
     split_episodes,
 )
 from insertkit.lastmile.training.classify.trunks import WRIST_TRUNK, FrameFeatures
@@ -246,11 +249,89 @@ class SuccessRewardEnv:
         return obs, float(reward), seated, bool(truncated and not seated), info
 
 
+class _Watch:
+    """Stands in for the env of a recipe episode: the detector runs on every observation, and the first
+    step it says seated is kept with whether the true tip was at the seat then (privileged: the figure's
+    ground truth only). The simulator still ends the episode on its own event."""
+
+    def __init__(self, env: Any, detector: SuccessDetector, tolerance: float) -> None:
+        self.env, self.detector, self.tolerance = env, detector, float(tolerance)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        self.detector.reset()
+        self.detector.update(obs)
+        self.fired_step: int | None = None
+        self.fired_at_seat: bool | None = None
+        return obs, info
+
+    def step(self, action: Any):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if self.detector.update(obs) and self.fired_step is None:
+            self.fired_step = int(info["step"])
+            self.fired_at_seat = at_seat(info["tip_in_port"], self.tolerance)
+        return obs, reward, terminated, truncated, info
+
+
+def evaluate_online(
+    detector: SuccessDetector,
+    config: RecordConfig,
+    progress: Callable[[dict[str, Any]], None] = lambda row: None,
+) -> dict[str, Any]:
+    """The detector at every step of `config.episodes` fresh recipe episodes (`RecipeRunner`; use a seed
+    apart from the training set's), against the simulator's event on the same episodes: the reward each
+    would pay. A verdict while the true tip is not at the seat is a premature bonus."""
+    runner = RecipeRunner(config)
+    watch = _Watch(runner.rollout.env, detector, config.seat_tolerance)
+    runner.rollout.env = watch
+    rows = []
+    try:
+        for i in range(config.episodes):
+            recipe, res = runner.episode(i)
+            row = {
+                "index": i,
+                "recipe": recipe,
+                "plug_type": res.plug_type,
+                "seated": res.insertion == "correct",
+                "fired": watch.fired_step is not None,
+                "fired_step": watch.fired_step,
+                "fired_at_seat": watch.fired_at_seat,
+                "steps": res.steps,
+            }
+            rows.append(row)
+            progress(row)
+    finally:
+        runner.close()
+    seated = np.array([r["seated"] for r in rows])
+    fired = np.array([r["fired"] for r in rows])
+    leads = [r["steps"] - r["fired_step"] for r in rows if r["seated"] and r["fired"]]
+    pr = precision_recall(seated, fired)
+    return {
+        "episodes": pr,
+        "reward": {
+            "agreement": float(np.mean(seated == fired)),
+            "false_positives": pr["fp"],
+            "false_negatives": pr["fn"],
+            "premature": int(sum(r["fired"] and not r["fired_at_seat"] for r in rows)),
+            "seated_episodes": int(seated.sum()),
+            "failed_episodes": int((~seated).sum()),
+            "median_lead_steps": float(np.median(leads)) if leads else None,
+        },
+        "per_episode": rows,
+        "seed": config.seed,
+        "recipes": list(config.recipes),
+    }
+
+
 __all__ = [
     "DEPLOY_KEYS",
     "SuccessDetector",
     "SuccessFitConfig",
     "SuccessRewardEnv",
+    "evaluate_online",
     "evaluate_success",
     "first_verdict",
     "fit_success",
