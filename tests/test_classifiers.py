@@ -185,7 +185,9 @@ def test_the_success_fit_reports_precision_recall_and_the_reward_against_the_eve
     # Positives only at the seat of seated episodes, never before it.
     for k in (0, 1):
         e = dataset.episode(k)
-        assert y[ep == k].tolist() == (e["priv_at_seat"][e["wrist_step"]] & e["priv_seated"]).tolist()
+        T = e["priv_tip_in_port"][e["wrist_step"]]
+        near = (T[:, 2, 3] >= -0.0005) & (np.hypot(T[:, 0, 3], T[:, 1, 3]) < 0.002)
+        assert y[ep == k].tolist() == (near & e["priv_seated"]).tolist()
     assert y[ep == 0].any() and not y[ep == 0].all()
     config = SuccessFitConfig(validation_fraction=0.5, fit=FitConfig(epochs=5, seed=1))
     head, m = fit_success(dataset, config)  # seed 1 trains on the seated episode

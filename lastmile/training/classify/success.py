@@ -52,6 +52,11 @@ class SuccessFitConfig:
     ft_window: int = 4  # steps of F/T history
     threshold: float = 0.5  # probability of "seated" above which a frame says seated
     confirm: int = 2  # consecutive seated frames before the verdict (one noisy frame is not a seat)
+    # A positive frame: the true tip at most `seat_depth` short of the seat and `seat_lateral` off the axis,
+    # in an episode the simulator scored seated. Tighter than the recorder's 2 mm flag: a plug jammed 1.7 mm
+    # short in a tilted grasp must be a negative (the recorded tip pose gives any tolerance at fit time).
+    seat_depth: float = 0.0005  # m
+    seat_lateral: float = 0.002  # m (an SC plug seats up to 0.5 mm off the axis in its clearance)
     fit: FitConfig = FitConfig(epochs=40)
 
 
@@ -69,8 +74,17 @@ def ft_windows(ft: NDArray[np.float32], steps: NDArray[np.int64], window: int) -
     return np.asarray(ft, np.float32)[idx]
 
 
+def seated_label(tip_in_port: NDArray[np.float64], depth: float, lateral: float) -> NDArray[np.bool_]:
+    """(T,) the true tips (T, 4, 4) within `depth` of the seat along the axis and `lateral` off it."""
+    T = np.asarray(tip_in_port, float)
+    return (T[:, 2, 3] >= -depth) & (np.hypot(T[:, 0, 3], T[:, 1, 3]) < lateral)
+
+
 def success_frames(
-    data: EpisodeSet, episodes: NDArray[np.int64], window: int
+    data: EpisodeSet,
+    episodes: NDArray[np.int64],
+    window: int,
+    seat: tuple[float, float] = (SuccessFitConfig.seat_depth, SuccessFitConfig.seat_lateral),
 ) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.int64]]:
     """(inputs (N, D), privileged label (N,), episode of each row) of the episodes' wrist frames."""
     xs, ys, es = [], [], []
@@ -80,7 +94,7 @@ def success_frames(
         fts = ft_windows(ep["ft"], steps, window)
         plug = int(ep["plug_type"])
         xs.append(np.stack([inputs_of(f, w, plug) for f, w in zip(ep["wrist_features"], fts, strict=True)]))
-        ys.append(ep["priv_at_seat"][steps] & bool(ep["priv_seated"]))
+        ys.append(seated_label(ep["priv_tip_in_port"][steps], *seat) & bool(ep["priv_seated"]))
         es.append(np.full(len(steps), int(k)))
     return np.concatenate(xs), np.concatenate(ys), np.concatenate(es)
 
@@ -100,7 +114,7 @@ def fit_success(
 ) -> tuple[Head, dict[str, Any]]:
     """The head fitted on the training episodes and its figures on the held-out ones."""
     train, val = split_episodes(len(data), config.validation_fraction, config.fit.seed)
-    x, y, _ = success_frames(data, train, config.ft_window)
+    x, y, _ = success_frames(data, train, config.ft_window, (config.seat_depth, config.seat_lateral))
     if y.all() or not y.any():
         raise ClassifierDataError(
             f"{data.root}: the training episodes hold {'no' if not y.any() else 'only'} seated frames; record "
@@ -115,7 +129,7 @@ def evaluate_success(
 ) -> dict[str, Any]:
     """Frame-level precision/recall of "seated", and per episode the classifier's verdict against the
     simulator's insertion event: the reward each would give (the bonus or none) on the same episodes."""
-    x, y, ep_of = success_frames(data, episodes, config.ft_window)
+    x, y, ep_of = success_frames(data, episodes, config.ft_window, (config.seat_depth, config.seat_lateral))
     said = predict_proba(head, x)[:, 1] > config.threshold
     rows = []
     for k in episodes:
@@ -170,6 +184,7 @@ def save_success_model(
         },
         "threshold": config.threshold,
         "confirm": config.confirm,
+        "positive": {"seat_depth_m": config.seat_depth, "seat_lateral_m": config.seat_lateral},
         "data": {"path": str(data.root), "episodes": len(data)},
         "validation_fraction": config.validation_fraction,
         "metrics": metrics,
@@ -338,5 +353,6 @@ __all__ = [
     "ft_windows",
     "inputs_of",
     "save_success_model",
+    "seated_label",
     "success_frames",
 ]
