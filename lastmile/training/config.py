@@ -46,7 +46,7 @@ LADDER_HANDOFF = (
 # Where the ladder's episodes start (`TrainConfig.eval_handoff`): "deploy", the staged pipeline with the
 # deployable estimators (what `insertkit episode --policy NAME` runs); "privileged", the last-mile env's
 # simulated handoff above (fast, but it reads the truth). The held-out selection at every checkpoint runs
-# privileged handoffs either way: a staged episode costs several times a simulated one.
+# privileged handoffs either way: a staged episode costs 2-3 times a simulated one.
 EVAL_HANDOFFS = ("deploy", "privileged")
 
 

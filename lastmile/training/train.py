@@ -28,7 +28,7 @@ One `Trainer.run()`:
    staged pipeline with the deployable estimators (`staged`, handed in: the pipeline is a higher layer);
    `eval_handoff="privileged"` runs them from the env's handoff, simulated from the true port and grasp
    plus noise, and labels every rung so. The held-out selection at checkpoints is always privileged
-   (labelled too): a staged episode costs several simulated ones.
+   (labelled too): a staged episode costs 2-3 simulated ones.
 
 The prior is cached in `prior.npz`, keyed by everything it is built from (`prior.json`: the demonstration
 folder's contents or the recording policy and its options, the trunk's weights, the featurizer, the
