@@ -8,6 +8,7 @@ which estimators the pipeline recorded and what ground truth it read.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from insertkit.episodes.privileged import ordered
@@ -23,7 +24,8 @@ class StagedRungs:
     plug_pose: str = StagedConfig.plug_pose
     workers: int = 1
 
-    def __call__(self, request: RungRequest) -> RungRun:
+    def __call__(self, request: RungRequest, tick: Callable[[int], None] | None = None) -> RungRun:
+        """The rung's episodes; `tick(n)` after each, n finished so far."""
         factory = staged_factory(
             request.lastmile,
             estimator=self.estimator,
@@ -33,7 +35,16 @@ class StagedRungs:
             image_size=request.image_size,
             lastmile_options=dict(request.options),
         )
-        results = run_staged_batch(list(request.trials), factory, request.seed, self.workers)
+        done = [0]
+
+        def finished(_result) -> None:
+            done[0] += 1
+            if tick is not None:
+                tick(done[0])
+
+        results = run_staged_batch(
+            list(request.trials), factory, request.seed, self.workers, progress=finished
+        )
         episodes = []
         for res in results:
             rec = res.record

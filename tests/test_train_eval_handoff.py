@@ -29,8 +29,12 @@ def deploy_cfg(**kw):
 def test_the_default_ladder_is_staged_with_the_deployable_estimators_on_the_envs_boards(tmp_path):
     assert TrainConfig().eval_handoff == "deploy"
     cfg = deploy_cfg(ladder_rungs=("axial_base",))
-    trainer = Trainer(cfg, tmp_path / "run", staged=StagedRungs())
+    events = []
+    trainer = Trainer(
+        cfg, tmp_path / "run", staged=StagedRungs(), progress=lambda e, d: events.append((e, d))
+    )
     lad = trainer.ladder()
+    assert ("eval_episode", {"rung": "axial_base", "done": 1, "n": 1}) in events  # seconds each: progress
     row = lad["axial_base"]
     # What the staged pipeline recorded it ran: the tracker and the vision plug pose, nothing privileged.
     assert (row["estimator"], row["plug_pose"], row["lastmile"]) == ("tracker", "vision", "residual_sac")

@@ -318,6 +318,9 @@ def train(
                 f"mean Tier 3 {data['mean_tier3']:.1f}, {data['seconds_per_episode']:.1f} s/episode "
                 f"({_rung_label(data)})"
             )
+        elif event == "eval_episode":  # a staged rung's episodes take seconds each
+            bar.set_postfix_str(f"ladder {data['rung']} {data['done']}/{data['n']}")
+            bar.refresh()
         elif event == "eval_handoff":
             console.print(f"ladder: {data['now']} handoffs (this folder's last ladder ran {data['was']})")
 

@@ -91,8 +91,9 @@ class RungRun:
     privileged: list[str]
 
 
-# Runs a rung's episodes through the staged pipeline (`insertkit.episodes.rungs.StagedRungs`).
-StagedRungs = Callable[[RungRequest], RungRun]
+# Runs a rung's episodes through the staged pipeline (`insertkit.episodes.rungs.StagedRungs`), calling
+# the second argument with the count finished after each (a staged episode takes seconds: progress).
+StagedRungs = Callable[[RungRequest, Callable[[int], None]], RungRun]
 
 
 def evaluate_actor(
@@ -181,7 +182,7 @@ def evaluate_ladder(
         t0 = time.perf_counter()
         if deploy:
             assert staged is not None
-            row = _staged_rung(c, logdir, name, staged, trials, seed)
+            row = _staged_rung(c, logdir, name, staged, trials, seed, progress)
         else:
             row = _privileged_rung(c, logdir, name, rollout, plugin, seed)
         row["seconds_per_episode"] = (time.perf_counter() - t0) / c.eval_episodes
@@ -226,13 +227,19 @@ def staged_plugin(config: TrainConfig, logdir: Path, name: str) -> tuple[str, tu
 
 
 def _staged_rung(
-    c: TrainConfig, logdir: Path, name: str, staged: StagedRungs, trials: tuple[Trial, ...], seed: int
+    c: TrainConfig,
+    logdir: Path,
+    name: str,
+    staged: StagedRungs,
+    trials: tuple[Trial, ...],
+    seed: int,
+    progress: Callable[[str, dict[str, Any]], None],
 ) -> dict[str, Any]:
     """A rung through the staged pipeline: the plugin's time cap is the env's episode length."""
     lastmile, options = staged_plugin(c, logdir, name)
     time_cap = c.max_episode_steps * c.env_config().policy_dt
     req = RungRequest(name, lastmile, options, trials, seed, c.handoff, time_cap, c.image_size)
-    run = staged(req)
+    run = staged(req, lambda done: progress("eval_episode", {"rung": name, "done": done, "n": len(trials)}))
     aborted = [e.abort_reason for e in run.episodes if e.abort_reason is not None]
     if run.episodes and len(aborted) == len(run.episodes):  # a broken setup, not a policy's failure
         raise TrainingError(
