@@ -107,3 +107,33 @@ def test_the_cli_labels_a_privileged_ladder_a_resume_may_switch_and_an_unknown_h
         main([*args, "--eval-handoff", "truth"])
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and "\n" not in err and "eval_handoff" in err and "deploy" in err
+
+
+def test_the_checkpoint_selection_is_labelled_privileged_and_an_older_selection_csv_still_resumes(tmp_path):
+    """The held-out selection runs privileged handoffs whatever the ladder's: its CSV rows, its events
+    and ladder.json say so; a selection.csv from before the column takes rows without it."""
+    from insertkit.lastmile.training.ladder import select_checkpoint
+
+    cfg = tiny(
+        steps=1,
+        max_episode_steps=10,
+        warmup_steps=100,
+        eval_episodes=0,
+        select_episodes=1,
+        eval_handoff="deploy",
+    )
+    run = tmp_path / "run"
+    events = []
+    trainer = Trainer(cfg, run, progress=lambda e, d: events.append((e, d)))  # no episodes: no staged needed
+    lad = trainer.run()["ladder"]
+    assert lad["selection"] == {"eval_handoff": "privileged", "privileged": PRIVILEGED}
+    assert all(d["privileged"] == PRIVILEGED for e, d in events if e == "select")
+    rows = (run / "selection.csv").read_text().splitlines()
+    assert rows[0].split(",")[-1] == "privileged" and all(
+        r.endswith("port truth; plug truth") for r in rows[1:]
+    )
+    old = [",".join(r.split(",")[:-1]) for r in rows]  # the file as a run from before the column wrote it
+    (run / "selection.csv").write_text("\r\n".join(old) + "\r\n")
+    select_checkpoint(cfg, run, trainer.rollout, "deploy", 9, 99, None, lambda e, d: None)
+    new = (run / "selection.csv").read_text().splitlines()
+    assert new[0] == old[0] and len(new) == len(old) + 1 and new[-1].startswith("9,99,")
