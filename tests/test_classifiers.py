@@ -131,6 +131,7 @@ def test_the_stage_model_splits_by_episode_and_embeds_a_rendered_view_in_256_d(d
     meta = json.loads((tmp_path / "stages" / "manifest.json").read_text())
     assert meta["inputs"]["global_view"]["image_size"] == 224 and meta["outputs"]["stages"] == list(STAGES)
     model = StageModel(tmp_path / "stages")
+    assert model.view.zoom == 1 and model.view.size == 224  # the whole view, as the set was recorded
     from insertkit.board.config import random_trial
 
     cell = Workcell(random_trial(np.random.default_rng(1), "sfp"), 0, WorldOptions(overview_size=(224, 224)))

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from insertkit.lastmile.training.classify.global_view import GlobalView
 from insertkit.lastmile.training.classify.heads import (
     FitConfig,
     Head,
@@ -89,6 +90,9 @@ def save_stage_model(
             "global_view": {
                 "camera": "global",
                 "image_size": GLOBAL_TRUNK.image_size,
+                # > 1: a crop around the plug of a zoom x larger render (`global_view.render_global`)
+                "zoom": int(data.manifest["config"].get("global_zoom", 1)),
+                "lookahead_m": GlobalView().lookahead,
                 "trunk": data.manifest["global_trunk"],
             }
         },
@@ -115,6 +119,9 @@ class StageModel:
             )
         for p in self.head.parameters():
             p.requires_grad_(False)  # stop-gradient: the policy never trains it
+        v = self.meta["inputs"]["global_view"]
+        # The view it reads: `render_global(cell, tcp_pose, model.view)` on a live cell.
+        self.view = GlobalView(int(v["image_size"]), int(v.get("zoom", 1)), float(v.get("lookahead_m", 0.05)))
 
     def _x(self, image: NDArray[np.uint8]) -> torch.Tensor:
         f = self.features(np.asarray(image, np.uint8)[None, None])
