@@ -156,6 +156,9 @@ class TrackerPortEstimator:
     name = "tracker"
     privileged: tuple[str, ...] = ()  # the learned detector reads only the wrist images
     retracks: ClassVar[bool] = True  # the staged pipeline may look around and re-track with it
+    # Nothing of one trial stays in it (each trial's tracker is a fresh `session`), so a batch may share one
+    # instance and load the network and build its int8 engine once (`StagedFactory`).
+    reusable: ClassVar[bool] = True
 
     @classmethod
     def cli_options(cls, values: Mapping[str, Any]) -> dict[str, Any]:

@@ -44,7 +44,13 @@ from typing import Any
 import numpy as np
 
 from insertkit.board.config import Trial
-from insertkit.episodes.estimators import plug_pose_estimator, port_estimator, privileged_inputs, truth_of
+from insertkit.episodes.estimators import (
+    PortEstimator,
+    plug_pose_estimator,
+    port_estimator,
+    privileged_inputs,
+    truth_of,
+)
 from insertkit.episodes.interrupt import Interrupted, worker_signals
 from insertkit.episodes.privileged import PORT_TRUTH, ordered
 from insertkit.episodes.record import EpisodeRecord
@@ -203,10 +209,13 @@ def _offset_dict(world_T_tip: np.ndarray, world_T_port: np.ndarray, E: float) ->
 class StagedPolicy:
     """See the module docstring."""
 
-    def __init__(self, config: StagedConfig | None = None) -> None:
+    def __init__(self, config: StagedConfig | None = None, port: PortEstimator | None = None) -> None:
+        """`port`: a port estimator built for `config` already (`StagedFactory` shares a reusable one)."""
         self.config = c = config or StagedConfig()
         self.lastmile = registry.create(c.lastmile, **dict(c.lastmile_options))
-        self.port_estimator = port_estimator(c.estimator, **dict(c.estimator_options))
+        self.port_estimator = (
+            port if port is not None else port_estimator(c.estimator, **dict(c.estimator_options))
+        )
         self.plug_estimator = plug_pose_estimator(c.plug_pose, **dict(c.plug_pose_options))
         self.name = c.lastmile
         self.privileged: tuple[str, ...] = tuple(c.privileged(self.lastmile))
@@ -447,16 +456,32 @@ class StagedPolicy:
 
 @dataclass(frozen=True)
 class StagedFactory:
-    """Zero-argument factory of a StagedPolicy (picklable, for `run_batch(..., workers=W)`)."""
+    """Zero-argument factory of a StagedPolicy (picklable, for `run_batch(..., workers=W)`).
+
+    A port estimator whose class says it is `reusable` (it keeps nothing from one trial to the next: the
+    tracker's loaded network and its int8 engine) is built once per factory and process and shared by the
+    policies it makes; building the tracker's was about a third of a staged episode's CPU time. Every
+    other estimator is built fresh per trial. The shared one is not pickled: a worker builds its own."""
 
     config: StagedConfig = field(default_factory=StagedConfig)
+    _shared: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def name(self) -> str:
         return self.config.lastmile
 
     def __call__(self) -> StagedPolicy:
-        return StagedPolicy(self.config)
+        policy = StagedPolicy(self.config, self._shared.get("port"))
+        if getattr(type(policy.port_estimator), "reusable", False):
+            self._shared.setdefault("port", policy.port_estimator)
+        return policy
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"config": self.config}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        object.__setattr__(self, "config", state["config"])
+        object.__setattr__(self, "_shared", {})
 
 
 def staged_factory(lastmile: str = "search", **kwargs: Any) -> StagedFactory:
