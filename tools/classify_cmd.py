@@ -4,12 +4,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
 
 from insertkit.errors import UsageError
+
+if TYPE_CHECKING:
+    from insertkit.lastmile.training.classify.record import RecordConfig
 
 app = typer.Typer(no_args_is_help=True, help="The stage and success classifiers (HIL-SERL's two).")
 console = Console(stderr=False)
@@ -21,6 +24,24 @@ def _write_json(path: Path | None, summary: dict) -> None:
         from insertkit.atomic import atomic_write_json
 
         atomic_write_json(path, summary)
+
+
+def _record_config(
+    episodes: int, seed: int, recipes: str, handoff: float, max_steps: int, **views: int
+) -> RecordConfig:
+    """The recorder's config from `record`'s and `reward`'s shared options (checked here)."""
+    from insertkit.lastmile.training.classify.record import RecordConfig
+
+    if seed < 0 or not 0.0 <= handoff <= 0.1:
+        raise UsageError(f"--seed {seed} / --handoff {handoff}: use a seed >= 0 and a standoff in [0, 0.1] m")
+    return RecordConfig(
+        episodes=episodes,
+        seed=seed,
+        recipes=tuple(r.strip() for r in recipes.split(",") if r.strip()),
+        handoff=handoff,
+        max_steps=max_steps,
+        **views,
+    )
 
 
 @app.command("record")
@@ -49,16 +70,14 @@ def record(
     privileged outcome per episode; one .npz shard per episode."""
     from tqdm import tqdm
 
-    from insertkit.lastmile.training.classify.record import RecordConfig, record_episodes
+    from insertkit.lastmile.training.classify.record import record_episodes
 
-    if seed < 0 or not 0.0 <= handoff <= 0.1:
-        raise UsageError(f"--seed {seed} / --handoff {handoff}: use a seed >= 0 and a standoff in [0, 0.1] m")
-    config = RecordConfig(
-        episodes=episodes,
-        seed=seed,
-        recipes=tuple(r.strip() for r in recipes.split(",") if r.strip()),
-        handoff=handoff,
-        max_steps=max_steps,
+    config = _record_config(
+        episodes,
+        seed,
+        recipes,
+        handoff,
+        max_steps,
         global_every=global_every,
         wrist_every=wrist_every,
         global_zoom=global_zoom,
@@ -181,18 +200,9 @@ def reward(
     with the simulator's insertion event on the same episodes (agreement, false positives, premature)."""
     from tqdm import tqdm
 
-    from insertkit.lastmile.training.classify.record import RecordConfig
     from insertkit.lastmile.training.classify.success import SuccessDetector, evaluate_online
 
-    if seed < 0 or not 0.0 <= handoff <= 0.1:
-        raise UsageError(f"--seed {seed} / --handoff {handoff}: use a seed >= 0 and a standoff in [0, 0.1] m")
-    config = RecordConfig(
-        episodes=episodes,
-        seed=seed,
-        recipes=tuple(r.strip() for r in recipes.split(",") if r.strip()),
-        handoff=handoff,
-        max_steps=max_steps,
-    )
+    config = _record_config(episodes, seed, recipes, handoff, max_steps)
     detector = SuccessDetector(model)
     bar = tqdm(total=episodes, desc="reward", unit="episode", disable=None)
     try:

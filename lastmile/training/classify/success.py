@@ -229,7 +229,24 @@ class SuccessDetector:
         return self._run >= self.confirm
 
 
-class SuccessRewardEnv:
+class _Watched:
+    """An env whose every observation also goes to the detector (reset with each episode); the rest of
+    the env shows through."""
+
+    def __init__(self, env: Any, detector: SuccessDetector) -> None:
+        self.env, self.detector = env, detector
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        self.detector.reset()
+        self.detector.update(obs)
+        return obs, info
+
+
+class SuccessRewardEnv(_Watched):
     """Stands in for a `LastMileEnv` with the classifier's verdict in place of the insertion event: the
     shaping term is kept, the event's bonus is taken out, the success bonus is paid when the classifier
     says seated and the episode ends there (terminated). `info["insertion"]` stays the simulator's, so
@@ -241,16 +258,7 @@ class SuccessRewardEnv:
                 f"the success classifier reads {detector.image_size} px wrist views, the env renders "
                 f"{env.config.image_size} px; train with --image-size {detector.image_size}"
             )
-        self.env, self.detector = env, detector
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.env, name)
-
-    def reset(self, **kwargs: Any):
-        obs, info = self.env.reset(**kwargs)
-        self.detector.reset()
-        self.detector.update(obs)
-        return obs, info
+        super().__init__(env, detector)
 
     def step(self, action: Any):
         obs, reward, _, truncated, info = self.env.step(action)
@@ -264,21 +272,17 @@ class SuccessRewardEnv:
         return obs, float(reward), seated, bool(truncated and not seated), info
 
 
-class _Watch:
+class _Watch(_Watched):
     """Stands in for the env of a recipe episode: the detector runs on every observation, and the first
     step it says seated is kept with whether the true tip was at the seat then (privileged: the figure's
     ground truth only). The simulator still ends the episode on its own event."""
 
     def __init__(self, env: Any, detector: SuccessDetector, tolerance: float) -> None:
-        self.env, self.detector, self.tolerance = env, detector, float(tolerance)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.env, name)
+        super().__init__(env, detector)
+        self.tolerance = float(tolerance)
 
     def reset(self, **kwargs: Any):
-        obs, info = self.env.reset(**kwargs)
-        self.detector.reset()
-        self.detector.update(obs)
+        obs, info = super().reset(**kwargs)
         self.fired_step: int | None = None
         self.fired_at_seat: bool | None = None
         return obs, info
