@@ -12,7 +12,7 @@ A fault is `KIND@T[:ARG]`: from T seconds of episode time on, a sensor reads wro
   `TRACKING_LOSS_S`) from T: the port estimator gets no usable views.
 
 The sensor's noise is still drawn, so the episode up to T is the one without the fault. A camera that
-delivers no image is left out by the readers that can do without it (`live_cameras`: the tracker, the
+delivers no image is left out by the readers that can do without it (`insertkit.robot_io.live_cameras`: the tracker, the
 in-hand plug pose); any other reader (a last-mile policy's image observation) gets `CameraDropoutError`.
 
 Each fault's log (`FaultLog`) counts the readings it spoiled; `outcome()` puts it in the record with what
@@ -23,7 +23,6 @@ the trial did: `not reached` (no reading spoiled), `aborted` (unscored, or the p
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -163,12 +162,6 @@ def _tracker_response(diag: dict[str, Any]) -> dict[str, Any]:
         if diag["retrack"].get("why"):
             out["retrack_why"] = diag["retrack"]["why"]
     return out
-
-
-def live_cameras(cell: Any, names: Iterable[str]) -> list[str]:
-    """The cameras among `names` that deliver an image now (all of them without an injected fault)."""
-    live = getattr(cell, "camera_live", None)
-    return [n for n in names if live is None or live(n)]
 
 
 def inject(cell: Any, faults: tuple[Fault, ...]) -> list[FaultLog]:

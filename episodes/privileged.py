@@ -18,9 +18,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-PORT_TRUTH = "port truth"
-PLUG_TRUTH = "plug truth"
-LABELS = (PORT_TRUTH, PLUG_TRUTH)
+from insertkit.robot_io import LABELS, PLUG_TRUTH, PORT_TRUTH  # defined beside the Oracle they name
+
 # Episode policies that drive the whole trial from ground truth, by name (their classes live below
 # `episodes` and need not know these labels).
 EPISODE_POLICIES: dict[str, tuple[str, ...]] = {"teacher": LABELS}

@@ -1,8 +1,8 @@
 """Named plugins: built-ins plus what installed packages declare under an entry-point group.
 
 The one registry mechanism behind every swappable part chosen by name (last-mile policies in
-``insertkit.lastmile.registry``, port and plug-pose estimators in ``insertkit.episodes.estimators``). A
-package adds one by declaring, in its own pyproject.toml,
+``insertkit.lastmile.registry``, port estimators in ``insertkit.tracker.estimators``, plug-pose estimators
+in ``insertkit.episodes.estimators``). A package adds one by declaring, in its own pyproject.toml,
 
     [project.entry-points."<group>"]
     my_part = "my_package.module:MyPart"

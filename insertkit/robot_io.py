@@ -23,6 +23,7 @@ camera calibration (`aic.robot.CellConfig.board_top_z`); it tells nothing about 
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
 from insertkit.api import Oracle, RobotIO, SimulatedCell
@@ -44,6 +45,18 @@ ROBOT_IO_MEMBERS = members(RobotIO)
 ORACLE_MEMBERS = members(Oracle)
 # Optional on a cell: a camera that delivers no image this instant (an injected fault; a real cell's dropout).
 OPTIONAL_ROBOT_MEMBERS = frozenset({"camera_live"})
+
+# What a run read of the Oracle, as the labels every summary table and JSON carries (`episodes.privileged`):
+# the true port pose, and the true grasp (the plug's pose in the hand).
+PORT_TRUTH = "port truth"
+PLUG_TRUTH = "plug truth"
+LABELS = (PORT_TRUTH, PLUG_TRUTH)
+
+
+def live_cameras(cell: Any, names: Iterable[str]) -> list[str]:
+    """The cameras among `names` that deliver an image now (all of them on a cell without `camera_live`)."""
+    live = getattr(cell, "camera_live", None)
+    return [n for n in names if live is None or live(n)]
 
 
 class OracleAccessError(InsertkitError, RuntimeError):
@@ -84,13 +97,17 @@ def oracle_of(cell: Any) -> Oracle | None:
 
 
 __all__ = [
+    "LABELS",
     "ORACLE_MEMBERS",
+    "PLUG_TRUTH",
+    "PORT_TRUTH",
     "ROBOT_IO_MEMBERS",
     "Oracle",
     "OracleAccessError",
     "RobotIO",
     "RobotView",
     "SimulatedCell",
+    "live_cameras",
     "members",
     "oracle_of",
     "robot_view",
