@@ -335,7 +335,7 @@ class StagedPolicy:
             )
         executor = LastMileExecutor(cell, handoff, c.image_size)
         t0 = cell.time
-        while not cell.done and cell.time - t0 < c.time_cap:
+        while not (cell.done or executor.finished) and cell.time - t0 < c.time_cap:
             executor.step(self.lastmile.act(executor.observe()))
         wall["lastmile"] = time.perf_counter() - w0
         diag["lastmile"] = {
@@ -343,7 +343,8 @@ class StagedPolicy:
             "duration_s": cell.time - t0,
             "clipped_actions": executor.clipped_actions,
             "clipped_gains": executor.clipped_gains,
-            "capped": not cell.done,
+            "capped": not (cell.done or executor.finished),
+            "policy_done": executor.finished,  # the policy ended it (its own seated verdict)
         }
         log = getattr(self.lastmile, "log", None)
         if log:

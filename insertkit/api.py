@@ -169,10 +169,13 @@ class InvalidActionError(InsertkitError, ValueError):
 
 @dataclass(frozen=True)
 class LastMileAction:
-    """An action with requested gains. `delta` as a plain action; `gains` None keeps the current ones."""
+    """An action with requested gains. `delta` as a plain action; `gains` None keeps the current ones.
+    `done`: the policy's own verdict that the plug is seated (a real cell has no insertion event; e.g. a
+    learned success classifier): this step runs, then the last mile ends and the pipeline returns."""
 
     delta: ArrayLike
     gains: ImpedanceGains | None = None
+    done: bool = False
 
 
 def parse_action(action: Any) -> tuple[NDArray[np.float64], ImpedanceGains | None]:

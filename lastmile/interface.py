@@ -92,6 +92,7 @@ class LastMileExecutor:
     steps: int = field(default=0, init=False)
     clipped_actions: int = field(default=0, init=False)
     clipped_gains: int = field(default=0, init=False)
+    finished: bool = field(default=False, init=False)  # the policy said done (`LastMileAction.done`)
 
     def __post_init__(self) -> None:
         self.world_T_cmd = np.asarray(self.handoff.world_T_tcp, float).copy()
@@ -112,6 +113,7 @@ class LastMileExecutor:
         self.world_T_cmd = apply_delta(self.world_T_cmd, a, self.handoff.action_scale)
         self.steps += 1
         self.cell.move(self.world_T_cmd, self.gains, self.handoff.policy_dt)
+        self.finished = isinstance(action, LastMileAction) and bool(action.done)
 
 
 __all__ = [

@@ -319,3 +319,28 @@ def test_the_zoomed_global_view_is_a_crop_around_the_plug_of_a_larger_render():
     assert hits, "the zoomed view is not a window of the larger render"
     r, c = hits[0]
     assert c <= u < c + 32 and r <= v < r + 32, (u, v, hits[0])
+
+
+def test_a_policy_ends_the_staged_last_mile_on_the_success_verdict(dataset, tmp_path):
+    """`DoneWhenSeated`: the classifier's verdict as the policy's own done (no insertion event needed)."""
+    from insertkit.board.config import load_trials
+    from insertkit.episodes.staged import StagedConfig, StagedPolicy
+    from insertkit.lastmile import registry
+    from insertkit.lastmile.training.classify.success import DoneWhenSeated, SuccessDetector
+    from insertkit.sim.workcell import Workcell
+    from tests.conftest import SAMPLE_CONFIG
+
+    detector = SuccessDetector(_always_seated(dataset, tmp_path / "yes"))
+    cell = Workcell(load_trials(SAMPLE_CONFIG).trials[0], seed=3)
+    try:
+        config = StagedConfig(
+            lastmile="search", estimator="truth", plug_pose="truth", handoff=0.01, time_cap=5.0
+        )
+        policy = StagedPolicy(config)
+        policy.lastmile = DoneWhenSeated(registry.create("search"), detector)
+        assert policy.insert(cell)
+        last = policy.diagnostics["lastmile"]
+        # confirm 2: seated at the second observation; the search finish alone would run to the event
+        assert last["policy_done"] and last["steps"] == 2 and not cell.done
+    finally:
+        cell.close()

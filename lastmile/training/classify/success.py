@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from insertkit.api import LastMileAction, parse_action
 from insertkit.lastmile.learned import FT_SCALE
 from insertkit.lastmile.training.classify.heads import (
     FitConfig,
@@ -229,6 +230,25 @@ class SuccessDetector:
         return self._run >= self.confirm
 
 
+class DoneWhenSeated:
+    """A last-mile policy that ends on the success classifier's verdict: `policy` acts, and the action
+    carries `done` (`insertkit.api.LastMileAction`) once the detector says seated, so the staged pipeline
+    returns on the policy's own judgement, as it must on a real cell, which has no insertion event."""
+
+    def __init__(self, policy: Any, detector: SuccessDetector) -> None:
+        self.policy, self.detector = policy, detector
+        self.name = f"{policy.name}+done"
+        self.privileged = tuple(getattr(policy, "privileged", ()))  # the detector reads deploy inputs only
+
+    def reset(self, task: Any, handoff: Any) -> None:
+        self.policy.reset(task, handoff)
+        self.detector.reset()
+
+    def act(self, obs: Mapping[str, Any]) -> LastMileAction:
+        delta, gains = parse_action(self.policy.act(obs))
+        return LastMileAction(delta, gains, done=self.detector.update(obs))
+
+
 class _Watched:
     """An env whose every observation also goes to the detector (reset with each episode); the rest of
     the env shows through."""
@@ -347,6 +367,7 @@ def evaluate_online(
 
 __all__ = [
     "DEPLOY_KEYS",
+    "DoneWhenSeated",
     "SuccessDetector",
     "SuccessFitConfig",
     "SuccessRewardEnv",
