@@ -17,6 +17,9 @@ the encoder). Temperature: mean_B alpha (-log pi - target_entropy), on log alpha
 All randomness of the agent (action noise, critic subsets) comes from its own `torch.Generator`, seeded
 explicitly and checkpointed with everything else (`state_dict`), so a resumed run repeats an
 uninterrupted one bit for bit. `checkpoint.py` bundles agent, buffers and sampler on disk.
+
+One idea in one file (a little over 400 lines): the agent, whose targets, losses and update loop share its
+networks, optimizers and generator; split apart they would pass all of them around.
 """
 
 from __future__ import annotations
