@@ -465,7 +465,8 @@ class StagedFactory:
     other estimator is built fresh per trial. The shared one is not pickled: a worker builds its own."""
 
     config: StagedConfig = field(default_factory=StagedConfig)
-    _shared: dict = field(default_factory=dict, compare=False, repr=False)
+    # not an init field, so `dataclasses.replace` (another config) starts with nothing shared
+    _shared: dict = field(default_factory=dict, init=False, compare=False, repr=False)
 
     @property
     def name(self) -> str:

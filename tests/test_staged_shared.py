@@ -51,3 +51,12 @@ def test_the_shared_tracker_gives_the_episode_a_fresh_one_gives():
     for key in again:
         a, b = again[key], fresh[key]
         assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b, key
+
+
+def test_a_replaced_config_shares_nothing():
+    import dataclasses
+
+    factory = StagedFactory(StagedConfig(lastmile="search", estimator="truth", plug_pose="truth"))
+    factory._shared["port"] = object()  # as if built
+    other = dataclasses.replace(factory, config=FAST)
+    assert other._shared == {} and factory._shared
