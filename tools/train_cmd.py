@@ -156,6 +156,10 @@ def train(
             help="Recovery Buffer share of each batch (0.2: Demo : RL : Recovery = 4 : 4 : 2; 0: none)."
         ),
     ] = 0.0,
+    failure_starts: Annotated[
+        float,
+        typer.Option(help="Share of online episodes begun from the S1 or S2 failure start (0: none)."),
+    ] = 0.0,
     intervened_to_prior: Annotated[
         bool, typer.Option(help="Transitions a takeover executed go to the prior too (HIL-SERL's rule).")
     ] = False,
@@ -256,6 +260,7 @@ def train(
             base=dataclasses.replace(TrainConfig().base, residual_scale=residual_scale),
             select_episodes=select_episodes,
             recovery_fraction=recovery_fraction,
+            failure_starts=failure_starts,
             intervened_to_prior=intervened_to_prior,
             reward=reward,
             success_model=None if success_model is None else str(success_model),

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from insertkit.errors import InsertkitError
 from insertkit.lastmile.learned import KINDS, BaseConfig, PolicyKind
 from insertkit.lastmile.rl.bc import BCConfig
@@ -113,6 +115,9 @@ class TrainConfig:
     # (0.2: 4 : 4 : 2), episodes gated by `recovery` (`lastmile.training.recovery`). 0: no third buffer.
     recovery_fraction: float = 0.0
     recovery: RecoveryGate = RecoveryGate()
+    # The share of online episodes that begin from a failure start instead of the nominal handoff, S1 or
+    # S2 alike (`scenarios.py`; `online_start`): the error states the Recovery Buffer needs. 0: none.
+    failure_starts: float = 0.0
     # Checkpoint selection by a held-out evaluation: at every checkpoint the deterministic actor runs this
     # many fresh trials (their own seeds) and the best so far is kept in deploy_best/ (0: none, the last
     # checkpoint's deploy/ is the result).
@@ -137,6 +142,10 @@ class TrainConfig:
         if min(self.eval_episodes, self.warmup_steps, self.expert_prior, self.select_episodes) < 0:
             raise TrainingError(
                 "TrainConfig.eval_episodes, warmup_steps, expert_prior and select_episodes must be >= 0"
+            )
+        if not 0.0 <= self.failure_starts <= 1.0:
+            raise TrainingError(
+                f"TrainConfig.failure_starts must be a share in [0, 1], got {self.failure_starts}"
             )
         if not 0.0 <= self.recovery_fraction < 1.0:
             raise TrainingError(
@@ -177,6 +186,18 @@ class TrainConfig:
 
     def to_json(self) -> dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self), default=str))
+
+
+def online_start(config: TrainConfig, episode: int) -> str | None:
+    """The failure start ("s1", "s2") online episode `episode` begins from, or None for the nominal
+    handoff: `config.failure_starts` of them, S1 or S2 alike, from the run's seed on a stream of its own
+    (with the share 0 nothing is drawn, so a run without failure starts is unchanged)."""
+    if config.failure_starts <= 0.0:
+        return None
+    rng = np.random.default_rng([config.seed, episode, 17])
+    if rng.random() >= config.failure_starts:
+        return None
+    return ("s1", "s2")[int(rng.integers(2))]
 
 
 def check_same_run(config: TrainConfig, logdir: Path) -> None:

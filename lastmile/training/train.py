@@ -92,6 +92,7 @@ from insertkit.lastmile.training.config import (
     TrainConfig,
     TrainingError,
     check_same_run,
+    online_start,
 )
 from insertkit.lastmile.training.dagger import dagger
 from insertkit.lastmile.training.ladder import (
@@ -513,11 +514,18 @@ class Trainer:
         c = self.config
         rng = np.random.default_rng([c.seed, episode, 11])
         intervene = rng.random() < self._intervention_p(env_steps)
+        start = online_start(c, episode)
         if self.operator is not None:
             phase = self.curriculum.phase(episode)
             take = TeleopTakeover(self.operator, phase, curriculum_gate=self.curriculum.approach_gate)
             return self.rollout.episode(
-                episode, lambda x: agent.act(x), feat, c.seed, intervene_after=0, takeover=lambda: take
+                episode,
+                lambda x: agent.act(x),
+                feat,
+                c.seed,
+                intervene_after=0,
+                takeover=lambda: take,
+                scenario=start,
             )
         return self.rollout.episode(
             episode,
@@ -525,6 +533,7 @@ class Trainer:
             feat,
             c.seed,
             intervene_after=c.intervene_after if intervene else None,
+            scenario=start,
         )
 
     def _select(
