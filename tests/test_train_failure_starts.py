@@ -48,3 +48,24 @@ def test_the_cli_refuses_a_bad_share_in_one_line(tmp_path, capsys):
         "failure_starts",
     )
     assert not run.exists()
+
+
+def test_online_episodes_begin_from_the_failure_start(tmp_path):
+    import csv
+
+    from insertkit.lastmile.training.train import Trainer
+    from tests.test_train import tiny
+
+    rows = {}
+    for share in (0.0, 1.0):
+        run = tmp_path / f"r{share}"
+        Trainer(tiny(eval_episodes=0, steps=30, failure_starts=share), run).run()
+        with (run / "episodes.csv").open() as f:
+            rows[share] = next(csv.DictReader(f))
+    # the same episode seed: nominally the tip starts on the axis 1 cm out; from S1/S2 it does not
+    nominal, failed = rows[0.0], rows[1.0]
+    assert (nominal["lateral_mm"], nominal["depth_mm"], nominal["ret"]) != (
+        failed["lateral_mm"],
+        failed["depth_mm"],
+        failed["ret"],
+    )
