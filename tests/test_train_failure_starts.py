@@ -5,22 +5,27 @@ from __future__ import annotations
 
 import pytest
 
-from insertkit.lastmile.training.config import TrainConfig, TrainingError, online_start
+from insertkit.lastmile.training.config import TrainConfig, TrainingError
+from insertkit.lastmile.training.scenarios import online_start
 
 
 def test_the_share_of_failure_starts_and_both_kinds():
     starts = [
-        online_start(TrainConfig(policy="residual_sac", failure_starts=0.5, seed=3), k) for k in range(400)
+        online_start(TrainConfig(policy="residual_sac", failure_starts=0.5, seed=3).failure_starts, 3, k)
+        for k in range(400)
     ]
     share = sum(s is not None for s in starts) / len(starts)
     assert 0.42 < share < 0.58  # 0.5 within about three binomial standard errors (0.025)
     assert {s for s in starts if s} == {"s1", "s2"}
     again = [
-        online_start(TrainConfig(policy="residual_sac", failure_starts=0.5, seed=3), k) for k in range(400)
+        online_start(TrainConfig(policy="residual_sac", failure_starts=0.5, seed=3).failure_starts, 3, k)
+        for k in range(400)
     ]
     assert again == starts  # seeded by the run and the episode
-    assert all(online_start(TrainConfig(policy="residual_sac"), k) is None for k in range(50))
-    assert all(online_start(TrainConfig(policy="residual_sac", failure_starts=1.0), k) for k in range(50))
+    assert all(
+        online_start(TrainConfig(policy="residual_sac").failure_starts, 0, k) is None for k in range(50)
+    )
+    assert all(online_start(1.0, 0, k) for k in range(50))
 
 
 def test_a_bad_share_is_refused():

@@ -12,8 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from insertkit.errors import InsertkitError
 from insertkit.lastmile.learned import KINDS, BaseConfig, PolicyKind
 from insertkit.lastmile.rl.bc import BCConfig
@@ -116,7 +114,7 @@ class TrainConfig:
     recovery_fraction: float = 0.0
     recovery: RecoveryGate = RecoveryGate()
     # The share of online episodes that begin from a failure start instead of the nominal handoff, S1 or
-    # S2 alike (`scenarios.py`; `online_start`): the error states the Recovery Buffer needs. 0: none.
+    # S2 alike (`scenarios.online_start`): the error states the Recovery Buffer needs. 0: none.
     failure_starts: float = 0.0
     # Checkpoint selection by a held-out evaluation: at every checkpoint the deterministic actor runs this
     # many fresh trials (their own seeds) and the best so far is kept in deploy_best/ (0: none, the last
@@ -186,18 +184,6 @@ class TrainConfig:
 
     def to_json(self) -> dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self), default=str))
-
-
-def online_start(config: TrainConfig, episode: int) -> str | None:
-    """The failure start ("s1", "s2") online episode `episode` begins from, or None for the nominal
-    handoff: `config.failure_starts` of them, S1 or S2 alike, from the run's seed on a stream of its own
-    (with the share 0 nothing is drawn, so a run without failure starts is unchanged)."""
-    if config.failure_starts <= 0.0:
-        return None
-    rng = np.random.default_rng([config.seed, episode, 17])
-    if rng.random() >= config.failure_starts:
-        return None
-    return ("s1", "s2")[int(rng.integers(2))]
 
 
 def check_same_run(config: TrainConfig, logdir: Path) -> None:

@@ -55,4 +55,16 @@ def scenario_start(
     raise UnknownScenarioError(f"scenario {name!r} is not known; use one of {list(SCENARIOS)}")
 
 
-__all__ = ["SCENARIOS", "ScenarioConfig", "UnknownScenarioError", "scenario_start"]
+def online_start(share: float, seed: int, episode: int) -> str | None:
+    """The failure start ("s1", "s2") online episode `episode` of a run seeded `seed` begins from, or None
+    for the nominal handoff: a `share` of them (`TrainConfig.failure_starts`), S1 or S2 alike, on a stream
+    of their own (with share 0 nothing is drawn, so a run without failure starts is unchanged)."""
+    if share <= 0.0:
+        return None
+    rng = np.random.default_rng([seed, episode, 17])
+    if rng.random() >= share:
+        return None
+    return SCENARIOS[int(rng.integers(len(SCENARIOS)))]
+
+
+__all__ = ["SCENARIOS", "ScenarioConfig", "UnknownScenarioError", "online_start", "scenario_start"]

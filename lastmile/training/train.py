@@ -92,7 +92,6 @@ from insertkit.lastmile.training.config import (
     TrainConfig,
     TrainingError,
     check_same_run,
-    online_start,
 )
 from insertkit.lastmile.training.dagger import dagger
 from insertkit.lastmile.training.ladder import (
@@ -122,6 +121,7 @@ from insertkit.lastmile.training.runlog import (
     truncate,
     truncate_rows,
 )
+from insertkit.lastmile.training.scenarios import online_start
 from insertkit.lastmile.training.teleop import InterventionCurriculum, TeleopSource, TeleopTakeover
 from insertkit.lastmile.training.warmstart import warm_start
 
@@ -514,7 +514,7 @@ class Trainer:
         c = self.config
         rng = np.random.default_rng([c.seed, episode, 11])
         intervene = rng.random() < self._intervention_p(env_steps)
-        start = online_start(c, episode)
+        start = online_start(c.failure_starts, c.seed, episode)
         if self.operator is not None:
             phase = self.curriculum.phase(episode)
             take = TeleopTakeover(self.operator, phase, curriculum_gate=self.curriculum.approach_gate)
