@@ -461,7 +461,7 @@ class StagedFactory:
 
     A port estimator whose class says it is `reusable` (it keeps nothing from one trial to the next: the
     tracker's loaded network and its int8 engine) is built once per factory and process and shared by the
-    policies it makes; building the tracker's was about a third of a staged episode's CPU time. Every
+    policies it makes; building the tracker's was about half a staged episode's CPU time here. Every
     other estimator is built fresh per trial. The shared one is not pickled: a worker builds its own."""
 
     config: StagedConfig = field(default_factory=StagedConfig)
