@@ -24,6 +24,16 @@ def test_a_q_series_that_peaks_and_falls_warns_and_rising_or_noisy_ones_do_not()
     assert q_peak(np.r_[np.linspace(0, 20, 100), 19.0, 18.5], QPeakConfig(window=1, min_after=5)) is None
 
 
+def test_the_default_monitor_warns_on_a_measured_collapse_before_its_end():
+    # Mean Q per episode (episodes 3-14) of the 2582-step pessimistic run that fell from 16 to 6 of 20
+    # held-out seats (docs/experiments/2026-12-17-recovery-s1-s2.md): the peak is episode 6.
+    measured = [4.22, 7.20, 8.83, 11.80, 11.43, 10.61, 9.03, 6.08, 5.50, 3.81, 4.52, 4.55]
+    mon = QPeakMonitor()
+    warned = [i for i, q in enumerate(measured) if mon.update(q) is not None]
+    assert warned == [8]  # episode 11 (1790 env steps), three smoothed points past the peak
+    assert mon.warned_peak == pytest.approx(np.mean(measured[3:6]))
+
+
 def test_the_monitor_warns_once_per_peak():
     mon = QPeakMonitor(QPeakConfig(window=2, drop=0.2, min_after=2))
     series = [1, 2, 4, 8, 8, 4, 2, 2, 1, 9, 12, 16, 8, 4, 3]

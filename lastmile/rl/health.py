@@ -16,9 +16,11 @@ import numpy as np
 
 @dataclass(frozen=True)
 class QPeakConfig:
-    window: int = 10  # points of the moving average the peak is judged on (one per episode)
+    # One point per episode, and an episode's mean Q already averages its thousands of updates, so a
+    # short window suffices; 10 and 5 needed 15 episodes and never fired on a 14-episode run that collapsed.
+    window: int = 3  # points of the moving average the peak is judged on
     drop: float = 0.15  # fall below the smoothed peak, as a fraction of its magnitude, that warns
-    min_after: int = 5  # smoothed points past the peak before it counts (a peak at the end is not one)
+    min_after: int = 3  # smoothed points past the peak before it counts (a peak at the end is not one)
 
     def __post_init__(self) -> None:
         if self.window < 1 or self.min_after < 1:
