@@ -38,10 +38,12 @@ from insertkit.api import (
     OBSERVATION_FIELDS,
     ImpedanceGains,
     ObservationField,
+    RobotIO,
     state_observation,
 )
 from insertkit.board.config import PLUG_TYPES, Trial, random_trial
 from insertkit.geometry_ctrl.standoff import standoff_tcp_target
+from insertkit.robot_io import robot_view
 from insertkit.sim.trace import insertion_of
 from insertkit.sim.workcell import SimulationUnstableError, Workcell
 from insertkit.sim.world import WORLD_T_ROBOT_BASE, WorldOptions
@@ -395,13 +397,23 @@ class LastMileEnv(gym.Env):
         return insertion_of(self._cell.event, self._cell.task).value
 
     def _observe(self) -> tuple[dict[str, Any], dict[str, Any]]:
-        cell, n = self._cell, self.config.image_size
+        # The observation is read through the cell seen as a real one: any ground truth it touched would
+        # raise OracleAccessError here, in every episode, not only in a test.
+        obs, fault = self._observation(robot_view(self._cell))
+        return obs, self._info(fault)
+
+    def _observation(self, cell: RobotIO) -> tuple[dict[str, Any], bool]:
+        n = self.config.image_size
         images = np.stack([cell.render(c, n, n) for c in CAMERAS]).astype(np.uint8)
         ft = cell.ft_tared()
         if self._inject_ft_nan:
             ft = np.full(6, np.nan)
         state, fault = state_observation(ft, cell.world_T_tcp(), cell.tcp_twist_world(), cell.plug_type)
-        obs = {"images": images, **state}
+        return {"images": images, **state}, fault
+
+    def _info(self, fault: bool) -> dict[str, Any]:
+        """The privileged labels of the step (reward, termination, diagnostics): the cell's Oracle."""
+        cell = self._cell
         tip_in_port = cell.tip_in_port()
         E = cell.entrance_depth()
         info: dict[str, Any] = {
@@ -418,7 +430,7 @@ class LastMileEnv(gym.Env):
         }
         if fault:
             info["sensor_fault"] = "ft_nan"
-        return obs, info
+        return info
 
     @staticmethod
     def _copy_obs(obs: dict[str, Any] | None) -> dict[str, Any] | None:

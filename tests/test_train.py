@@ -26,7 +26,6 @@ from insertkit.lastmile.rl.nets import TinyConvTrunk
 from insertkit.lastmile.rl.sac import SACConfig
 from insertkit.lastmile.training.rollout import Rollout, tier3_of
 from insertkit.lastmile.training.train import TrainConfig, Trainer, TrainingError
-from insertkit.sim.workcell import Workcell
 from insertkit.tools.cli import main
 
 TINY = SACConfig(num_critics=3, critic_hidden=(32, 32), actor_hidden=(32, 32), utd_ratio=2)
@@ -67,9 +66,40 @@ def test_config_errors_name_the_field():
         Trainer(tiny("bc_probe"), "/tmp/unused-bc", trunk=TinyConvTrunk(8), trunk_channels=8)
 
 
+def _poison_after_handoff(monkeypatch):
+    """After every reset (the handoff placement reads the truth: a training aid), the cell's ground
+    truth is shifted by 1 cm: the true port, tip, tip-in-port, grasp and start tip."""
+    from insertkit.sim.env import LastMileEnv
+
+    shift = np.eye(4)
+    shift[:3, 3] = 0.01
+    original_reset = LastMileEnv.reset
+
+    def reset(self, *a, **k):
+        out = original_reset(self, *a, **k)
+        cell = self._cell
+        port, tip, tip_in_port = cell.port, cell.world_T_tip, cell.tip_in_port
+        cell.port = lambda *q, **kw: dataclasses.replace(
+            port(*q, **kw), world_T_port=port(*q, **kw).world_T_port @ shift
+        )
+        cell.world_T_tip = lambda: tip() @ shift
+        cell.tip_in_port = lambda *q, **kw: tip_in_port(*q, **kw) @ shift
+        cell.tcp_T_tip_true = cell.tcp_T_tip_true @ shift
+        cell.world_T_tip_start = cell.world_T_tip_start @ shift
+        return out
+
+    monkeypatch.setattr(LastMileEnv, "reset", reset)
+
+
 def test_privileged_state_never_reaches_an_observation(monkeypatch):
-    """The same episode twice, the second with the simulator's true tip pose (what reward and info
-    read) poisoned: every actor input and action is bit-identical, only the rewards differ."""
+    """Every Oracle member of the cell is refused on the observation's path: the env builds each
+    observation from `robot_view(cell)`, which raises on any of them, and what the views were read for is
+    RobotIO only. And the same episode twice, the second with the cell's truth poisoned after the handoff
+    (port, tip, tip in port, grasp, start tip): every actor input and action is bit-identical, only the
+    rewards (which read the truth) differ."""
+    import insertkit.sim.env as env_module
+    from insertkit.robot_io import ORACLE_MEMBERS, ROBOT_IO_MEMBERS, robot_view
+
     cfg = tiny(max_episode_steps=12, intervene=0.0)
     torch.manual_seed(0)
     actor = torch.nn.Linear(STATE_DIM, 6)
@@ -84,13 +114,15 @@ def test_privileged_state_never_reaches_an_observation(monkeypatch):
         r.close()
         return res.transitions
 
+    views = []
+    monkeypatch.setattr(env_module, "robot_view", lambda cell: views.append(robot_view(cell)) or views[-1])
     clean = run()
-    original = Workcell.tip_in_port
-    monkeypatch.setattr(
-        Workcell,
-        "tip_in_port",
-        lambda self, *a, **k: original(self, *a, **k) @ np.diag([1, 1, 1, 1.0]) + 0.01,
-    )
+    assert len(views) == 13  # the reset's observation and one per step, each through a view
+    read = set().union(*(v.read for v in views))
+    assert read == {"render", "ft_tared", "world_T_tcp", "tcp_twist_world", "plug_type"}
+    assert read <= ROBOT_IO_MEMBERS and not read & ORACLE_MEMBERS
+
+    _poison_after_handoff(monkeypatch)
     poisoned = run()
     assert len(clean) == len(poisoned) == 12
     for a, b in zip(clean, poisoned, strict=True):
@@ -99,6 +131,25 @@ def test_privileged_state_never_reaches_an_observation(monkeypatch):
             np.testing.assert_array_equal(a[0][key], b[0][key])
         np.testing.assert_array_equal(a[1], b[1])
     assert any(a[2] != b[2] for a, b in zip(clean, poisoned, strict=True))
+
+
+def test_an_observation_that_reads_the_truth_is_refused(monkeypatch):
+    """The negative control: an env whose observation read the true tip would raise, not learn from it."""
+    from insertkit.robot_io import OracleAccessError
+    from insertkit.sim.env import LastMileEnv
+
+    original = LastMileEnv._observation
+
+    def leaky(self, cell):
+        obs, fault = original(self, cell)
+        obs["tip"] = cell.tip_in_port()
+        return obs, fault
+
+    monkeypatch.setattr(LastMileEnv, "_observation", leaky)
+    r = Rollout(tiny(max_episode_steps=2).env_config(), (0.0, 0.0))
+    with pytest.raises(OracleAccessError, match="tip_in_port is ground truth"):
+        r.episode(0, lambda x: np.zeros(6), Featurizer(KINDS["residual_sac"], BaseConfig()), seed=5)
+    r.close()
 
 
 def test_residual_composition_and_its_inverse():
