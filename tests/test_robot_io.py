@@ -86,12 +86,15 @@ def test_the_view_gives_what_a_real_cell_gives(cell):
         view.event = None  # nor can it be written through
 
 
-def _episode(on_view: bool):
+def _episode(on_view: bool, lastmile: str = "search", options: tuple = ()):
     from insertkit.board.config import load_trials
     from tests.conftest import SAMPLE_CONFIG
 
     cell = Workcell(load_trials(SAMPLE_CONFIG).trials[0], seed=3)
-    policy = StagedPolicy(StagedConfig(lastmile="search", handoff=0.01, time_cap=0.3, look_around=False))
+    config = StagedConfig(
+        lastmile=lastmile, handoff=0.01, time_cap=0.3, look_around=False, lastmile_options=options
+    )
+    policy = StagedPolicy(config)
     view = robot_view(cell)
     ok = policy.insert(view if on_view else cell)
     out = (ok, cell.world_T_tcp(), dict(policy.diagnostics), view.read)
@@ -107,6 +110,20 @@ def test_a_deployable_staged_episode_reads_no_ground_truth():
     assert ok and "lastmile" in diag and not TRUTH_KEYS & set(diag)
     assert read and read <= ROBOT_IO_MEMBERS | {"camera_live"}
     assert {"render", "calibration", "move", "done", "board_top_z", "gripper_occluders"} <= read
+
+
+def test_a_learned_last_mile_in_the_staged_pipeline_reads_no_ground_truth(tmp_path):
+    """A deployed residual_sac actor finishing a deployable staged episode on the view: its observations
+    come through RobotIO only (any Oracle member would have raised)."""
+    if not _tracker_weights():
+        pytest.skip("the tracker's trained detector is not installed")
+    from insertkit.lastmile.training.train import Trainer
+    from tests.test_train import tiny
+
+    Trainer(tiny("residual_sac", steps=1, eval_episodes=0), tmp_path / "run").run()
+    ok, _, diag, read = _episode(True, "residual_sac", (("path", str(tmp_path / "run" / "deploy")),))
+    assert ok and diag["lastmile"]["steps"] > 0 and not TRUTH_KEYS & set(diag)
+    assert read <= ROBOT_IO_MEMBERS | {"camera_live"} and {"ft_tared", "tcp_twist_world"} <= read
 
 
 @pytest.mark.slow
