@@ -25,6 +25,7 @@ KIND = "last-mile policy"
 BUILTIN = {
     "geometric": "insertkit.lastmile.geometric:GeometricDescent",
     "search": "insertkit.lastmile.search:SpiralSearch",
+    "fallback": "insertkit.lastmile.fallback:Fallback",
     "residual_sac": "insertkit.lastmile.learned:ResidualSACPolicy",
     "rlpd": "insertkit.lastmile.learned:RLPDPolicy",
     "gt_pose": "insertkit.lastmile.learned:GTPosePolicy",
