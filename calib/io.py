@@ -277,7 +277,11 @@ def _target_pose_of(
     pose = _pose(d[key], f"{path}: {key}") if key in d else None
     cov = None
     if f"{key}_covariance" in d:
-        cov = _square(d[f"{key}_covariance"].get("matrix"), 6, f"{path}: {key}_covariance.matrix")
+        cv = d[f"{key}_covariance"]
+        # A matrix in another order (x y z first, as some tools write) would load as the wrong variances.
+        if not isinstance(cv, dict) or tuple(cv.get("order", ())) != POSE_ORDER:
+            raise CalibrationFileError(f"{path}: {key}_covariance.order must be {list(POSE_ORDER)}")
+        cov = _square(cv.get("matrix"), 6, f"{path}: {key}_covariance.matrix")
     return pose, cov
 
 

@@ -131,6 +131,21 @@ def test_calibration_file_errors(tmp_path):
         load_calibration(p)
 
 
+def test_a_target_covariance_in_another_order_is_refused(copy, tmp_path):
+    """The board pose's 6x6 covariance is read in the order the file states, or refused: x y z first (as
+    some tools write) would load position variances as rotation ones."""
+    from insertkit.calib.io import POSE_ORDER, save_calibration
+
+    out = save_calibration(tmp_path / "cal.yaml", run_calibration(copy).calibration)
+    doc = yaml.safe_load(out.read_text())
+    assert doc["base_T_target_covariance"]["order"] == list(POSE_ORDER)
+    assert load_calibration(out).base_T_target_cov.shape == (6, 6)
+    doc["base_T_target_covariance"]["order"] = ["x", "y", "z", "rx", "ry", "rz"]
+    out.write_text(yaml.safe_dump(doc))
+    with pytest.raises(CalibrationFileError, match=r"base_T_target_covariance.order must be \['rx'"):
+        load_calibration(out)
+
+
 def test_capture_does_not_overwrite_and_leaves_nothing_half_written(base_set, tmp_path, monkeypatch):
     with pytest.raises(OutputExistsError, match="already exists"):
         capture_sim(base_set, seed=1, options=SimCaptureOptions(n_views=3, scale=0.25))
