@@ -8,8 +8,9 @@ cell executes compliantly over `policy_dt`.
 
 The observation holds what a deployed policy has: three wrist images, the tared F/T wrench, the measured
 TCP pose and twist, and the plug type, exactly as the policy API (`insertkit.api.OBSERVATION_FIELDS`,
-`state_observation`) defines them. Everything privileged (tip pose in the port frame, lateral error,
-depth, insertion result, off-limit contacts) goes to `info` and into the reward only.
+`state_observation`) defines them, read through `robot_view(cell)` (any ground truth on that path
+raises). Everything privileged (tip pose in the port frame, lateral error, depth, insertion result,
+off-limit contacts) goes to `info` and into the reward only.
 
 Reward: potential-based shaping `Phi(s') - Phi(s) - c` with the funnel potential of `funnel_potential`,
 plus a terminal bonus on the insertion event (+75 in the target port, -12 in another port).
