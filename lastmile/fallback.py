@@ -70,7 +70,7 @@ class Fallback:
         self.task, self.handoff = task, handoff
         self.first.reset(task, handoff)
         self.active = self.first
-        self.switched_at: float | None = None
+        self.switched_at = None
         self.t, self._k = 0.0, 0
         self._cmd = np.asarray(handoff.world_T_tcp, float).copy()
         self._best = np.inf  # deepest standoff so far (m; smaller is further in)

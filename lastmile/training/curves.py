@@ -144,30 +144,13 @@ def _success_panel(
     own = np.flatnonzero(~inter)
     if own.size:
         k = min(w, own.size)
-        ax.plot(
-            x[own],
-            rolling_mean(seated[own], k),
-            label=f"actor's episodes (last {k})",
-        )
-    ax.plot(
-        x,
-        rolling_mean(seated, w),
-        color="0.6",
-        lw=1,
-        label=f"all episodes (last {w})",
-    )
+        ax.plot(x[own], rolling_mean(seated[own], k), label=f"actor's episodes (last {k})")
+    ax.plot(x, rolling_mean(seated, w), color="0.6", lw=1, label=f"all episodes (last {w})")
     if selection:
         p = selection["full"] / selection["n"]
         se = np.sqrt(p * (1 - p) / selection["n"])
-        ax.errorbar(
-            selection["env_steps"],
-            p,
-            yerr=se,
-            fmt="o",
-            color="k",
-            capsize=3,
-            label="held-out checkpoint (+- 1 SE)",
-        )
+        label = "held-out checkpoint (+- 1 SE)"
+        ax.errorbar(selection["env_steps"], p, yerr=se, fmt="o", color="k", capsize=3, label=label)
     ax.set(xlabel="env steps", ylabel="full insertions", title="success rate", ylim=(-0.05, 1.05))
     ax.legend(fontsize=7)
 
