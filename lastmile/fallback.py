@@ -4,11 +4,12 @@ A learned finish is fast where it works and, where it does not, stays stuck unti
 insertion short of the seat, or a plug pressed on the face). `Fallback` runs `first` (by default the
 learned `residual_sac` actor of `path`) and hands over to `then` (by default `search`) when the measured tip
 has not advanced `stall_distance` along the estimated port axis for `stall_time` seconds, or after
-`first_time` seconds in all. A seated plug is frozen by the insertion event, which ends the episode before
-any stall counts; a plug held 2 s at the seat without the event (the SFP's orientation-keyed plate) is a
-stall, and `search`'s seat tilt search is what seats it. It is the deployment side of the automatic
-takeover the learner trains with, and it reads deploy inputs only: the measured TCP pose and the
-handoff's estimates.
+`first_time` seconds in all (`first_options`, `then_options`: each part's constructor options, e.g.
+`first=search first_options={"follow_gain": 0}`). A seated plug is frozen by the insertion event, which
+ends the episode before any stall counts; a plug held 2 s at the seat without the event (the SFP's
+orientation-keyed plate) is a stall, and `search`'s seat tilt search is what seats it. It is the
+deployment side of the automatic takeover the learner trains with, and it reads deploy inputs only: the
+measured TCP pose and the handoff's estimates.
 
 `then` starts from where the arm is: its handoff is the original one with the commanded target the
 executor holds (the executed deltas integrated the way the executor does) and the standoff measured there,
@@ -47,6 +48,8 @@ class Fallback:
         stall_time: float = 2.0,
         stall_distance: float = 0.0005,
         first_time: float | None = None,
+        first_options: dict[str, Any] | None = None,
+        then_options: dict[str, Any] | None = None,
     ) -> None:
         for field, value in (("stall_time", stall_time), ("stall_distance", stall_distance)):
             if not (np.isfinite(value) and value > 0):
@@ -55,8 +58,8 @@ class Fallback:
             raise FallbackConfigError(
                 f"fallback first_time must be finite and > 0 (or unset), got {first_time!r}"
             )
-        self.first = _make(first, {"path": path} if path is not None else {})
-        self.then = _make(then, {})
+        self.first = _make(first, {**({"path": path} if path is not None else {}), **(first_options or {})})
+        self.then = _make(then, dict(then_options or {}))
         self.stall_time, self.stall_distance = float(stall_time), float(stall_distance)
         self.first_time = None if first_time is None else float(first_time)
         # The labels of a privileged part (gt_pose reads the true port) are the chain's.
@@ -127,7 +130,9 @@ def _make(spec: Any, kwargs: dict[str, Any]) -> Any:
     """A policy from a registered name (with kwargs), or the policy object itself."""
     if not isinstance(spec, str):
         if kwargs:
-            raise FallbackConfigError("fallback path applies to a policy named by its registry name")
+            raise FallbackConfigError(
+                "fallback path and *_options apply to a policy named by its registry name"
+            )
         return spec
     if spec == Fallback.name:
         raise FallbackConfigError("fallback cannot chain itself; name two other last-mile policies")

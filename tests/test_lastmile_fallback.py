@@ -83,7 +83,12 @@ def test_bad_options_name_the_field():
         Fallback(first=Scripted(), then=Recorder(), first_time=float("nan"))
     with pytest.raises(FallbackConfigError, match="chain itself"):
         Fallback(first="fallback", then=Recorder())
+    with pytest.raises(FallbackConfigError, match="registry name"):
+        Fallback(first=Scripted(), then=Recorder(), first_options={"moves": 2})
     assert "fallback" in registry.available()
+    # Each part's options reach its constructor: two settings of search in one chain.
+    chain = Fallback(first="search", then="search", first_options={"follow_gain": 0.0})
+    assert chain.first.config.follow_gain == 0.0 and chain.then.config.follow_gain == 0.3
 
 
 def test_a_stalled_first_policy_is_finished_by_search_in_the_cell(sample_trials):
