@@ -138,6 +138,12 @@ def pose_from_dict(d: dict) -> Mat4:
     return make_T(quat_wxyz_to_rot(d["quat_wxyz"]), d["xyz"])
 
 
+def pose7_to_T(pose: ArrayLike) -> Mat4:
+    """World xyz + quaternion wxyz (an observation's `tcp_pose`) -> 4x4."""
+    p = np.asarray(pose, dtype=float).reshape(7)
+    return make_T(quat_wxyz_to_rot(p[3:]), p[:3])
+
+
 def angle_between(a: ArrayLike, b: ArrayLike) -> float:
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)

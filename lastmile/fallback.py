@@ -28,7 +28,7 @@ from insertkit.api import Handoff, Task, parse_action
 from insertkit.errors import InsertkitError
 from insertkit.geometry_ctrl.actions import apply_delta
 from insertkit.geometry_ctrl.standoff import axis_offset
-from insertkit.transforms import make_T, quat_wxyz_to_rot
+from insertkit.transforms import pose7_to_T
 
 
 class FallbackConfigError(InsertkitError, ValueError):
@@ -121,8 +121,7 @@ class Fallback:
         self._log.append((self.switched_at, f"then: {_name(self.then)} at standoff {1e3 * standoff:.1f} mm"))
 
     def _standoff(self, obs: Mapping[str, Any]) -> float:
-        p = np.asarray(obs["tcp_pose"], float)
-        world_T_tip = make_T(quat_wxyz_to_rot(p[3:]), p[:3]) @ np.asarray(self.handoff.tcp_T_tip, float)
+        world_T_tip = pose7_to_T(obs["tcp_pose"]) @ np.asarray(self.handoff.tcp_T_tip, float)
         return axis_offset(world_T_tip, self.handoff.world_T_port, self.handoff.entrance_depth).standoff
 
 

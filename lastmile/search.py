@@ -45,7 +45,7 @@ import numpy as np
 from insertkit.api import Handoff, ImpedanceGains, LastMileAction, Task
 from insertkit.geometry_ctrl.actions import delta_action
 from insertkit.geometry_ctrl.standoff import DescentProfile, axis_offset
-from insertkit.transforms import Mat4, inv, make_T, quat_wxyz_to_rot, so3_exp, so3_log, translation
+from insertkit.transforms import Mat4, inv, pose7_to_T, so3_exp, so3_log, translation
 
 
 @dataclass(frozen=True)
@@ -250,8 +250,7 @@ class SpiralSearch:
 
     # --- geometry ---------------------------------------------------------------------------------
     def _measure(self, obs: Mapping[str, Any]) -> _Measured:
-        p = np.asarray(obs["tcp_pose"], float)
-        world_T_tcp = make_T(quat_wxyz_to_rot(p[3:]), p[:3])
+        world_T_tcp = pose7_to_T(obs["tcp_pose"])
         world_T_tip = world_T_tcp @ self._tip
         off = axis_offset(world_T_tip, self._port, self._E)
         port_T_tip = inv(self._port) @ world_T_tip

@@ -24,18 +24,12 @@ from numpy.typing import ArrayLike, NDArray
 from torch import Tensor, nn
 
 from insertkit.lastmile.rl.nets import mlp
-from insertkit.transforms import Mat4, inv, make_T, quat_wxyz_to_rot, so3_log
+from insertkit.transforms import inv, pose7_to_T, so3_log
 
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 # --- relative frame -------------------------------------------------------------------------------
-def pose7_to_T(pose: ArrayLike) -> Mat4:
-    """World xyz + quaternion wxyz (the env's `tcp_pose`) -> 4x4."""
-    p = np.asarray(pose, dtype=float).reshape(7)
-    return make_T(quat_wxyz_to_rot(p[3:]), p[:3])
-
-
 def relative_pose(start_pose: ArrayLike, tcp_pose: ArrayLike) -> NDArray[np.float64]:
     """start_T_tcp as (x, y, z, rotation vector) from two env `tcp_pose` values."""
     T = inv(pose7_to_T(start_pose)) @ pose7_to_T(tcp_pose)
