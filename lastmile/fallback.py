@@ -35,6 +35,35 @@ class FallbackConfigError(InsertkitError, ValueError):
     """A fallback option out of range, or a policy named for both parts."""
 
 
+class StallClock:
+    """Whether the measured tip has stopped advancing: no `distance` (m) of progress along the handoff's
+    estimated port axis for `time` seconds of policy time. Reads deploy inputs only (the observation's
+    measured TCP pose and the handoff's estimates). The fallback's switch, and the trainer's stall-triggered
+    takeover (`lastmile.training.rollout`), so training hands over where deployment would."""
+
+    def __init__(self, handoff: Handoff, time: float = 2.0, distance: float = 0.0005) -> None:
+        self.check(time, distance)
+        self.handoff, self.time, self.distance = handoff, float(time), float(distance)
+        self.best = np.inf  # deepest standoff so far (m; smaller is further in)
+        self.t_progress = 0.0
+        self.standoff = float(handoff.standoff)
+
+    @staticmethod
+    def check(time: float, distance: float) -> None:
+        for field, value in (("stall_time", time), ("stall_distance", distance)):
+            if not (np.isfinite(value) and value > 0):
+                raise FallbackConfigError(f"fallback {field} must be finite and > 0, got {value!r}")
+
+    def update(self, obs: Mapping[str, Any], t: float) -> bool:
+        """Take the observation at policy time `t` (s); True when stalled."""
+        world_T_tip = pose7_to_T(obs["tcp_pose"]) @ np.asarray(self.handoff.tcp_T_tip, float)
+        h = self.handoff
+        self.standoff = axis_offset(world_T_tip, h.world_T_port, h.entrance_depth).standoff
+        if self.standoff < self.best - self.distance:
+            self.best, self.t_progress = self.standoff, t
+        return t - self.t_progress >= self.time - 1e-9  # policy times are multiples of policy_dt
+
+
 class Fallback:
     """`first`, then `then` from where `first` stalls; see the module docstring."""
 
@@ -51,9 +80,7 @@ class Fallback:
         first_options: dict[str, Any] | None = None,
         then_options: dict[str, Any] | None = None,
     ) -> None:
-        for field, value in (("stall_time", stall_time), ("stall_distance", stall_distance)):
-            if not (np.isfinite(value) and value > 0):
-                raise FallbackConfigError(f"fallback {field} must be finite and > 0, got {value!r}")
+        StallClock.check(stall_time, stall_distance)
         if first_time is not None and not (np.isfinite(first_time) and first_time > 0):
             raise FallbackConfigError(
                 f"fallback first_time must be finite and > 0 (or unset), got {first_time!r}"
@@ -76,8 +103,7 @@ class Fallback:
         self.switched_at = None
         self.t, self._k = 0.0, 0
         self._cmd = np.asarray(handoff.world_T_tcp, float).copy()
-        self._best = np.inf  # deepest standoff so far (m; smaller is further in)
-        self._t_progress = 0.0
+        self._clock = StallClock(handoff, self.stall_time, self.stall_distance)
         self._log = [(0.0, f"first: {_name(self.first)}")]
 
     def set_port_truth(self, world_T_port: Any) -> None:
@@ -87,11 +113,11 @@ class Fallback:
                 part.set_port_truth(world_T_port)
 
     def act(self, obs: Mapping[str, Any]) -> Any:
-        standoff = self._standoff(obs)
-        if standoff < self._best - self.stall_distance:
-            self._best, self._t_progress = standoff, self.t
-        if self.active is self.first and self._stalled():
-            self._switch(standoff)
+        stalled = self._clock.update(obs, self.t)
+        if self.first_time is not None and self.t >= self.first_time - 1e-9:
+            stalled = True
+        if self.active is self.first and stalled:
+            self._switch(self._clock.standoff)
         action = self.active.act(obs)
         a, _ = parse_action(action)
         self._cmd = apply_delta(self._cmd, a, self.handoff.action_scale)  # what the executor commands next
@@ -107,22 +133,12 @@ class Fallback:
         return self._log + [(round(self.switched_at + t, 3), f"then {what}") for t, what in after or ()]
 
     # --- internals ----------------------------------------------------------------------------------
-    def _stalled(self) -> bool:
-        eps = 1e-9  # policy times are multiples of policy_dt
-        if self.first_time is not None and self.t >= self.first_time - eps:
-            return True
-        return self.t - self._t_progress >= self.stall_time - eps
-
     def _switch(self, standoff: float) -> None:
         h = dataclasses.replace(self.handoff, world_T_tcp=self._cmd.copy(), standoff=standoff)
         self.then.reset(self.task, h)
         self.active = self.then
         self.switched_at = round(self.t, 3)
         self._log.append((self.switched_at, f"then: {_name(self.then)} at standoff {1e3 * standoff:.1f} mm"))
-
-    def _standoff(self, obs: Mapping[str, Any]) -> float:
-        world_T_tip = pose7_to_T(obs["tcp_pose"]) @ np.asarray(self.handoff.tcp_T_tip, float)
-        return axis_offset(world_T_tip, self.handoff.world_T_port, self.handoff.entrance_depth).standoff
 
 
 def _make(spec: Any, kwargs: dict[str, Any]) -> Any:
@@ -144,4 +160,4 @@ def _name(policy: Any) -> str:
     return str(getattr(policy, "name", type(policy).__name__))
 
 
-__all__ = ["Fallback", "FallbackConfigError"]
+__all__ = ["Fallback", "FallbackConfigError", "StallClock"]

@@ -54,6 +54,20 @@ def train(
         float, typer.Option(help="... annealed linearly down to this (never above --intervene).")
     ] = 0.1,
     intervene_after: Annotated[int, typer.Option(help="Actor steps before the takeover.")] = 30,
+    takeover: Annotated[
+        str,
+        typer.Option(
+            help="Who takes over: expert (privileged) or a last-mile plugin (search: deploy inputs only, "
+            "with --prior-option when it is --prior-policy)."
+        ),
+    ] = "expert",
+    intervene_on: Annotated[
+        str,
+        typer.Option(
+            help="When the takeover starts: steps (after --intervene-after) or stall (past them, once the "
+            "measured tip has not advanced 0.5 mm in 2 s: the fallback policy's rule)."
+        ),
+    ] = "steps",
     residual: Annotated[
         bool | None,
         typer.Option(
@@ -248,6 +262,8 @@ def train(
             intervene=intervene,
             intervene_final=intervene_final,
             intervene_after=intervene_after,
+            takeover=takeover,
+            intervene_on=intervene_on,
             eval_episodes=eval_episodes,
             threads=threads,
             warm_start=WarmStartConfig(actor_steps=pretrain_actor, critic_steps=critic_warmup),
@@ -276,7 +292,7 @@ def train(
             bar.n = min(steps, int(data["env_steps"]))
             bar.set_postfix_str(
                 f"ep {data['index']} {data['plug_type']} {data['tier3_kind']} T3 {data['tier3']:.0f}"
-                + (" (expert)" if data["intervened"] else "")
+                + (f" ({takeover} took over)" if data["intervened"] else "")
             )
             bar.refresh()
         elif event == "bc":

@@ -93,6 +93,15 @@ class TrainConfig:
     intervene: float = 0.5  # probability of a privileged takeover per online episode (0: the research's RLPD)
     intervene_final: float = 0.1  # ... annealed linearly to this over the run
     intervene_after: int = 30  # actor steps before the takeover
+    # Who takes over an online episode: "expert" (the privileged expert) or an installed last-mile plugin
+    # (e.g. "search", with the prior's options when it is the prior's policy): deploy inputs only.
+    takeover: str = "expert"
+    # When: "steps", after `intervene_after` actor steps; "stall", once past them the measured tip has not
+    # advanced `stall_distance` along the estimated axis for `stall_time` s (the `fallback` policy's rule:
+    # training hands over where the deployed chain would, and the learner sees the finish that follows).
+    intervene_on: str = "steps"
+    stall_time: float = 2.0  # s
+    stall_distance: float = 0.0005  # m
     inhand_noise: tuple[float, float] = (0.0003, 0.005)  # m, rad: sigma of the in-hand estimate's error
     handoff_noise: float = 0.0005  # m: sigma of the lateral handoff error (LastMileConfig.handoff_noise)
     checkpoint_every: int = 10  # episodes
@@ -153,6 +162,12 @@ class TrainConfig:
             raise TrainingError(
                 f"TrainConfig.eval_handoff {self.eval_handoff!r} is not known; use one of {', '.join(EVAL_HANDOFFS)}"
             )
+        if self.intervene_on not in ("steps", "stall"):
+            raise TrainingError(
+                f"TrainConfig.intervene_on {self.intervene_on!r} is not known; use steps or stall"
+            )
+        if not (self.stall_time > 0 and self.stall_distance > 0):
+            raise TrainingError("TrainConfig.stall_time and stall_distance must be > 0 (s, m)")
         if self.reward not in ("sim", "classifier"):
             raise TrainingError(f"TrainConfig.reward {self.reward!r} is not known; use sim or classifier")
         if (self.reward == "classifier") != (self.success_model is not None):

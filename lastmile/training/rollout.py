@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from insertkit.api import Handoff, InvalidActionError, LastMilePolicy, parse_action
 from insertkit.lastmile import registry
+from insertkit.lastmile.fallback import StallClock
 from insertkit.lastmile.learned import Featurizer
 from insertkit.lastmile.training.intervention import PrivilegedExpert
 from insertkit.lastmile.training.scenarios import scenario_start
@@ -209,6 +210,12 @@ class Rollout:
             features = self.features_fn(obs["images"])
         return feat.inputs(obs, world_T_port=truth, features=features)
 
+    def _continued(self, handoff: Handoff, clock: StallClock) -> Handoff:
+        """The handoff as seen from now: the env's command and the standoff measured there."""
+        return dataclasses.replace(
+            handoff, world_T_tcp=self.env.commanded_world_T_tcp.copy(), standoff=clock.standoff
+        )
+
     def episode(
         self,
         index: int,
@@ -222,6 +229,7 @@ class Rollout:
         takeover: Callable[[], Takeover] = ExpertTakeover,
         shadow: Callable[[], Takeover] | None = None,
         scenario: str | None = None,
+        stall: tuple[float, float] | None = None,
     ) -> EpisodeResult:
         """One episode from a fresh handoff. `actor(inputs) -> actor action`; with `intervene_after`, a
         `takeover()` (the privileged expert by default) acts from that step on. `port_truth`: gt_pose reads
@@ -229,7 +237,10 @@ class Rollout:
         images (a deployed actor). `shadow()`: a teacher that sees every step from the handoff, told the
         executed command, and whose action (as an actor output) is recorded instead of the actor's: DAgger's
         labels of the learner's own states (not what was executed: for cloning, not for a critic).
-        `scenario`: a failure start ("s1", "s2": `scenarios.py`) instead of the nominal handoff."""
+        `scenario`: a failure start ("s1", "s2": `scenarios.py`) instead of the nominal handoff.
+        `stall` (seconds, metres): the takeover waits, past `intervene_after`, until the measured tip has
+        not advanced that far along the estimated axis for that long (the `fallback` policy's rule, deploy
+        inputs only), and starts from the command the env holds, not the handoff's."""
         rng = np.random.default_rng([seed, index, 7])
         options = None
         if scenario is not None:  # its own stream: the nominal draws of the episode are unchanged
@@ -247,11 +258,13 @@ class Rollout:
         transitions: list[tuple] = []
         mask: list[bool] = []
         trace: list[StepState] = []
+        clock = None if stall is None else StallClock(handoff, *stall)
         ret = 0.0
         while True:
-            if intervene_after is not None and expert is None and featurizer.k >= intervene_after:
+            stalled = clock is None or clock.update(obs, featurizer.k * self.env.config.policy_dt)
+            if intervene_after is not None and expert is None and featurizer.k >= intervene_after and stalled:
                 expert = takeover()
-                expert.start(self.env, handoff)
+                expert.start(self.env, handoff if clock is None else self._continued(handoff, clock))
             # A takeover may decline a step (an operator without the deadman): the actor acts then.
             a_env = expert.act(self.env, obs) if expert is not None else None
             took = a_env is not None

@@ -194,6 +194,7 @@ class Trainer:
         # (the automatic takeover is then off), within the curriculum's phase; `ask`: the operator's y/n
         # of the recovery gate instead of the automatic one.
         self.operator, self.ask = operator, ask
+        self.takeover = self._plugin(c.takeover)  # made once now: an unknown name fails before the prior
         self.curriculum = curriculum or InterventionCurriculum()
         self.logdir = Path(logdir)
         self.logdir.mkdir(parents=True, exist_ok=True)
@@ -533,7 +534,9 @@ class Trainer:
             feat,
             c.seed,
             intervene_after=c.intervene_after if intervene else None,
+            takeover=self.takeover,
             scenario=start,
+            stall=(c.stall_time, c.stall_distance) if c.intervene_on == "stall" else None,
         )
 
     def _select(
