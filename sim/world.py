@@ -19,6 +19,7 @@ import numpy as np
 from insertkit.board import cad
 from insertkit.board.config import HOME_JOINT_NAMES, NIC_RAILS, SC_RAILS, Trial
 from insertkit.calib.camera import CAMERA_NAMES, FOVY_DEG, CameraModel, nominal_rig
+from insertkit.calib.global_camera import GLOBAL_CAMERA, SIDE_CAMERA  # noqa: F401 (the render name, re-exported)
 from insertkit.sim.assets import ur5e_mjcf_path
 from insertkit.transforms import Mat4, make_T, rot_to_quat_wxyz, rot_z, translation
 
@@ -26,9 +27,6 @@ JOINT_NAMES = HOME_JOINT_NAMES  # the arm's joints, in the engine's order
 TORQUE_LIMITS = (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)  # N m, Menagerie force ranges
 WORLD_T_ROBOT_BASE = make_T(rot_z(-np.pi), (-0.2, 0.2, 1.14))  # reference: UR5e base_link pose
 TABLE_TOP_Z = 1.14
-GLOBAL_CAMERA = "global"
-GLOBAL_CAMERA_POS = "0.16 -0.58 1.30"  # m, world: 0.48 m from the board range's centre, 16 cm above it
-GLOBAL_CAMERA_XYAXES = "1 0 0 0 0.298 0.954"  # looks along +y, 17 deg down
 # Menagerie's `base` body is the ROS base_link once its own quat (0 0 0 -1) is removed: with it the
 # reference's home TCP (base_link -0.371, 0.195, 0.329) comes out mirrored. The workcell places the body
 # at the reference base pose directly, and pinocchio (which drops root poses anyway) agrees.
@@ -390,9 +388,7 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
     )
     # The global observer (HIL-SERL's third camera): fixed in the cell, a side view of the whole board
     # range (BOARD_X_RANGE x BOARD_Y_RANGE), looking across it from -y and slightly down.
-    ET.SubElement(
-        world, "camera", name=GLOBAL_CAMERA, pos=GLOBAL_CAMERA_POS, xyaxes=GLOBAL_CAMERA_XYAXES, fovy="50"
-    )
+    ET.SubElement(world, "camera", **SIDE_CAMERA.mjcf_attributes())
     base = world.find("body")
     world.remove(base)
     base.set("quat", "1 0 0 0")

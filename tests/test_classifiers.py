@@ -289,12 +289,7 @@ def test_the_cli_fits_both_models_on_a_recorded_set(recorded, tmp_path, capsys):
 def test_the_zoomed_global_view_is_a_crop_around_the_plug_of_a_larger_render():
     import dataclasses
 
-    from insertkit.lastmile.training.classify.global_view import (
-        GlobalView,
-        crop_around,
-        project,
-        render_global,
-    )
+    from insertkit.calib.global_camera import SIDE_CAMERA, GlobalView, crop_around, render_global
     from insertkit.sim.env import LastMileConfig, LastMileEnv
 
     image = np.arange(10 * 12).reshape(10, 12, 1).astype(np.uint8)
@@ -307,7 +302,7 @@ def test_the_zoomed_global_view_is_a_crop_around_the_plug_of_a_larger_render():
     crop = render_global(cell, obs["tcp_pose"], view)
     whole = cell.render("global", 96, 96)
     env_tip = cell.world_T_tip()[:3, 3]
-    u, v = project(cell.model, cell.data, env_tip, 96)
+    u, v = SIDE_CAMERA.project(env_tip, 96)
     env.close()
     # The crop is a window of the 3x render, and the (true) plug tip is inside it.
     hits = [

@@ -21,6 +21,22 @@ def _pixel(model, data, point, width, height):
     return width / 2 + f * x / -z, height / 2 - f * y / -z, -z
 
 
+def test_the_cells_global_camera_is_its_configured_calibration():
+    # The calibration a deployed view crops with (`calib.global_camera.SIDE_CAMERA`) is the camera the
+    # simulator renders: the same pose and projection, to rounding.
+    from insertkit.calib.global_camera import SIDE_CAMERA
+    from insertkit.sim.workcell import Workcell
+
+    cell = Workcell(random_trial(np.random.default_rng(4), "sfp"), 0)
+    cam = cell.model.camera(GLOBAL_CAMERA).id
+    T = SIDE_CAMERA.world_T_cam
+    assert np.allclose(T[:3, :3], cell.data.cam_xmat[cam].reshape(3, 3), atol=1e-6)
+    assert np.allclose(T[:3, 3], cell.data.cam_xpos[cam], atol=1e-9)
+    point = (0.2, -0.1, BOARD_Z)
+    u, v, _ = _pixel(cell.model, cell.data, point, 224, 224)
+    assert np.allclose(SIDE_CAMERA.project(point, 224), (u, v), atol=1e-3)
+
+
 def test_the_global_camera_sees_every_board_position_from_the_side():
     from insertkit.sim.workcell import Workcell
 

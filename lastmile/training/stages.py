@@ -1,5 +1,5 @@
 """Stage labels of the last mile from the privileged state (training only): the targets of a stage
-classifier over the global observer's view (`sim.world.GLOBAL_CAMERA`, a fixed side view of the board).
+classifier over the global observer's view (`calib.global_camera.SIDE_CAMERA`, a fixed side view of the board).
 
 - `approach`: the tip more than `align_standoff` before the mouth;
 - `align`: closing in, between that and the mouth plane;

@@ -4,8 +4,8 @@ deploy-time inputs as frozen trunk features and its privileged labels, one shard
 Per step (the reset observation is step 0): the tared F/T, the three wrist views' trunk features
 (`WRIST_TRUNK`, float16 like the replay buffers; every `wrist_every`-th step and the last), and, privileged (`priv_` fields, training labels only):
 the true tip pose in the port frame, its stage (`stages.stage_label`) and whether the tip is at the seat.
-Every `global_every`-th step (and the last), the global observer's 224 px view (`global_view.py`: the whole
-side view of `sim.world.GLOBAL_CAMERA`, or with `global_zoom` a crop around the TCP of a larger render)
+Every `global_every`-th step (and the last), the global observer's 224 px view (`calib.global_camera`: the whole
+side view of `calib.global_camera.SIDE_CAMERA`, or with `global_zoom` a crop around the TCP of a larger render)
 as trunk features (`GLOBAL_TRUNK`, float32). Per episode: the recipe, its seed and the privileged outcome
 (the simulator's insertion event in the target port).
 
@@ -30,9 +30,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.atomic import atomic_write, atomic_write_json
+from insertkit.calib.global_camera import GlobalView, render_global
 from insertkit.errors import InsertkitError
 from insertkit.lastmile.learned import KINDS, BaseConfig, Featurizer
-from insertkit.lastmile.training.classify.global_view import GlobalView, render_global
 from insertkit.lastmile.training.classify.trunks import GLOBAL_TRUNK, WRIST_TRUNK, FrameFeatures
 from insertkit.lastmile.training.rollout import EpisodeResult, Rollout, plugin_takeover
 from insertkit.lastmile.training.stages import STAGES, StageConfig, stage_label

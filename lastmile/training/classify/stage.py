@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from insertkit.lastmile.training.classify.global_view import GlobalView
+from insertkit.calib.global_camera import GlobalView
 from insertkit.lastmile.training.classify.heads import (
     FitConfig,
     Head,
