@@ -333,7 +333,9 @@ class StagedPolicy:
             self.lastmile.set_port_truth(
                 truth_of(cell, f"last mile {self.lastmile.name!r}").port().world_T_port
             )
-        executor = LastMileExecutor(cell, handoff, c.image_size)
+        # A policy that reads the global camera names its view (a learned kind with a stage model).
+        view = getattr(self.lastmile, "global_view", None)
+        executor = LastMileExecutor(cell, handoff, c.image_size, global_view=view)
         t0 = cell.time
         while not (cell.done or executor.finished) and cell.time - t0 < c.time_cap:
             executor.step(self.lastmile.act(executor.observe()))

@@ -28,7 +28,10 @@ and optionally `fit(...)`, `save(path)`, `load(path)`.
 
 Observations (`OBSERVATION_FIELDS`): `images` (3, n, n, 3) uint8 left/center/right, tared `ft` (6,)
 float32 in the F/T sensor frame (axes of the TCP), `tcp_pose` (7,) float32 world xyz + quaternion wxyz,
-`tcp_vel` (6,) float32 world linear + angular, `plug_type` int64 (`PLUG_INDEX`: 0 sfp, 1 sc).
+`tcp_vel` (6,) float32 world linear + angular, `plug_type` int64 (`PLUG_INDEX`: 0 sfp, 1 sc). Where the
+cell is configured with a global view (`calib.global_camera.GlobalView`: the executor's and the env's
+`global_view`), `global` (g, g, 3) uint8 is the fixed global camera's view too (`GLOBAL_OBSERVATION`); a
+policy that reads it says which view by its own `global_view` attribute.
 
 An action is a bounded 6-DoF Cartesian delta of the commanded TCP target in the TCP frame: six numbers in
 [-1, 1] scaled by `handoff.action_scale` (`DEFAULT_ACTION_SCALE`: 2 mm and 0.02 rad per step), or a
@@ -97,6 +100,7 @@ OBSERVATION_FIELDS: dict[str, ObservationField] = {
     "plug_type": ObservationField((), "int64", "0 sfp, 1 sc", categories=len(PLUG_INDEX)),
 }
 OBSERVATION_KEYS = tuple(OBSERVATION_FIELDS)
+GLOBAL_OBSERVATION = "global"  # the optional global camera view (module docstring)
 
 
 def state_observation(
@@ -350,6 +354,7 @@ __all__ = [
     "DEFAULT_ACTION_SCALE",
     "DEFAULT_GAINS",
     "FT_LIMIT",
+    "GLOBAL_OBSERVATION",
     "IMAGE_SIZE",
     "MAX_WRENCH",
     "OBSERVATION_FIELDS",

@@ -93,6 +93,15 @@ class Fallback:
         self.privileged: tuple[str, ...] = tuple(getattr(self.first, "privileged", ())) + tuple(
             getattr(self.then, "privileged", ())
         )
+        # The global camera's view a part reads (the executor renders it when named here).
+        views = {
+            v
+            for v in (getattr(self.first, "global_view", None), getattr(self.then, "global_view", None))
+            if v
+        }
+        if len(views) > 1:
+            raise FallbackConfigError(f"fallback parts read different global views {sorted(map(str, views))}")
+        self.global_view = views.pop() if views else None
         self._log: list[tuple[float, str]] = []
         self.switched_at: float | None = None
 

@@ -31,6 +31,7 @@ from insertkit.api import (
     CAMERAS,
     DEFAULT_ACTION_SCALE,
     DEFAULT_GAINS,
+    GLOBAL_OBSERVATION,
     IMAGE_SIZE,
     MAX_WRENCH,
     OBSERVATION_KEYS,
@@ -43,6 +44,7 @@ from insertkit.api import (
     parse_action,
     state_observation,
 )
+from insertkit.calib.global_camera import GlobalView, render_global
 from insertkit.geometry_ctrl.actions import apply_delta, clip_gains
 from insertkit.robot_io import RobotIO
 from insertkit.transforms import Mat4
@@ -51,28 +53,39 @@ from insertkit.transforms import Mat4
 # --- observations ---------------------------------------------------------------------------------
 class Observation(Mapping):
     """The deploy observation of a cell (`insertkit.api.OBSERVATION_FIELDS`, as `sim.env.LastMileEnv`
-    observes it), with images rendered on first access."""
+    observes it), with images rendered on first access; with `global_view`, the global camera's view too
+    (`global`)."""
 
-    def __init__(self, cell: RobotIO, image_size: int, ft: NDArray[np.float64] | None = None) -> None:
-        self._cell, self._n = cell, int(image_size)
+    def __init__(
+        self,
+        cell: RobotIO,
+        image_size: int,
+        ft: NDArray[np.float64] | None = None,
+        global_view: GlobalView | None = None,
+    ) -> None:
+        self._cell, self._n, self._global = cell, int(image_size), global_view
         raw = cell.ft_tared() if ft is None else ft
         self._data, self.sensor_fault = state_observation(
             raw, cell.world_T_tcp(), cell.tcp_twist_world(), cell.plug_type
         )
+        self._keys = OBSERVATION_KEYS + ((GLOBAL_OBSERVATION,) if global_view is not None else ())
 
     def __getitem__(self, key: str) -> Any:
+        if key not in self._keys:
+            raise KeyError(f"observation has no key {key!r}; keys: {list(self._keys)}")
         if key == "images" and "images" not in self._data:
             n = self._n
             self._data["images"] = np.stack([self._cell.render(c, n, n) for c in CAMERAS]).astype(np.uint8)
-        if key not in OBSERVATION_KEYS:
-            raise KeyError(f"observation has no key {key!r}; keys: {list(OBSERVATION_KEYS)}")
+        if key == GLOBAL_OBSERVATION and key not in self._data:
+            assert self._global is not None
+            self._data[key] = render_global(self._cell, self._data["tcp_pose"], self._global)
         return self._data[key]
 
     def __iter__(self) -> Iterator[str]:
-        return iter(OBSERVATION_KEYS)
+        return iter(self._keys)
 
     def __len__(self) -> int:
-        return len(OBSERVATION_KEYS)
+        return len(self._keys)
 
     @property
     def images_rendered(self) -> bool:
@@ -87,6 +100,7 @@ class LastMileExecutor:
     cell: RobotIO
     handoff: Handoff
     image_size: int = IMAGE_SIZE
+    global_view: GlobalView | None = None  # the global camera's view in every observation (`global`)
     world_T_cmd: Mat4 = field(init=False)
     gains: ImpedanceGains = field(init=False)
     steps: int = field(default=0, init=False)
@@ -99,7 +113,7 @@ class LastMileExecutor:
         self.gains = clip_gains(self.handoff.gains, self.handoff.wrench_cap)
 
     def observe(self) -> Observation:
-        return Observation(self.cell, self.image_size)
+        return Observation(self.cell, self.image_size, global_view=self.global_view)
 
     def step(self, action: Any) -> None:
         a, gains = parse_action(action)

@@ -30,6 +30,12 @@ A deployed actor is a folder: `actor.pt` (TorchScript: inputs -> mean action in 
 `policy.json` (kind, residual scale, image size, action scale, descent profile, provenance). It runs
 without insertkit's training code or the tracker package.
 
+Every kind may also read the global observer (HIL-SERL's stage-aware third camera): a frozen stage model's
+256-d embedding of the fixed global camera's view (`calib.global_camera.GlobalView`). Training stores the
+embedding (`stage`); the deployed actor holds the stage model inside (`DeployActorGlobal`: trunk, head,
+stop-gradient) and reads the raw view (`global`), which the executor renders because the policy names its
+view (`LearnedLastMile.global_view`, from `policy.json`).
+
 One idea in one file (about 500 lines): the learned kinds share one observation pipeline and one deployed
 actor, and each kind is a few lines of it.
 """
@@ -51,6 +57,7 @@ from torch import Tensor, nn
 
 from insertkit.atomic import atomic_write, atomic_write_json
 from insertkit.board.config import Task
+from insertkit.calib.global_camera import GlobalView
 from insertkit.errors import InsertkitError
 from insertkit.geometry_ctrl.actions import apply_delta, delta_action
 from insertkit.geometry_ctrl.standoff import DescentProfile, descent_standoffs
@@ -72,6 +79,7 @@ GT_SCALE = (0.05, 0.05, 0.05, 1.0, 1.0, 1.0)  # m, rad
 GT_FINE_SCALE = (0.001, 0.001, 0.001, 0.01, 0.01, 0.01)  # m, rad
 STATE_DIM = 25
 GT_DIM = 12
+STAGE_DIM = 256  # the stage model's embedding (`lastmile.training.classify.stage.EMBEDDING_DIM`)
 
 
 class PolicyArtifactError(InsertkitError, FileNotFoundError):
@@ -295,12 +303,31 @@ class DeployActor(nn.Module):
         self.encoder, self.head, self.head_kind = encoder, head, head_kind
 
     def forward(self, state: Tensor, plug_type: Tensor, images: Tensor, gt: Tensor) -> Tensor:
-        obs = {"state": state, "plug_type": plug_type, "images": images, "gt": gt}
+        return self.act({"state": state, "plug_type": plug_type, "images": images, "gt": gt})
+
+    def act(self, obs: dict[str, Tensor]) -> Tensor:
         z = self.encoder(obs)
         if self.head_kind == "sac":
             return self.head.deterministic(z)
         mean = self.head(z).chunk(2, dim=-1)[0]
         return mean.clamp(-1.0, 1.0)
+
+
+class DeployActorGlobal(DeployActor):
+    """A `DeployActor` that also reads the global view: `stage_embedder` (frozen) maps the (B, g, g, 3)
+    uint8 view to the (B, STAGE_DIM) embedding the encoder's `stage` part was trained on."""
+
+    def __init__(
+        self, encoder: nn.Module, head: nn.Module, head_kind: str, stage_embedder: nn.Module
+    ) -> None:
+        super().__init__(encoder, head, head_kind)
+        self.stage_embedder = stage_embedder
+
+    def forward(  # type: ignore[override]
+        self, state: Tensor, plug_type: Tensor, images: Tensor, gt: Tensor, global_view: Tensor
+    ) -> Tensor:
+        stage = self.stage_embedder(global_view)
+        return self.act({"state": state, "plug_type": plug_type, "images": images, "gt": gt, "stage": stage})
 
 
 class BCHead(nn.Module):
@@ -314,14 +341,20 @@ class BCHead(nn.Module):
         return self.net(z)
 
 
-def example_inputs(kind: PolicyKind, image_size: int, batch: int = 1) -> tuple[Tensor, ...]:
+def example_inputs(
+    kind: PolicyKind, image_size: int, batch: int = 1, global_view: GlobalView | None = None
+) -> tuple[Tensor, ...]:
     n = int(image_size) if kind.images else 1
-    return (
+    inputs = (
         torch.zeros(batch, STATE_DIM),
         torch.zeros(batch, dtype=torch.int64),
         torch.zeros(batch, 3, n, n, 3, dtype=torch.uint8),
         torch.zeros(batch, GT_DIM),
     )
+    if global_view is None:
+        return inputs
+    g = int(global_view.size)
+    return (*inputs, torch.zeros(batch, g, g, 3, dtype=torch.uint8))
 
 
 def export_actor(
@@ -335,19 +368,29 @@ def export_actor(
     image_size: int,
     action_scale: tuple[float, float],
     provenance: Mapping[str, Any] | None = None,
+    stage_embedder: nn.Module | None = None,
+    global_view: GlobalView | None = None,
 ) -> Path:
-    """Trace the actor into `directory/actor.pt` (TorchScript) and write `policy.json`, atomically."""
+    """Trace the actor into `directory/actor.pt` (TorchScript) and write `policy.json`, atomically. With
+    `stage_embedder` (the global view -> the `stage` input), the actor reads `global_view` too."""
     import copy
 
+    if (stage_embedder is None) != (global_view is None):
+        raise ValueError("export_actor: stage_embedder and global_view go together")
     root = Path(directory)
     root.mkdir(parents=True, exist_ok=True)
-    module = DeployActor(copy.deepcopy(encoder).eval(), copy.deepcopy(head).eval(), head_kind).eval()
+    parts = (copy.deepcopy(encoder).eval(), copy.deepcopy(head).eval(), head_kind)
+    if stage_embedder is None:
+        module: DeployActor = DeployActor(*parts).eval()
+    else:
+        module = DeployActorGlobal(*parts, copy.deepcopy(stage_embedder).eval()).eval()
     with torch.no_grad(), warnings.catch_warnings():
         # TorchScript is what the issue asks for and what runs without Python deps; torch 2.13 marks it
         # deprecated in favour of torch.export, whose artifacts need the same torch to load.
         warnings.simplefilter("ignore", DeprecationWarning)
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
-        traced = torch.jit.trace(module, example_inputs(kind, image_size), check_trace=False)
+        example = example_inputs(kind, image_size, global_view=global_view)
+        traced = torch.jit.trace(module, example, check_trace=False)
     buf = _bytes_of(traced)
     atomic_write(root / ACTOR_FILE, lambda f: f.write(buf))
     meta = {
@@ -360,6 +403,8 @@ def export_actor(
         "state_dim": STATE_DIM,
         "provenance": dict(provenance or {}),
     }
+    if global_view is not None:
+        meta["global_view"] = asdict(global_view)
     atomic_write_json(root / META_FILE, meta)
     return root
 
@@ -424,6 +469,8 @@ class LearnedLastMile:
         self.image_size = int(meta["image_size"])
         # gt_pose reads the true port (privileged by design): the staged pipeline hands it over.
         self.privileged: tuple[str, ...] = (PORT_TRUTH,) if self.kind.gt_pose else ()
+        # The global camera's view it reads (the executor renders it into every observation), or None.
+        self.global_view = GlobalView(**meta["global_view"]) if meta.get("global_view") else None
         self._port_truth: Mat4 | None = None
 
     def _resolve(self, path: str | os.PathLike[str] | None) -> Path:
@@ -454,6 +501,8 @@ class LearnedLastMile:
                 "truth is handed over (insertkit episode --policy gt_pose, labelled privileged: port truth)"
             )
         x = self.featurizer.inputs(obs, world_T_port=self._port_truth)
+        if self.global_view is not None:
+            x["global"] = obs["global"]
         a = self.actor_action(x)
         action = self.featurizer.compose(a)
         self.featurizer.advance(action)
@@ -471,13 +520,16 @@ class LearnedLastMile:
                 f"run the staged pipeline with image_size {n}"
             )
         gt = torch.from_numpy(x["gt"][None]) if self.kind.gt_pose else torch.zeros(1, GT_DIM)
-        out = self.actor(
-            torch.from_numpy(x["state"][None]),
-            torch.tensor([int(x["plug_type"])], dtype=torch.int64),
-            images,
-            gt,
-        )
-        return out[0].numpy().astype(float)
+        inputs = [torch.from_numpy(x["state"][None]), torch.tensor([int(x["plug_type"])]), images, gt]
+        if self.global_view is not None:
+            view = np.asarray(x["global"], np.uint8)
+            g = self.global_view.size
+            if view.shape != (g, g, 3):
+                raise PolicyArtifactError(
+                    f"{self.path}: reads a ({g}, {g}, 3) global view, the observation has {view.shape}"
+                )
+            inputs.append(torch.from_numpy(np.ascontiguousarray(view)[None]))
+        return self.actor(*inputs)[0].numpy().astype(float)
 
 
 class ResidualSACPolicy(LearnedLastMile):
@@ -499,11 +551,13 @@ class BCProbePolicy(LearnedLastMile):
 
 __all__ = [
     "KINDS",
+    "STAGE_DIM",
     "STATE_DIM",
     "AxialBase",
     "BCProbePolicy",
     "BaseConfig",
     "DeployActor",
+    "DeployActorGlobal",
     "Featurizer",
     "GTPosePolicy",
     "LearnedLastMile",

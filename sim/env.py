@@ -35,6 +35,7 @@ from insertkit.api import (
     CAMERAS,
     DEFAULT_ACTION_SCALE,
     DEFAULT_GAINS,
+    GLOBAL_OBSERVATION,
     IMAGE_SIZE,
     OBSERVATION_FIELDS,
     ImpedanceGains,
@@ -43,6 +44,7 @@ from insertkit.api import (
     state_observation,
 )
 from insertkit.board.config import PLUG_TYPES, Trial, random_trial
+from insertkit.calib.global_camera import GlobalView, render_global
 from insertkit.geometry_ctrl.standoff import standoff_tcp_target
 from insertkit.robot_io import robot_view
 from insertkit.sim.trace import insertion_of
@@ -122,6 +124,9 @@ def funnel_potential(tip_in_port: Mat4, entrance_depth: float, params: FunnelPar
 @dataclass(frozen=True)
 class LastMileConfig:
     image_size: int = IMAGE_SIZE  # px, square, per wrist camera
+    # The fixed global camera's view as an observation too (`global`), e.g. a stage model's
+    # (`StageModel.view`); None: not rendered (it costs a render of zoom x size px a step).
+    global_view: GlobalView | None = None
     handoff: float = 0.04  # m: plug tip standoff from the port mouth along the port axis at reset
     plug_type: str | None = None  # "sfp", "sc" or None (either, with equal odds)
     policy_dt: float = 0.05  # s per env step
@@ -204,7 +209,11 @@ class LastMileEnv(gym.Env):
         self.render_mode = render_mode
         self.metadata = {**type(self).metadata, "render_fps": round(1.0 / cfg.policy_dt)}
         n = int(cfg.image_size)
-        self.observation_space = spaces.Dict({k: _space(f, n) for k, f in OBSERVATION_FIELDS.items()})
+        fields = {k: _space(f, n) for k, f in OBSERVATION_FIELDS.items()}
+        if cfg.global_view is not None:
+            g = int(cfg.global_view.size)
+            fields[GLOBAL_OBSERVATION] = spaces.Box(0, 255, (g, g, 3), np.uint8)
+        self.observation_space = spaces.Dict(fields)
         self.action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
         self._world_options = WorldOptions(camera_scale=n / 1024, overview_size=(n, n))
         self._cell: Workcell | None = None
@@ -410,7 +419,10 @@ class LastMileEnv(gym.Env):
         if self._inject_ft_nan:
             ft = np.full(6, np.nan)
         state, fault = state_observation(ft, cell.world_T_tcp(), cell.tcp_twist_world(), cell.plug_type)
-        return {"images": images, **state}, fault
+        obs = {"images": images, **state}
+        if self.config.global_view is not None:
+            obs[GLOBAL_OBSERVATION] = render_global(cell, state["tcp_pose"], self.config.global_view)
+        return obs, fault
 
     def _info(self, fault: bool) -> dict[str, Any]:
         """The privileged labels of the step (reward, termination, diagnostics): the cell's Oracle."""

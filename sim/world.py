@@ -314,7 +314,8 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
         nominal_rig(options.camera_scale)["center"].height,
     )
     ow, oh = options.overview_size
-    ET.SubElement(visual, "global", offwidth=str(max(w, ow)), offheight=str(max(h, oh)))
+    # At least 1024 px: room for the global camera's zoomed views (`GlobalView`, zoom 3 at 224 px: 672).
+    ET.SubElement(visual, "global", offwidth=str(max(w, ow, 1024)), offheight=str(max(h, oh, 1024)))
     ET.SubElement(visual, "quality", shadowsize="0", offsamples="0")
     ET.SubElement(
         visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.5 0.5 0.5", specular="0.1 0.1 0.1"

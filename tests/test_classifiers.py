@@ -287,7 +287,6 @@ def test_the_cli_fits_both_models_on_a_recorded_set(recorded, tmp_path, capsys):
 
 
 def test_the_zoomed_global_view_is_a_crop_around_the_plug_of_a_larger_render():
-    import dataclasses
 
     from insertkit.calib.global_camera import SIDE_CAMERA, GlobalView, crop_around, render_global
     from insertkit.sim.env import LastMileConfig, LastMileEnv
@@ -296,7 +295,6 @@ def test_the_zoomed_global_view_is_a_crop_around_the_plug_of_a_larger_render():
     assert crop_around(image, 6, 5, 4)[0, 0, 0] == image[3, 4, 0]
     assert crop_around(image, -50, 99, 4)[0, 0, 0] == image[6, 0, 0]  # shifted inside, never cut
     env = LastMileEnv(LastMileConfig(image_size=16, handoff=0.01))
-    env._world_options = dataclasses.replace(env._world_options, overview_size=(96, 96))
     obs, _ = env.reset(seed=3)
     cell, view = env.cell, GlobalView(size=32, zoom=3)
     crop = render_global(cell, obs["tcp_pose"], view)

@@ -185,6 +185,13 @@ def train(
             "whose key releases drop the deadman at once)."
         ),
     ] = None,
+    global_model: Annotated[
+        Path | None,
+        typer.Option(
+            help="A stage model (insertkit classify stages --out DIR): its frozen embedding of the global "
+            "camera's view becomes an input of the policy (the seed's +Global)."
+        ),
+    ] = None,
     reward: Annotated[
         str,
         typer.Option(
@@ -280,6 +287,7 @@ def train(
             intervened_to_prior=intervened_to_prior,
             reward=reward,
             success_model=None if success_model is None else str(success_model),
+            global_model=None if global_model is None else str(global_model),
         )
     except (TrainingError, DaggerError, ValueError) as e:
         raise UsageError(str(e)) from None

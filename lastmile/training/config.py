@@ -135,6 +135,10 @@ class TrainConfig:
     # which also ends the episode, as on a real cell without ground truth (`classify/success.py`).
     reward: str = "sim"
     success_model: str | None = None
+    # The stage-aware global observer: a stage model folder (`insertkit classify stages`) whose frozen
+    # 256-d embedding of the global camera's view is an input of the actor and critics (any kind); the
+    # deployed actor holds the model and reads the view. None: no global input (the seed's Baseline).
+    global_model: str | None = None
 
     def __post_init__(self) -> None:
         if self.policy not in KINDS:

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from insertkit.api import OBSERVATION_KEYS, PLUG_TYPE_OF_INDEX, Handoff
 from insertkit.atomic import atomic_write_json
 from insertkit.errors import InsertkitError
-from insertkit.lastmile.learned import GT_DIM, STATE_DIM, BaseConfig, Featurizer, PolicyKind
+from insertkit.lastmile.learned import GT_DIM, STAGE_DIM, STATE_DIM, BaseConfig, Featurizer, PolicyKind
 from insertkit.lastmile.rl.replay import FieldSpec, ReplayBuffer
 from insertkit.lastmile.training.demos import DemoSet
 from insertkit.lastmile.training.rewards import label_transitions
@@ -41,8 +41,14 @@ class PriorError(InsertkitError, ValueError):
     """A demonstration folder that cannot become a prior (names what is wrong and the fix)."""
 
 
-def obs_specs(kind: PolicyKind, feature_shape: tuple[int, ...] | None) -> dict[str, FieldSpec]:
+def obs_specs(
+    kind: PolicyKind, feature_shape: tuple[int, ...] | None, stage: bool = False
+) -> dict[str, FieldSpec]:
+    """The replay fields of a kind's inputs; `stage`: the global observer's embedding too (float16, like
+    the trunk features)."""
     specs = {"state": FieldSpec((STATE_DIM,), "float32"), "plug_type": FieldSpec((), "int64")}
+    if stage:
+        specs["stage"] = FieldSpec((STAGE_DIM,), "float16")
     if kind.images:
         assert feature_shape is not None
         specs["features"] = FieldSpec(tuple(feature_shape), "float16")
@@ -246,9 +252,14 @@ def _canonical(inputs: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def prior_inputs(
-    config: Any, prior: str | os.PathLike[str] | None, feature_shape: tuple[int, ...] | None, trunk: Any
+    config: Any,
+    prior: str | os.PathLike[str] | None,
+    feature_shape: tuple[int, ...] | None,
+    trunk: Any,
+    stage_sha256: str | None = None,
 ) -> dict[str, Any]:
-    """Everything the prior of `config` (a `TrainConfig`) is built from: its cache key (`prior.json`)."""
+    """Everything the prior of `config` (a `TrainConfig`) is built from: its cache key (`prior.json`).
+    `stage_sha256`: the stage model whose embeddings it holds (`--global-model`)."""
     c = config
     common: dict[str, Any] = {
         "version": PRIOR_CACHE_VERSION,
@@ -261,6 +272,8 @@ def prior_inputs(
         "trunk_sha256": module_sha256(trunk) if c.kind.images and trunk is not None else None,
         "seed": c.seed,
     }
+    if stage_sha256 is not None:  # a key of its own only then: the caches of runs without it stay valid
+        common["stage_model_sha256"] = stage_sha256
     if prior is not None:
         noise = list(c.inhand_noise) if c.prior_estimate else None
         return {**common, "source": "demos", "demos": demo_identity(prior), "inhand_noise": noise}

@@ -196,10 +196,17 @@ class Rollout:
         env_config: LastMileConfig,
         inhand_noise: tuple[float, float],
         features_fn: Callable[[NDArray[np.uint8]], Any] | None = None,
+        stage_fn: Callable[[NDArray[np.uint8]], Any] | None = None,
     ) -> None:
+        """`stage_fn`: the global view -> the stage embedding (`StageModel.embed`); the env must render
+        the view (`env_config.global_view`). Every kind then reads `stage` (learner) or `global` (a
+        deployed actor, which embeds it itself)."""
+        if stage_fn is not None and env_config.global_view is None:
+            raise ValueError("Rollout: a stage_fn needs env_config.global_view (the view it embeds)")
         self.env = LastMileEnv(env_config)
         self.inhand_noise = inhand_noise
         self.features_fn = features_fn
+        self.stage_fn = stage_fn
 
     def close(self) -> None:
         self.env.close()
@@ -208,7 +215,13 @@ class Rollout:
         features = None
         if use_features and feat.kind.images and self.features_fn is not None:
             features = self.features_fn(obs["images"])
-        return feat.inputs(obs, world_T_port=truth, features=features)
+        x = feat.inputs(obs, world_T_port=truth, features=features)
+        if self.stage_fn is not None:
+            if use_features:
+                x["stage"] = np.asarray(self.stage_fn(obs["global"]), np.float16)
+            else:
+                x["global"] = obs["global"]
+        return x
 
     def _continued(self, handoff: Handoff, clock: StallClock) -> Handoff:
         """The handoff as seen from now: the env's command and the standoff measured there."""

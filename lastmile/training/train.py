@@ -63,6 +63,7 @@ from insertkit.lastmile import registry
 from insertkit.lastmile.learned import (
     GT_DIM,
     KINDS,
+    STAGE_DIM,
     STATE_DIM,
     BCHead,
     Featurizer,
@@ -134,8 +135,10 @@ def build_encoder(
     seed: int,
     state_latent: int = 64,
     visual_latent: int = 128,
+    stage: bool = False,
 ) -> ObservationEncoder:
-    """The kind's shared encoder: state (+ plug type) MLP; the frozen trunk's view heads; a port MLP."""
+    """The kind's shared encoder: state (+ plug type) MLP; the frozen trunk's view heads; a port MLP;
+    with `stage`, an MLP of the global observer's stage embedding (any kind)."""
     with seeded(seed):
         parts: dict[str, nn.Module] = {
             "state": StateEncoder(
@@ -152,6 +155,8 @@ def build_encoder(
             parts["vision"] = VisualEncoder(trunk, int(trunk_channels), latent_dim=visual_latent)
         if kind.gt_pose:
             parts["gt"] = StateEncoder([StateKey("gt", GT_DIM)], out_dim=32, hidden=(64,))
+        if stage:
+            parts["stage"] = StateEncoder([StateKey("stage", STAGE_DIM)], out_dim=32, hidden=(128,))
     return ObservationEncoder(parts)
 
 
@@ -227,14 +232,31 @@ class Trainer:
                         self._plugin(name)
                     except (registry.UnknownLastMilePolicyError, TypeError) as e:
                         raise TrainingError(f"TrainConfig.{option} ({name!r}): {e}") from None
-        self.encoder = build_encoder(kind, trunk, trunk_channels, c.seed, c.state_latent, c.visual_latent)
+        # The global observer (`global_model`): a frozen stage model whose embedding every kind may read.
+        self.stage_model = None
+        if c.global_model is not None:
+            if prior is not None:
+                raise TrainingError(
+                    "--global-model needs a recorded prior (--expert-prior N): a demonstration folder holds "
+                    "no global camera views to embed"
+                )
+            from insertkit.lastmile.training.classify.stage import StageModel
+
+            self.stage_model = StageModel(c.global_model)
+        self.encoder = build_encoder(
+            kind, trunk, trunk_channels, c.seed, c.state_latent, c.visual_latent, self.stage_model is not None
+        )
         self.feature_shape: tuple[int, ...] | None = None
         if kind.images:
             vision = self.encoder.parts["vision"]
             with torch.no_grad():
                 f = vision.features(torch.zeros(1, 3, c.image_size, c.image_size, 3, dtype=torch.uint8))
             self.feature_shape = tuple(int(s) for s in f.shape[1:])
-        self.rollout = Rollout(c.env_config(), c.inhand_noise, self._features if kind.images else None)
+        env_config, stage_fn = c.env_config(), None
+        if self.stage_model is not None:
+            env_config = dataclasses.replace(env_config, global_view=self.stage_model.view)
+            stage_fn = self.stage_model.embed
+        self.rollout = Rollout(env_config, c.inhand_noise, self._features if kind.images else None, stage_fn)
         if c.reward == "classifier":  # the learned verdict in place of the insertion event (and its done)
             from insertkit.lastmile.training.classify.success import SuccessDetector, SuccessRewardEnv
 
@@ -251,7 +273,8 @@ class Trainer:
         c = self.config
         if prior is None and c.expert_prior == 0:
             return None
-        inputs = prior_inputs(c, prior, self.feature_shape, self.trunk)
+        stage_sha = self.stage_model.sha256() if self.stage_model is not None else None
+        inputs = prior_inputs(c, prior, self.feature_shape, self.trunk, stage_sha)
         cached, changed = load_cached_prior(self.logdir, inputs)
         if cached is not None:
             return cached
@@ -289,10 +312,13 @@ class Trainer:
             self._plugin(c.prior_policy),
             c.expert_prior,
             c.seed + EXPERT_SEED_OFFSET,
-            obs_specs(c.kind, self.feature_shape),
+            self._specs(),
             f"the prior policy {c.prior_policy!r}",
             lambda n, rows: self.progress("expert_prior", {"episodes": n, "transitions": rows}),
         )
+
+    def _specs(self) -> dict[str, Any]:
+        return obs_specs(self.config.kind, self.feature_shape, self.stage_model is not None)
 
     def _plugin(self, name: str) -> Callable[[], Takeover]:
         """The takeover of `name`; the prior's plugin gets the prior's options (on its rung too)."""
@@ -369,6 +395,8 @@ class Trainer:
             c.image_size,
             tuple(c.env_config().action_scale),
             {"policy": c.policy, "seed": c.seed, **prov},
+            stage_embedder=self.stage_model.embedder if self.stage_model is not None else None,
+            global_view=self.stage_model.view if self.stage_model is not None else None,
         )
 
     def run(self) -> dict[str, Any]:
@@ -441,7 +469,7 @@ class Trainer:
         """A fresh run's online ring and recovery buffer; the prior grown to take intervened rows."""
         c = self.config
         capacity = c.steps + c.max_episode_steps
-        specs = obs_specs(c.kind, self.feature_shape)
+        specs = self._specs()
         if c.intervened_to_prior and self.prior is not None:
             self.prior = self.prior.resized(len(self.prior) + capacity)
         recovery = ReplayBuffer(specs, 6, capacity) if c.recovery_fraction > 0 else None

@@ -103,12 +103,6 @@ class _FrameTap:
 
     def __init__(self, env: LastMileEnv, view: GlobalView, every: int) -> None:
         self.env, self.view, self.every = env, view, int(every)
-        # The env sizes the offscreen framebuffer for its wrist views (72 px at 64); the 224 px global view
-        # needs a larger one, and the world options are the only place that sets it.
-        opts = env._world_options
-        env._world_options = dataclasses.replace(
-            opts, overview_size=tuple(max(s, view.render_size) for s in opts.overview_size)
-        )
         self.frames: list[dict[str, Any]] = []
 
     def __getattr__(self, name: str) -> Any:

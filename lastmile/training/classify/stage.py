@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 from numpy.typing import NDArray
+from torch import nn
 
 from insertkit.calib.global_camera import GlobalView
 from insertkit.lastmile.training.classify.heads import (
@@ -104,6 +105,19 @@ def save_stage_model(
     return save_model(directory, head, KIND, manifest, config.fit)
 
 
+class StageEmbedder(nn.Module):
+    """(B, g, g, 3) uint8 global views -> (B, 256) stage embeddings: the frozen trunk and the head's first
+    layer as one module, so a deployed actor holds its stage model (`lastmile.learned.DeployActorGlobal`)."""
+
+    def __init__(self, features: FrameFeatures, head: Head) -> None:
+        super().__init__()
+        self.encoder, self.head = features.encoder, head
+
+    def forward(self, views: torch.Tensor) -> torch.Tensor:
+        f = self.encoder.features(views[:, None])  # one view: (B, 1, C, p, p)
+        return self.head.embedding(f.reshape(f.shape[0], -1))
+
+
 class StageModel:
     """A saved stage classifier with its trunk: the global view -> stage probabilities or the frozen
     256-d embedding. Reads the view alone (no privileged value)."""
@@ -123,22 +137,34 @@ class StageModel:
         # The view it reads: `render_global(cell, tcp_pose, model.view)` on a live cell.
         self.view = GlobalView(int(v["image_size"]), int(v.get("zoom", 1)), float(v.get("lookahead_m", 0.05)))
 
-    def _x(self, image: NDArray[np.uint8]) -> torch.Tensor:
-        f = self.features(np.asarray(image, np.uint8)[None, None])
-        return torch.from_numpy(f.reshape(1, -1))
+        self.embedder = StageEmbedder(self.features, self.head).eval()
+
+    def _embedding(self, image: NDArray[np.uint8]) -> torch.Tensor:
+        view = np.ascontiguousarray(image, np.uint8)
+        g = self.view.size
+        if view.shape != (g, g, 3):
+            raise ClassifierDataError(f"the stage model reads a ({g}, {g}, 3) uint8 view, got {view.shape}")
+        return self.embedder(torch.from_numpy(view)[None])
 
     @torch.no_grad()
     def embed(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
         """(256,) float32 stage embedding of one (224, 224, 3) uint8 global view."""
-        return self.head.embedding(self._x(image))[0].numpy().astype(np.float32)
+        return self._embedding(image)[0].numpy().astype(np.float32)
 
     @torch.no_grad()
     def stage(self, image: NDArray[np.uint8]) -> str:
-        return STAGES[int(self.head(self._x(image)).argmax(-1))]
+        return STAGES[int(self.head.net[-1](self._embedding(image)).argmax(-1))]
+
+    def sha256(self) -> str:
+        """Of the head's weights and the trunk's: what a prior built with its embeddings is keyed by."""
+        from insertkit.lastmile.training.prior import module_sha256
+
+        return module_sha256(self.embedder)
 
 
 __all__ = [
     "EMBEDDING_DIM",
+    "StageEmbedder",
     "StageFitConfig",
     "StageModel",
     "fit_stages",
