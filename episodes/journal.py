@@ -166,7 +166,7 @@ def open_batch_journal(json_path: Path, batch: dict, resume: bool, arrays: Path 
     import numpy as np
 
     from insertkit.episodes.record import EpisodeRecord
-    from insertkit.episodes.staged import StagedResult
+    from insertkit.episodes.staged_batch import StagedResult
 
     path = journal_path(json_path)
     if not resume:

@@ -12,7 +12,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from insertkit.episodes.privileged import ordered
-from insertkit.episodes.staged import StagedConfig, run_staged_batch, staged_factory
+from insertkit.episodes.staged import StagedConfig, staged_factory
+from insertkit.episodes.staged_batch import run_staged_batch
 from insertkit.lastmile.training.ladder import RungEpisode, RungRequest, RungRun
 
 

@@ -17,7 +17,8 @@ import pytest
 
 from insertkit.episodes.journal import Journal, journal_path
 from insertkit.episodes.runner import RunOptions, _duration
-from insertkit.episodes.staged import run_staged_batch, staged_factory
+from insertkit.episodes.staged import staged_factory
+from insertkit.episodes.staged_batch import run_staged_batch
 from insertkit.tools.cli import _episode_trials, main
 from tests.conftest import install_plugin_dist
 

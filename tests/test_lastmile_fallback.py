@@ -93,7 +93,8 @@ def test_bad_options_name_the_field():
 
 def test_a_stalled_first_policy_is_finished_by_search_in_the_cell(sample_trials):
     """A first policy that holds still at the handoff: after the stall, `search` seats the SC plug."""
-    from insertkit.episodes.staged import run_staged_batch, staged_factory
+    from insertkit.episodes.staged import staged_factory
+    from insertkit.episodes.staged_batch import run_staged_batch
 
     factory = staged_factory(
         "fallback",

@@ -14,7 +14,8 @@ from insertkit.episodes.estimators import (
     port_estimator,
 )
 from insertkit.episodes.runner import run_episode
-from insertkit.episodes.staged import StagedConfig, StagedPolicy, run_staged_batch, staged_factory
+from insertkit.episodes.staged import StagedConfig, StagedPolicy, staged_factory
+from insertkit.episodes.staged_batch import run_staged_batch
 from insertkit.lastmile import registry
 from insertkit.sim.workcell import Workcell
 from insertkit.tools.cli import main
@@ -181,7 +182,7 @@ class _StopError(Exception):
 def test_the_default_pipeline_is_deployable(monkeypatch):
     """Without options the staged pipeline reads no ground truth: the tracker's port estimate and the
     wrist-image plug pose, in the library and on the command line; privileged estimators are labelled."""
-    from insertkit.episodes import staged
+    from insertkit.episodes import staged_batch
     from insertkit.episodes.estimators import privileged_inputs
 
     cfg = StagedConfig()
@@ -197,7 +198,7 @@ def test_the_default_pipeline_is_deployable(monkeypatch):
         made.append(factory)
         raise _StopError
 
-    monkeypatch.setattr(staged, "run_staged_batch", capture)
+    monkeypatch.setattr(staged_batch, "run_staged_batch", capture)
     if not _tracker_weights():
         pytest.skip("the tracker's trained detector is not installed (the CLI checks it first)")
     with pytest.raises(_StopError):

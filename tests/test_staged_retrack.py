@@ -9,7 +9,8 @@ import pytest
 from insertkit.board.config import random_trial
 from insertkit.episodes import estimators
 from insertkit.episodes.runner import run_episode
-from insertkit.episodes.staged import StagedConfig, StagedPolicy, run_staged_batch, staged_factory
+from insertkit.episodes.staged import StagedConfig, StagedPolicy, staged_factory
+from insertkit.episodes.staged_batch import run_staged_batch
 from insertkit.episodes.viewing import expected_port_position, look_poses, nominal_world_T_board, view_centre
 from insertkit.sim.workcell import Workcell
 

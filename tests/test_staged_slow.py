@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from insertkit.board.config import random_trial
-from insertkit.episodes.staged import run_staged_batch, staged_factory
+from insertkit.episodes.staged import staged_factory
+from insertkit.episodes.staged_batch import run_staged_batch
 from insertkit.episodes.summary import summarize
 
 

@@ -131,7 +131,8 @@ def test_gt_pose_in_the_staged_pipeline_reads_the_true_port_labelled_privileged(
 ):
     """In the staged pipeline gt_pose is handed the true port (its correction input is the estimate's
     error, not the estimate compared with itself: zero), and the run says `privileged: port truth`."""
-    from insertkit.episodes.staged import run_staged_batch, staged_factory
+    from insertkit.episodes.staged import staged_factory
+    from insertkit.episodes.staged_batch import run_staged_batch
     from insertkit.lastmile.learned import GT_FINE_SCALE, GTPosePolicy, PortTruthMissingError
 
     Trainer(tiny("gt_pose", steps=1, eval_episodes=0), tmp_path / "run").run()

@@ -90,7 +90,7 @@ def run(
     from insertkit.aic.scoring_yaml import scoring_yaml
     from insertkit.atomic import atomic_write_json, atomic_write_text
     from insertkit.episodes.runner import RunOptions
-    from insertkit.episodes.staged import run_staged_batch
+    from insertkit.episodes.staged_batch import run_staged_batch
     from insertkit.episodes.summary import stage_table, summarize, summary_table
     from insertkit.sim.world import WorldOptions
     from insertkit.tools.cli import _episode_trials, share_threads

@@ -317,7 +317,7 @@ def episode(
     from insertkit.episodes.journal import batch_key, journal_entry, open_batch_journal
     from insertkit.episodes.policies import factory, kind
     from insertkit.episodes.runner import RunOptions
-    from insertkit.episodes.staged import run_staged_batch
+    from insertkit.episodes.staged_batch import run_staged_batch
     from insertkit.episodes.summary import stage_table, summarize, summary_table
 
     if not 1 <= workers <= max(64, os.cpu_count() or 1):
