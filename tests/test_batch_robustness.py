@@ -19,7 +19,8 @@ from insertkit.episodes.journal import Journal, journal_path
 from insertkit.episodes.runner import RunOptions, _duration
 from insertkit.episodes.staged import staged_factory
 from insertkit.episodes.staged_batch import run_staged_batch
-from insertkit.tools.cli import _episode_trials, main
+from insertkit.tools.cli import main
+from insertkit.tools.trials import episode_trials
 from tests.conftest import install_plugin_dist
 
 BATCH = ["episode", "--policy", "teacher", "--trials", "4", "--plug", "balanced"]
@@ -166,7 +167,7 @@ def exiting_plugin(tmp_path, monkeypatch):
 
 
 def test_a_plugin_calling_sys_exit_ends_its_trial_not_the_batch(exiting_plugin):
-    trials = _episode_trials(None, 2, 7, "balanced")
+    trials = episode_trials(None, 2, 7, "balanced")
     make = staged_factory("exiter", estimator="truth", plug_pose="truth")
     results = run_staged_batch(trials, make, 7, 1, RunOptions())
     assert len(results) == 2
@@ -184,7 +185,7 @@ class _BrokenFactory:
 
 
 def test_a_policy_that_cannot_be_built_fails_its_trial_not_the_batch():
-    trials = _episode_trials(None, 2, 3, "balanced")
+    trials = episode_trials(None, 2, 3, "balanced")
     results = run_staged_batch(trials, _BrokenFactory(), 3, 1, RunOptions())
     assert [r.record.trial for r in results] == ["trial_1", "trial_2"]
     for res in results:
@@ -304,7 +305,7 @@ def sleeping_plugin(tmp_path, monkeypatch):
 
 
 def test_a_blocking_plugin_ends_its_trial_at_the_trial_timeout_and_the_batch_goes_on(sleeping_plugin):
-    trials = _episode_trials(None, 2, 11, "balanced")  # sfp, sc
+    trials = episode_trials(None, 2, 11, "balanced")  # sfp, sc
     make = staged_factory("sleeper", estimator="truth", plug_pose="truth", time_cap=0.5)
     t0 = time.monotonic()
     results = run_staged_batch(trials, make, 11, 1, RunOptions(), trial_timeout=3.0)
@@ -321,7 +322,7 @@ def test_a_blocking_plugin_ends_its_trial_at_the_trial_timeout_and_the_batch_goe
 def _faulted(n: int, seed: int, faults: tuple[str, ...]) -> list:
     from insertkit.episodes.faults import parse_fault
 
-    trials = _episode_trials(None, n, seed, "balanced")
+    trials = episode_trials(None, n, seed, "balanced")
     make = staged_factory(
         "search", estimator_options={"detector": "oracle"}, plug_pose="nominal", time_cap=5.0
     )

@@ -7,7 +7,8 @@ import pytest
 
 from insertkit.episodes import estimators
 from insertkit.lastmile import registry
-from insertkit.tools.cli import _staged_options, main
+from insertkit.tools.cli import main
+from insertkit.tools.episode_cmd import staged_options
 from tests.conftest import install_plugin_dist
 
 # A third party's port estimator: the true port moved 0.2 mm along the port's x axis, with its own CLI
@@ -49,16 +50,16 @@ def test_builtins_and_the_cli_values_each_estimator_reads():
     assert {"truth", "noisy", "tracker"} <= set(estimators.port_estimators())
     assert {"nominal", "truth", "vision"} <= set(estimators.plug_pose_estimators())
     assert estimators.port_estimators()["tracker"].source == "builtin"
-    noisy = _staged_options(0.04, "noisy", "vision", 0.2, 0.5, 60.0)
+    noisy = staged_options(0.04, "noisy", "vision", 0.2, 0.5, 60.0)
     assert noisy["estimator_options"] == pytest.approx(
         {"pos_sigma": 2e-4, "rot_sigma": 0.5 * 3.141592653589793 / 180}
     )
-    assert _staged_options(0.04, "tracker", "vision", 0.2, 0.5, 60.0, "oracle")["estimator_options"] == {
+    assert staged_options(0.04, "tracker", "vision", 0.2, 0.5, 60.0, "oracle")["estimator_options"] == {
         "detector": "oracle"
     }
-    assert _staged_options(0.04, "truth", "truth", 0.2, 0.5, 60.0)["estimator_options"] == {}
-    assert _staged_options(0.04, "tracker", "vision", 0.1, 0.1, 60.0, retrack=False)["retrack"] is False
-    assert "retrack" not in _staged_options(0.04, "noisy", "vision", 0.1, 0.1, 60.0, retrack=False)
+    assert staged_options(0.04, "truth", "truth", 0.2, 0.5, 60.0)["estimator_options"] == {}
+    assert staged_options(0.04, "tracker", "vision", 0.1, 0.1, 60.0, retrack=False)["retrack"] is False
+    assert "retrack" not in staged_options(0.04, "noisy", "vision", 0.1, 0.1, 60.0, retrack=False)
 
 
 def test_unknown_names_list_what_is_available():

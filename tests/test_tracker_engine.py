@@ -156,7 +156,7 @@ def test_no_detector_constructor_sets_the_thread_count(views):
 
 
 def test_cli_sets_the_thread_count_once_for_the_process():
-    from insertkit.tools.cli import default_threads
+    from insertkit.tools.threads import default_threads
 
     def threads_after(args: list[str]) -> int:
         code = (

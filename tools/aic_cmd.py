@@ -93,7 +93,8 @@ def run(
     from insertkit.episodes.staged_batch import run_staged_batch
     from insertkit.episodes.summary import stage_table, summarize, summary_table
     from insertkit.sim.world import WorldOptions
-    from insertkit.tools.cli import _episode_trials, share_threads
+    from insertkit.tools.threads import share_threads
+    from insertkit.tools.trials import episode_trials
 
     if not (math.isfinite(camera_scale) and 0.05 <= camera_scale <= 1.0):
         raise UsageError(f"--camera-scale {camera_scale}: use a value in [0.05, 1.0]")
@@ -108,7 +109,7 @@ def run(
         if not p.is_dir():
             raise UsageError(f"--path {p}: no such folder; pass the folder that holds the policy's package")
     check_policy(policy, folders)  # a bad name or an unsupported import: one line, before any trial
-    trial_list = _episode_trials(config, trials, seed, plug)
+    trial_list = episode_trials(config, trials, seed, plug)
     if time_limit is not None:
         over = [t.name for t in trial_list if time_limit > t.task.time_limit]
         if over:

@@ -44,7 +44,7 @@ def record(
     from insertkit.episodes.policies import factory, kind
     from insertkit.geometry_ctrl.teacher import PrivilegedTeacher, TeacherConfig
     from insertkit.lastmile.training.demos import DemoConfig, record_demos
-    from insertkit.tools.cli import _episode_trials
+    from insertkit.tools.trials import episode_trials
 
     if n < 1:
         raise UsageError(f"--n {n}: need at least 1 trial")
@@ -59,7 +59,7 @@ def record(
         _ = PrivilegedTeacher  # the demonstrator
     else:
         make = factory(policy, handoff=handoff) if kind(policy) == "lastmile" else factory(policy)
-    trials = _episode_trials(None, n, seed, plug)
+    trials = episode_trials(None, n, seed, plug)
     config = DemoConfig(
         handoff=handoff, image_size=image_size, episodes_per_shard=shard_size, keep_failures=keep_failures
     )

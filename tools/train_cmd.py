@@ -253,7 +253,7 @@ def train(
     )
     try:
         if threads is not None:  # the CLI, not the trainer, sets the process's thread count
-            from insertkit.tools.cli import set_torch_threads
+            from insertkit.tools.threads import set_torch_threads
 
             set_torch_threads(threads)
         config = TrainConfig(
