@@ -150,6 +150,9 @@ def train(
     pessimism: Annotated[
         float, typer.Option(help="Actor objective: the critics' mean Q minus this x their spread (0: mean).")
     ] = 0.0,
+    actor_lr: Annotated[
+        float, typer.Option(help="The actor's Adam learning rate (a smaller one drifts less per update).")
+    ] = 3e-4,
     target_pessimism: Annotated[
         float | None,
         typer.Option(
@@ -231,11 +234,12 @@ def train(
         or not pessimism >= 0
         or not (target_pessimism is None or 0 <= target_pessimism < float("inf"))
         or select_episodes < 0
+        or not 0 < actor_lr < 1
     ):
         raise UsageError(
             "--utd must be >= 1, --critics >= 2, --batch >= 2, --init-temperature > 0, --residual-scale > 0, "
             "--actor-bc-weight, --anchor-weight, --anchor-log-std, --pessimism, --target-pessimism (finite) "
-            "and --select-episodes >= 0"
+            "and --select-episodes >= 0, --actor-lr in (0, 1)"
         )
     if teleop not in (None, "spacemouse", "keyboard") and not teleop.startswith("keyboard:"):
         raise UsageError(f"--teleop {teleop!r}: use spacemouse, keyboard or keyboard:/dev/input/eventN")
@@ -243,6 +247,7 @@ def train(
         TrainConfig().sac,
         utd_ratio=utd,
         num_critics=critics,
+        actor_lr=actor_lr,
         init_temperature=init_temperature,
         actor_bc_weight=actor_bc_weight,
         target_entropy=target_entropy,
