@@ -65,3 +65,20 @@ def test_bad_stall_settings_name_the_field():
         TrainConfig(policy="residual_sac", intervene_on="later")
     with pytest.raises(TrainingError, match="stall_time"):
         TrainConfig(policy="residual_sac", intervene_on="stall", stall_time=0.0)
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--intervene-on", "later"], "intervene_on 'later'"),
+        (["--takeover", "nope"], "'nope' is not known"),
+        (["--actor-lr", "0"], "--actor-lr in (0, 1)"),
+    ],
+)
+def test_the_cli_refuses_bad_takeover_options_in_one_line(tmp_path, capsys, args, needle):
+    from insertkit.tools.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", "--policy", "residual_sac", "--steps", "1", "--logdir", str(tmp_path), *args])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and needle in err and err.count("\n") == 1
