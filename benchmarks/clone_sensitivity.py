@@ -27,9 +27,16 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1, help="the training run's --seed (its held-out trials)")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.003, 0.01, 0.03])
+    ap.add_argument(
+        "--dims",
+        default="xyz,rxryrz",
+        help="which action dimensions the bias shifts: any of x y z rx ry rz (TCP frame), comma-free",
+    )
     ap.add_argument("--handoff", type=float, default=0.04)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    if 0.0 not in args.sigmas:  # the peer: the unshifted actor on the same trials, always in the run
+        args.sigmas = [0.0, *args.sigmas]
 
     import torch
 
@@ -43,12 +50,20 @@ def main() -> None:
     rollout = Rollout(config.env_config(), config.inhand_noise)
     actor = LearnedLastMile(args.deploy)
     stream = args.seed + SELECT_SEED_OFFSET
+    names = ("rx", "ry", "rz", "x", "y", "z")  # longest first, so "rx" is not read as "x"
+    rest, mask = args.dims.replace(",", ""), np.zeros(6)
+    for n in names:
+        if n in rest:
+            mask[("x", "y", "z", "rx", "ry", "rz").index(n)] = 1.0
+            rest = rest.replace(n, "")
+    if rest:
+        raise SystemExit(f"--dims {args.dims!r}: use x y z rx ry rz")
     rows = []
     for sigma in args.sigmas:
         t0 = time.perf_counter()
         results = []
         for i in range(args.episodes):
-            bias = np.random.default_rng([args.seed, i, 99]).normal(0.0, sigma, 6)
+            bias = mask * np.random.default_rng([args.seed, i, 99]).normal(0.0, sigma, 6)
 
             def act(x, bias=bias):
                 return np.clip(actor.actor_action(x) + bias, -1.0, 1.0)
@@ -58,15 +73,17 @@ def main() -> None:
         rows.append(row)
         base = rows[0]["full"]
         print(
-            f"sigma {sigma:<6g} full {row['full']:>3}/{row['n']}  partial {row['partial']:>2}  "
-            f"mean Tier 3 {row['mean_tier3']:5.1f}  seats vs sigma {args.sigmas[0]:g}: "
+            f"dims {args.dims} sigma {sigma:<6g} full {row['full']:>3}/{row['n']}  partial {row['partial']:>2}  "
+            f"mean Tier 3 {row['mean_tier3']:5.1f}  seats vs sigma 0: "
             f"{row['full'] / base if base else float('nan'):.2f}  ({row['seconds']:.0f} s)",
             flush=True,
         )
     rollout.close()
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"deploy": args.deploy, "seed": args.seed, "rows": rows}, f, indent=2)
+            json.dump(
+                {"deploy": args.deploy, "seed": args.seed, "dims": args.dims, "rows": rows}, f, indent=2
+            )
 
 
 if __name__ == "__main__":
