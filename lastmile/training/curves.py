@@ -91,7 +91,7 @@ def curves_figure(
     _success_panel(axes[0, 0], x, seated, inter, selection or {}, w)
     ax = axes[0, 1]
     ax.scatter(x[~inter], ep["tier3"][~inter], s=8, label="actor only")
-    ax.scatter(x[inter], ep["tier3"][inter], s=8, marker="x", label="expert took over")
+    ax.scatter(x[inter], ep["tier3"][inter], s=8, marker="x", label="a takeover acted")
     ax.plot(x, rolling_mean(ep["tier3"], w), color="k", lw=1, label=f"mean of the last {w}")
     ax.set(xlabel="env steps", ylabel="Tier 3", title="episode Tier 3")
     ax.legend(fontsize=7)
