@@ -202,3 +202,41 @@ def test_anchor_log_std_holds_the_exploration_width_too():
     assert drift[50.0] < 0.5 * drift[0.0], drift
     with pytest.raises(ValueError, match="anchor_log_std_weight"):
         SACConfig(anchor_log_std_weight=-1.0)
+
+
+def test_an_own_actor_encoder_keeps_the_critics_updates_off_the_actors_mean():
+    """The critic loss trains the shared encoder; an actor reading it moves with it (the negative
+    control), one reading its own frozen copy does not, through critic updates and a state_dict round trip."""
+    from insertkit.lastmile.rl.sac import SACAgent, SACConfig
+
+    rng = np.random.default_rng(2)
+    B = 64
+    obs = {"s": torch.from_numpy(rng.standard_normal((B, 3)).astype(np.float32))}
+    nxt = {"s": torch.from_numpy(rng.standard_normal((B, 3)).astype(np.float32))}
+    batch = {
+        "obs": obs,
+        "next_obs": nxt,
+        "action": torch.from_numpy(rng.uniform(-1, 1, (B, 2)).astype(np.float32)),
+        "reward": torch.from_numpy(rng.standard_normal(B).astype(np.float32)),
+        "terminated": torch.zeros(B, dtype=torch.bool),
+    }
+    drift = {}
+    for own in (False, True):
+        cfg = SACConfig(actor_hidden=(32,), critic_hidden=(32,), num_critics=2, actor_own_encoder=own)
+        agent = SACAgent(StateEncoder([StateKey("s", 3)], out_dim=8, hidden=(16,)), 2, cfg, seed=0)
+        if own:
+            agent.freeze_actor_encoder()
+        start = agent.act_batch(obs, deterministic=True)
+        encoder_before = [p.detach().clone() for p in agent.encoder.parameters()]
+        for _ in range(30):
+            agent.critic_step(batch)
+        moved = max(float((p - q).abs().max()) for p, q in zip(agent.encoder.parameters(), encoder_before))
+        assert moved > 1e-3  # the critics trained the shared encoder either way
+        drift[own] = float(np.abs(agent.act_batch(obs, deterministic=True) - start).max())
+        if own:
+            clone = SACAgent(StateEncoder([StateKey("s", 3)], out_dim=8, hidden=(16,)), 2, cfg, seed=5)
+            clone.load_state_dict(agent.state_dict())
+            assert np.array_equal(
+                clone.act_batch(obs, deterministic=True), agent.act_batch(obs, deterministic=True)
+            )
+    assert drift[True] == 0.0 and drift[False] > 1e-4, drift

@@ -150,6 +150,13 @@ def train(
     pessimism: Annotated[
         float, typer.Option(help="Actor objective: the critics' mean Q minus this x their spread (0: mean).")
     ] = 0.0,
+    actor_own_encoder: Annotated[
+        bool,
+        typer.Option(
+            help="From the online phase on the actor reads a frozen copy of the encoder, so the critics' "
+            "updates of the shared one cannot move its mean."
+        ),
+    ] = False,
     actor_lr: Annotated[
         float, typer.Option(help="The actor's Adam learning rate (a smaller one drifts less per update).")
     ] = 3e-4,
@@ -248,6 +255,7 @@ def train(
         utd_ratio=utd,
         num_critics=critics,
         actor_lr=actor_lr,
+        actor_own_encoder=actor_own_encoder,
         init_temperature=init_temperature,
         actor_bc_weight=actor_bc_weight,
         target_entropy=target_entropy,

@@ -90,6 +90,12 @@ class SACConfig:
     # all its members, in place of the random subset-min. The subset-min's pessimism grows with the
     # spread only through the subset size; this sets it directly. None: the subset-min (RLPD, unchanged).
     target_pessimism: float | None = None
+    # The actor reads a frozen copy of the encoder from the online phase on (`SACAgent.freeze_actor_encoder`)
+    # instead of the shared one the critic loss keeps training: the critic's updates (utd_ratio a step)
+    # then cannot move the actor's mean. A clone of `search` loses half its seats to a constant action
+    # bias of 0.003 (benchmarks/clone_sensitivity.py), and the shared encoder alone moved it by about 0.01.
+    # False: the shared encoder (RLPD).
+    actor_own_encoder: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_min_critics <= self.num_critics:
@@ -193,6 +199,21 @@ class SACAgent:
         self.critic_updates = 0
         self.actor_updates = 0
         self.anchor: nn.ModuleDict | None = None
+        self.actor_encoder: nn.Module | None = (
+            None  # set by freeze_actor_encoder (SACConfig.actor_own_encoder)
+        )
+
+    def freeze_actor_encoder(self) -> None:
+        """From now on the actor reads a frozen copy of the current encoder (the critics keep training
+        theirs): its mean moves only by its own updates."""
+        self.actor_encoder = copy.deepcopy(self.encoder, memo=_frozen_memo(self.encoder))
+        for p in self.actor_encoder.parameters():
+            p.requires_grad_(False)
+
+    @property
+    def policy_encoder(self) -> nn.Module:
+        """The encoder the actor reads: its own frozen copy, or the shared one."""
+        return self.actor_encoder if self.actor_encoder is not None else self.encoder
 
     def set_anchor(self) -> None:
         """Freeze a copy of the current encoder and actor as the anchor of `SACConfig.anchor_weight`.
@@ -237,7 +258,7 @@ class SACAgent:
 
     @torch.no_grad()
     def act_batch(self, obs: Mapping[str, Tensor], deterministic: bool = False) -> np.ndarray:
-        z = self.encoder(self.preprocess(obs))
+        z = self.policy_encoder(self.preprocess(obs))
         a = self.actor.deterministic(z) if deterministic else self.actor.sample(z, self.generator)[0]
         return a.numpy()
 
@@ -248,7 +269,7 @@ class SACAgent:
         subset-min of the target critics, or their mean - k std with `target_pessimism` k."""
         cfg = self.config
         alpha = self.log_alpha.detach().exp()
-        next_a, next_logp = self.actor.sample(self.encoder(next_obs), self.generator)
+        next_a, next_logp = self.actor.sample(self.policy_encoder(next_obs), self.generator)
         if cfg.target_pessimism is None:
             members = sample_subset(cfg.num_critics, cfg.num_min_critics, self.generator)
             zt = self.target_encoder(next_obs)
@@ -291,7 +312,8 @@ class SACAgent:
         obs = self.preprocess(batch["obs"])
         with torch.no_grad():
             z = self.encoder(obs)
-        a, logp = self.actor.sample(z, self.generator)
+            z_actor = z if self.actor_encoder is None else self.actor_encoder(obs)
+        a, logp = self.actor.sample(z_actor, self.generator)
         members = self.critic(torch.cat([z, a], -1), detach=True)
         # The lower confidence bound of the ensemble with `pessimism`; the plain mean otherwise (one
         # member's std is NaN, and the default stays the RLPD objective op for op).
@@ -302,12 +324,12 @@ class SACAgent:
         if cfg.actor_bc_weight > 0 and "source" in batch:
             prior = batch["source"] == 0
             if bool(prior.any()):
-                det = self.actor.deterministic(z[prior])
+                det = self.actor.deterministic(z_actor[prior])
                 bc = (det - batch["action"][prior].to(det.dtype)).square().mean()
                 actor_loss = actor_loss + cfg.actor_bc_weight * q.detach().abs().mean() * bc
         anchor = q.new_zeros(())
         if cfg.anchor_weight > 0 and self.anchor is not None:
-            mean, log_std = self.actor(z)
+            mean, log_std = self.actor(z_actor)
             held_action, held_log_std = self.anchor_policy(obs)
             anchor = (self.actor.squash(mean) - held_action).square().mean()
             if cfg.anchor_log_std_weight > 0:
@@ -373,6 +395,7 @@ class SACAgent:
             "generator": self.generator.get_state(),
             "counters": {"critic_updates": self.critic_updates, "actor_updates": self.actor_updates},
             "anchor": None if self.anchor is None else self.anchor.state_dict(),
+            "actor_encoder": None if self.actor_encoder is None else self.actor_encoder.state_dict(),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -402,6 +425,10 @@ class SACAgent:
         if state.get("anchor") is not None:
             self.set_anchor()
             self.anchor.load_state_dict(state["anchor"])
+        self.actor_encoder = None
+        if state.get("actor_encoder") is not None:
+            self.freeze_actor_encoder()
+            self.actor_encoder.load_state_dict(state["actor_encoder"])
 
 
 _MODULES = ("encoder", "target_encoder", "actor", "critic", "target_critic")

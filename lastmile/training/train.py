@@ -380,7 +380,7 @@ class Trainer:
     ) -> Path:
         c = self.config
         if agent is not None:
-            encoder, head, head_kind = agent.encoder, agent.actor, "sac"
+            encoder, head, head_kind = agent.policy_encoder, agent.actor, "sac"
         else:
             assert bc is not None
             encoder, head, head_kind = bc.encoder, BCHead(bc.head), "bc"
@@ -494,6 +494,8 @@ class Trainer:
             self.progress("warm_start", {k: v[-1] for k, v in log.items() if v})
         if c.sac.anchor_weight > 0:
             agent.set_anchor()  # the initial (warm-started) actor
+        if c.sac.actor_own_encoder:
+            agent.freeze_actor_encoder()  # the critics train the shared encoder; the actor's stays put
         self.export("deploy_initial", agent, stage="initial")
         run = SacRun(online, recovery, self._sampler(online, recovery), monitor=QPeakMonitor(c.health))
         if c.select_episodes:  # the initial actor is the best until a checkpoint beats it on held-out trials
