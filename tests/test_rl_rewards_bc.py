@@ -230,7 +230,10 @@ def test_an_own_actor_encoder_keeps_the_critics_updates_off_the_actors_mean():
         encoder_before = [p.detach().clone() for p in agent.encoder.parameters()]
         for _ in range(30):
             agent.critic_step(batch)
-        moved = max(float((p - q).abs().max()) for p, q in zip(agent.encoder.parameters(), encoder_before))
+        moved = max(
+            float((p.detach() - q).abs().max())
+            for p, q in zip(agent.encoder.parameters(), encoder_before, strict=True)
+        )
         assert moved > 1e-3  # the critics trained the shared encoder either way
         drift[own] = float(np.abs(agent.act_batch(obs, deterministic=True) - start).max())
         if own:
