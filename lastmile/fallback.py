@@ -54,6 +54,13 @@ class StallClock:
             if not (np.isfinite(value) and value > 0):
                 raise FallbackConfigError(f"fallback {field} must be finite and > 0, got {value!r}")
 
+    def handoff_from(self, world_T_cmd: Any) -> Handoff:
+        """The handoff as seen from now, for whoever takes over: the command held now and the standoff
+        last measured, so its first command continues the current one."""
+        return dataclasses.replace(
+            self.handoff, world_T_tcp=np.asarray(world_T_cmd, float).copy(), standoff=self.standoff
+        )
+
     def update(self, obs: Mapping[str, Any], t: float) -> bool:
         """Take the observation at policy time `t` (s); True when stalled."""
         world_T_tip = pose7_to_T(obs["tcp_pose"]) @ np.asarray(self.handoff.tcp_T_tip, float)
@@ -126,7 +133,7 @@ class Fallback:
         if self.first_time is not None and self.t >= self.first_time - 1e-9:
             stalled = True
         if self.active is self.first and stalled:
-            self._switch(self._clock.standoff)
+            self._switch()
         action = self.active.act(obs)
         a, _ = parse_action(action)
         self._cmd = apply_delta(self._cmd, a, self.handoff.action_scale)  # what the executor commands next
@@ -142,9 +149,9 @@ class Fallback:
         return self._log + [(round(self.switched_at + t, 3), f"then {what}") for t, what in after or ()]
 
     # --- internals ----------------------------------------------------------------------------------
-    def _switch(self, standoff: float) -> None:
-        h = dataclasses.replace(self.handoff, world_T_tcp=self._cmd.copy(), standoff=standoff)
-        self.then.reset(self.task, h)
+    def _switch(self) -> None:
+        standoff = self._clock.standoff
+        self.then.reset(self.task, self._clock.handoff_from(self._cmd))
         self.active = self.then
         self.switched_at = round(self.t, 3)
         self._log.append((self.switched_at, f"then: {_name(self.then)} at standoff {1e3 * standoff:.1f} mm"))

@@ -223,12 +223,6 @@ class Rollout:
                 x["global"] = obs["global"]
         return x
 
-    def _continued(self, handoff: Handoff, clock: StallClock) -> Handoff:
-        """The handoff as seen from now: the env's command and the standoff measured there."""
-        return dataclasses.replace(
-            handoff, world_T_tcp=self.env.commanded_world_T_tcp.copy(), standoff=clock.standoff
-        )
-
     def episode(
         self,
         index: int,
@@ -277,7 +271,8 @@ class Rollout:
             stalled = clock is None or clock.update(obs, featurizer.k * self.env.config.policy_dt)
             if intervene_after is not None and expert is None and featurizer.k >= intervene_after and stalled:
                 expert = takeover()
-                expert.start(self.env, handoff if clock is None else self._continued(handoff, clock))
+                start = handoff if clock is None else clock.handoff_from(self.env.commanded_world_T_tcp)
+                expert.start(self.env, start)
             # A takeover may decline a step (an operator without the deadman): the actor acts then.
             a_env = expert.act(self.env, obs) if expert is not None else None
             took = a_env is not None

@@ -199,7 +199,6 @@ class Trainer:
         # (the automatic takeover is then off), within the curriculum's phase; `ask`: the operator's y/n
         # of the recovery gate instead of the automatic one.
         self.operator, self.ask = operator, ask
-        self.takeover = self._plugin(c.takeover)  # made once now: an unknown name fails before the prior
         self.curriculum = curriculum or InterventionCurriculum()
         self.logdir = Path(logdir)
         self.logdir.mkdir(parents=True, exist_ok=True)
@@ -225,13 +224,19 @@ class Trainer:
             raise TrainingError(
                 "--policy bc_probe clones demonstrations: pass --prior DIR (insertkit demos record)"
             )
-        for option, names in (("prior_policy", [c.prior_policy]), ("ladder_rungs", c.ladder_rungs)):
+        plugins = (
+            ("prior_policy", [c.prior_policy]),
+            ("takeover", [c.takeover]),
+            ("ladder_rungs", c.ladder_rungs),
+        )
+        for option, names in plugins:
             for name in names:  # an unknown plugin fails here, not after an hour of prior episodes
                 if name not in (*BUILTIN_RUNGS, BEST_RUNG):
                     try:
                         self._plugin(name)
                     except (registry.UnknownLastMilePolicyError, TypeError) as e:
                         raise TrainingError(f"TrainConfig.{option} ({name!r}): {e}") from None
+        self.takeover = self._plugin(c.takeover)  # the online episodes' takeover, made once
         # The global observer (`global_model`): a frozen stage model whose embedding every kind may read.
         self.stage_model = None
         if c.global_model is not None:
