@@ -3,11 +3,25 @@
 holds the TCP where it is for a second with the base class's default gains, and returns False (no task
 end: Tier 3 = 0, no bonuses)."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 from aic_model.policy import Policy
+
+if TYPE_CHECKING:
+    from aic_model.policy import GetObservationCallback, MoveRobotCallback, SendFeedbackCallback
+    from aic_task_interfaces.msg import Task
 
 
 class Hold(Policy):
-    def insert_cable(self, task, get_observation, move_robot, send_feedback):
+    def insert_cable(
+        self,
+        task: Task,
+        get_observation: GetObservationCallback,
+        move_robot: MoveRobotCallback,
+        send_feedback: SendFeedbackCallback,
+    ) -> bool:
         obs = get_observation()
         while obs is None:
             self.sleep_for(0.05)

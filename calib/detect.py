@@ -10,7 +10,7 @@ each image's count before and after is kept for the report (the same where the d
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -91,7 +91,13 @@ def detect_image(
     return ids, pts
 
 
-def _consistent_with_markers(ids, pts, m_corners, m_ids, target: CharucoTarget) -> NDArray[np.bool_]:
+def _consistent_with_markers(
+    ids: NDArray[np.int32],
+    pts: NDArray[np.float64],
+    m_corners: Sequence[NDArray[np.float32]],
+    m_ids: NDArray[np.int32] | None,
+    target: CharucoTarget,
+) -> NDArray[np.bool_]:
     """Which corners to keep. A corner beside two detected markers is what OpenCV's defaults give and is
     kept; one beside a single marker is kept only where the homography of the markers within 1.6
     squares (at least two, fitting their own corners within 1 px) puts it within 1 px of its

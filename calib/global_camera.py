@@ -16,11 +16,15 @@ calibration and `cell.render` (a RobotIO member).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from insertkit.transforms import Mat4, make_T, quat_wxyz_to_rot
+
+if TYPE_CHECKING:
+    from insertkit.api import RobotIO
 
 
 @dataclass(frozen=True)
@@ -89,7 +93,7 @@ def crop_around(image: NDArray[np.uint8], u: float, v: float, size: int) -> NDAr
 
 
 def render_global(
-    cell, tcp_pose: ArrayLike, view: GlobalView, camera: FixedCamera = SIDE_CAMERA
+    cell: RobotIO, tcp_pose: ArrayLike, view: GlobalView, camera: FixedCamera = SIDE_CAMERA
 ) -> NDArray[np.uint8]:
     """The (size, size, 3) view of a live cell (any RobotIO: it calls `render` only), the TCP at `tcp_pose`
     (the observation's measured world xyz + quaternion wxyz)."""

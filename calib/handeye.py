@@ -114,7 +114,16 @@ def opencv_seeds(
     return seeds
 
 
-def _scored(name, X, B, K, dist, cam_T_target, base_T_tcp, detections) -> Seed:
+def _scored(
+    name: str,
+    X: Mat4,
+    B: Mat4 | None,
+    K: NDArray[np.float64],
+    dist: NDArray[np.float64],
+    cam_T_target: dict[str, Mat4],
+    base_T_tcp: dict[str, Mat4],
+    detections: list[Detection],
+) -> Seed:
     if not _valid(X) or (B is not None and not _valid(B)):
         return Seed(name, None, None, float("inf"), "returned a non-finite or non-rotation result")
     if B is None:

@@ -4,6 +4,7 @@ hand-eye seeds need."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -39,7 +40,13 @@ def robust_sigma(norms: NDArray[np.float64]) -> float:
     return float(np.median(norms) / RAYLEIGH_MEDIAN) if len(norms) else float("nan")
 
 
-def _residuals(dets, K, dist, rvecs, tvecs):
+def _residuals(
+    dets: list[Detection],
+    K: NDArray[np.float64],
+    dist: NDArray[np.float64],
+    rvecs: Sequence[NDArray[np.float64]],
+    tvecs: Sequence[NDArray[np.float64]],
+):
     out = []
     for d, rv, tv in zip(dets, rvecs, tvecs, strict=True):
         uv, _ = cv2.projectPoints(d.object_points, rv, tv, K, dist)
@@ -119,7 +126,14 @@ def calibrate_intrinsics(
     )
 
 
-def _fit(obj, img, image_size, criteria, known, model):
+def _fit(
+    obj: list[NDArray[np.float32]],
+    img: list[NDArray[np.float32]],
+    image_size: tuple[int, int],
+    criteria: tuple[int, int, float],
+    known: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    model: str,
+):
     if known is None:
         flags = MODEL_FLAGS[model]
         return cv2.calibrateCamera(obj, img, image_size, None, None, flags=flags, criteria=criteria)

@@ -152,7 +152,7 @@ def save_calibration(path: str | os.PathLike[str], cal: Calibration) -> Path:
     return atomic_write_text(path, text)
 
 
-def _get(d: dict, key: str, where: str, typ=None):
+def _get(d: dict, key: str, where: str, typ: type[float] | None = None):
     if not isinstance(d, dict) or key not in d:
         raise CalibrationFileError(f"{where}.{key} is missing")
     v = d[key]
@@ -285,7 +285,11 @@ def _target_pose_of(
     return pose, cov
 
 
-def _check_size(path: Path, cameras: dict[str, CameraModel], expect) -> None:
+def _check_size(
+    path: Path,
+    cameras: dict[str, CameraModel],
+    expect: tuple[int, int] | dict[str, tuple[int, int]] | None,
+) -> None:
     if expect is None:
         return
     wanted = expect if isinstance(expect, dict) else dict.fromkeys(cameras, tuple(expect))

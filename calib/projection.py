@@ -9,6 +9,7 @@ distortion terms in OpenCV's order (4, 5 or 8 of k1 k2 p1 p2 k3 k4 k5 k6).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,7 +152,7 @@ def project_chain(
     return out
 
 
-def cal_vector(fx: float, fy: float, cx: float, cy: float, dist) -> NDArray[np.float64]:
+def cal_vector(fx: float, fy: float, cx: float, cy: float, dist: Iterable[float]) -> NDArray[np.float64]:
     """The refinement's calibration vector (fx, fy, s = 0, cx, cy, *dist); 9 entries for plumb_bob (GTSAM
     Cal3DS2's own order), 10 with k3, 13 for the rational model."""
     return np.array([fx, fy, 0.0, cx, cy, *(float(d) for d in dist)])

@@ -142,7 +142,13 @@ def _image_factor(
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n_pts), [keys[i] for i in free], error)
 
 
-def _graph(problems, base_T_tcp, sigmas, huber_k, values):
+def _graph(
+    problems: list[CameraProblem],
+    base_T_tcp: dict[str, Mat4],
+    sigmas: dict[str, float],
+    huber_k: float,
+    values: gtsam.Values,
+):
     kK, kX, kB = _keys([p.name for p in problems])
     graph = gtsam.NonlinearFactorGraph()
     for p in problems:
@@ -297,7 +303,13 @@ def _cal(p: CameraProblem, values: gtsam.Values, kK: dict[str, int]) -> NDArray[
     return values.atVector(kK[p.name]).copy()
 
 
-def _residuals(problems, base_T_tcp, values, sigmas, huber_k) -> list[ImageResidual]:
+def _residuals(
+    problems: list[CameraProblem],
+    base_T_tcp: dict[str, Mat4],
+    values: gtsam.Values,
+    sigmas: dict[str, float],
+    huber_k: float,
+) -> list[ImageResidual]:
     kK, kX, kB = _keys([p.name for p in problems])
     B = values.atPose3(kB).matrix()
     out = []

@@ -17,11 +17,14 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from insertkit.atomic import _json_default
 from insertkit.board.config import Trial
 from insertkit.errors import UsageError
+
+if TYPE_CHECKING:
+    from insertkit.episodes.staged_batch import StagedResult
 
 JOURNAL = "insertkit episode"
 VERSION = 1
@@ -160,7 +163,9 @@ def journal_entry(res: Any, index: int) -> dict[str, Any]:
     }
 
 
-def open_batch_journal(json_path: Path, batch: dict, resume: bool, arrays: Path | None):
+def open_batch_journal(
+    json_path: Path, batch: dict, resume: bool, arrays: Path | None
+) -> tuple[Journal, dict[int, StagedResult]]:
     """The batch's journal and, with --resume, the results it already holds by trial index (a trial
     whose --arrays file is missing runs again)."""
     import numpy as np

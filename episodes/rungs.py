@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from insertkit.episodes.privileged import ordered
 from insertkit.episodes.staged import StagedConfig, staged_factory
-from insertkit.episodes.staged_batch import run_staged_batch
+from insertkit.episodes.staged_batch import StagedResult, run_staged_batch
 from insertkit.lastmile.training.ladder import RungEpisode, RungRequest, RungRun
 
 
@@ -38,7 +38,7 @@ class StagedRungs:
         )
         done = [0]
 
-        def finished(_result) -> None:
+        def finished(_result: StagedResult) -> None:
             done[0] += 1
             if tick is not None:
                 tick(done[0])

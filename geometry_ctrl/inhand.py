@@ -243,7 +243,9 @@ def fit_inhand_pose(
         if sum(len(s) for s in samples.values()) < 12:
             break
 
-        def residuals(v: NDArray[np.float64], samples=samples) -> NDArray[np.float64]:
+        def residuals(
+            v: NDArray[np.float64], samples: dict[str, NDArray[np.float64]] = samples
+        ) -> NDArray[np.float64]:
             Tv = pose(v)
             res = []
             for n, pts in samples.items():

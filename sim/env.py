@@ -28,7 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 # The observation spec, its bounds and the action defaults are the policy API's (one definition).
 from insertkit.api import (
@@ -229,7 +229,9 @@ class LastMileEnv(gym.Env):
         self._start_standoff = cfg.handoff
 
     # --- gymnasium API ----------------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
         super().reset(seed=seed)
         options = dict(options or {})
         unknown = sorted(set(options) - set(RESET_OPTIONS))
@@ -285,7 +287,7 @@ class LastMileEnv(gym.Env):
         self._last_obs, self._last_info = obs, info
         return obs, info
 
-    def step(self, action):
+    def step(self, action: ArrayLike) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         cell, cfg = self._cell, self.config
         if cell is None or self._target is None:
             raise RuntimeError("call reset() before step()")

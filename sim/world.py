@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from insertkit.board import cad
 from insertkit.board.config import HOME_JOINT_NAMES, NIC_RAILS, SC_RAILS, Trial
@@ -82,7 +83,7 @@ class WorldSpec:
     ports: dict[tuple[str, str], PortInfo] = field(default_factory=dict)
 
 
-def _fmt(values) -> str:
+def _fmt(values: ArrayLike) -> str:
     return " ".join(f"{float(v):.9g}" for v in np.ravel(values))
 
 

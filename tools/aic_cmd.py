@@ -90,7 +90,7 @@ def run(
     from insertkit.aic.scoring_yaml import scoring_yaml
     from insertkit.atomic import atomic_write_json, atomic_write_text
     from insertkit.episodes.runner import RunOptions
-    from insertkit.episodes.staged_batch import run_staged_batch
+    from insertkit.episodes.staged_batch import StagedResult, run_staged_batch
     from insertkit.episodes.summary import stage_table, summarize, summary_table
     from insertkit.sim.world import WorldOptions
     from insertkit.tools.threads import share_threads
@@ -122,7 +122,7 @@ def run(
     factory = AicFactory(policy, options, folders)
     run_options = RunOptions(grasp_noise=grasp_noise, world=WorldOptions(camera_scale=camera_scale))
 
-    def tick(res) -> None:
+    def tick(res: StagedResult) -> None:
         rec = res.record
         kind = rec.score["tier3_kind"] if rec.score else rec.status
         console.print(f"  {rec.trial:>10}  {rec.target:<32} {kind:<11} total {rec.total:6.2f}")

@@ -167,7 +167,14 @@ def run(
     console.print(f"wrote {out}" + (f" and {len(written)} report files beside it" if written else ""))
 
 
-def _known_intrinsics(specs, cams, sizes, mode, sigma_px, sigma_dist):
+def _known_intrinsics(
+    specs: list[str],
+    cams: tuple[str, ...],
+    sizes: dict[str, tuple[int, int]],
+    mode: str,
+    sigma_px: float | None,
+    sigma_dist: float | None,
+):
     from insertkit.calib.known_intrinsics import load_intrinsics, with_mode
 
     by_cam: dict[str, Path] = {}

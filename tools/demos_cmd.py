@@ -5,12 +5,15 @@ from __future__ import annotations
 import shlex
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
 
 from insertkit.errors import UsageError
+
+if TYPE_CHECKING:
+    from insertkit.geometry_ctrl.teacher import TeacherConfig
 
 app = typer.Typer(no_args_is_help=True, help="Last-mile demonstrations (privileged teacher).")
 console = Console(stderr=False)
@@ -43,7 +46,7 @@ def record(
 
     from insertkit.episodes.policies import factory, kind
     from insertkit.geometry_ctrl.teacher import PrivilegedTeacher, TeacherConfig
-    from insertkit.lastmile.training.demos import DemoConfig, record_demos
+    from insertkit.lastmile.training.demos import DemoConfig, DemoEpisode, record_demos
     from insertkit.tools.trials import episode_trials
 
     if n < 1:
@@ -66,7 +69,7 @@ def record(
     bar = tqdm(total=n, desc="demos", unit="episode", disable=None)
     command = "insertkit " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
 
-    def tick(ep) -> None:
+    def tick(ep: DemoEpisode) -> None:
         bar.update(1)
         bar.set_postfix_str(f"{ep.trial}: {'ok' if ep.success else ep.status} {ep.transitions} steps")
 
@@ -83,7 +86,7 @@ def record(
 class _TeacherFactory:
     """Picklable zero-argument factory of a configured teacher."""
 
-    def __init__(self, config) -> None:
+    def __init__(self, config: TeacherConfig) -> None:
         self.config = config
 
     def __call__(self):

@@ -222,7 +222,7 @@ def episode(
     from insertkit.episodes.journal import batch_key, journal_entry, open_batch_journal
     from insertkit.episodes.policies import factory, kind
     from insertkit.episodes.runner import RunOptions
-    from insertkit.episodes.staged_batch import run_staged_batch
+    from insertkit.episodes.staged_batch import StagedResult, run_staged_batch
     from insertkit.episodes.summary import stage_table, summarize, summary_table
 
     if not 1 <= workers <= max(64, os.cpu_count() or 1):
@@ -325,7 +325,7 @@ def episode(
         journal, done = open_batch_journal(json_path, batch, resume, arrays)
     bar = tqdm(total=len(trial_list), initial=len(done), desc="episodes", unit="trial", disable=None)
 
-    def tick(res):
+    def tick(res: StagedResult):
         rec = res.record
         if arrays is not None:  # before the journal line: a journalled trial has its arrays
             atomic_write(arrays / f"{rec.trial}.npz", lambda f: np.savez_compressed(f, **rec.arrays))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -151,7 +151,7 @@ def diagnose(
     config = TrackerConfig(robust=robust)
     bar = tqdm(total=vset.n, desc=f"diagnose ({detector})", unit="config", disable=None)
 
-    def tick(i, rec):
+    def tick(i: int, rec: dict[str, Any]):
         bar.update(1)
         if rec["pos_err_mm"] is not None:
             bar.set_postfix_str(f"{rec['pos_err_mm']:.3f} mm {rec['yaw_err_deg']:.3f} deg")
@@ -269,7 +269,7 @@ def train_keypoints(
         console.print(f"resuming {run}/last.pt at step {start}")
     bar = tqdm(total=steps, initial=start, desc="train", unit="step", disable=None)
 
-    def tick(step, m):
+    def tick(step: int, m: dict[str, float]):
         bar.update(step - bar.n)
         post = f"loss {m['loss']:.3f} off {m['offset']:.3f}"
         if "val_err_median_px" in m:

@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
 
 from insertkit.errors import UsageError
 from insertkit.tools.options import parse_key_values
+
+if TYPE_CHECKING:
+    from insertkit.lastmile.rl.nets import TrunkLevel
 
 app = typer.Typer(
     help="Train a learned last-mile policy (residual_sac, rlpd, gt_pose, bc_probe).",
@@ -22,7 +25,7 @@ TRUNK_LEVEL = 2  # the ResNet18-GN's stride-16 map (256 channels): 4 x 4 at 64 p
 TRUNK_POOL = 2
 
 
-def tracker_trunk():
+def tracker_trunk() -> tuple[TrunkLevel, int]:
     """The tracker's frozen ResNet18-GN trunk (its committed weights), as (B, 3, H, W) -> (B, 256, 2, 2)."""
     from insertkit.lastmile.rl.nets import TrunkLevel
     from insertkit.tracker.learned import TRUNK_FILE, WEIGHTS_DIR

@@ -3,12 +3,17 @@ and the episode verb's `balanced`), with the checks of `--trials` and `--seed`."
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from insertkit.errors import UsageError, quoted
 
+if TYPE_CHECKING:
+    from insertkit.board.config import Trial
 
-def cli_trials(config: str | None, n: int, seed: int, plug: str):
+
+def cli_trials(config: str | None, n: int, seed: int, plug: str) -> tuple[Trial, ...]:
     from insertkit.board.config import load_trials, random_trial_set
     from insertkit.resources import resolve_config
 
@@ -35,7 +40,7 @@ def check_trials_and_seed(n: int, seed: int) -> None:
         raise UsageError(f"--seed {seed}: use a seed >= 0")
 
 
-def episode_trials(config: str | None, n: int, seed: int, plug: str):
+def episode_trials(config: str | None, n: int, seed: int, plug: str) -> Sequence[Trial]:
     """The episode verb's trials: `cli_trials`, plus `--plug balanced` (alternating SFP and SC, so N trials
     hold N/2 of each, from one seeded generator)."""
     if config is not None or plug != "balanced":

@@ -18,12 +18,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
 
 from insertkit.atomic import atomic_write
 from insertkit.transforms import Mat4, pose_to_dict, so3_log
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 def pose_errors(est: Mat4, true: Mat4) -> dict[str, float]:
@@ -194,10 +198,10 @@ def save_overlay(
     return _save_fig(fig, path)
 
 
-def _save_fig(fig, path: Path) -> Path:
+def _save_fig(fig: Figure, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
-    def write(f):
+    def write(f: BinaryIO):
         fig.savefig(f, format="png", dpi=110)
 
     atomic_write(path, write)

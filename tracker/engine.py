@@ -34,7 +34,7 @@ import functools
 import os
 import platform
 import warnings
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -115,7 +115,7 @@ def _per_thread_counts() -> bool:
     return "ATen parallel backend: OpenMP" in torch.__config__.parallel_info()
 
 
-def _one_thread(forward, x: torch.Tensor) -> torch.Tensor:
+def _one_thread(forward: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
     torch.set_num_threads(1)  # this worker thread's OpenMP count only
     with torch.inference_mode():
         return forward(x)

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import gtsam
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from insertkit.calib.camera import CameraModel
 from insertkit.tracker.errors import CalibrationMismatchError
@@ -190,7 +190,7 @@ def rot2(angle: float) -> NDArray[np.float64]:
     return np.array([[c, -s], [s, c]])
 
 
-def wrap_angle(a):
+def wrap_angle(a: ArrayLike) -> NDArray[np.float64]:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 

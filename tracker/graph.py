@@ -89,7 +89,9 @@ class Factors:
             (c.board_yaw_range[1] - c.board_yaw_range[0]) / 2,
         ]
 
-        def fn(this: gtsam.CustomFactor, values: gtsam.Values, H) -> NDArray[np.float64]:
+        def fn(
+            this: gtsam.CustomFactor, values: gtsam.Values, H: list[NDArray[np.float64]] | None
+        ) -> NDArray[np.float64]:
             M = values.atPose3(B_KEY).inverse().matrix()  # world_T_board
             roll, pitch, yaw = rpy_of(M[:3, :3])
             if H is not None:
@@ -135,7 +137,9 @@ class Factors:
         s = slot_of(kind, rail)
         keys = [B_KEY, rail_key(s), comp_key(s)]
 
-        def fn(this: gtsam.CustomFactor, values: gtsam.Values, H) -> NDArray[np.float64]:
+        def fn(
+            this: gtsam.CustomFactor, values: gtsam.Values, H: list[NDArray[np.float64]] | None
+        ) -> NDArray[np.float64]:
             Vb, r, Vc = values.atPose3(keys[0]), values.atVector(keys[1]), values.atPose3(keys[2])
             Fm = board_T_component(kind, rail, float(r[0]), float(r[1]))
             F = gtsam.Pose3(Fm)

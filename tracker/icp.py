@@ -23,6 +23,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +35,9 @@ from insertkit.tracker.geometry import undistort_normalized
 from insertkit.tracker.keypoints import board_T_component
 from insertkit.tracker.tracker import TrackResult
 from insertkit.transforms import Mat4, inv, so3_log, transform_points
+
+if TYPE_CHECKING:
+    from open3d.geometry import PointCloud
 
 
 class IcpConfigError(TrackerError, ValueError):
@@ -85,7 +89,7 @@ class IcpConfig:
             if not ok:
                 raise IcpConfigError(f"IcpConfig.{name} = {getattr(self, name)!r}: use {want}")
 
-        def number(v) -> bool:
+        def number(v: object) -> bool:
             return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
         c = self.correspondence
@@ -202,7 +206,7 @@ def refine_port(
     return refined, IcpReport(True, "applied", "applied", latency_s=time.perf_counter() - t0, **stats)
 
 
-def _register(scene, model, cfg: IcpConfig) -> Mat4 | None:
+def _register(scene: PointCloud, model: PointCloud, cfg: IcpConfig) -> Mat4 | None:
     """Coarse-to-fine point-to-plane ICP from the identity (the tracker's estimate); None when it fails."""
     o3d = _open3d()
 
@@ -223,7 +227,9 @@ def _register(scene, model, cfg: IcpConfig) -> Mat4 | None:
     return T
 
 
-def _fit_quality(scene, model, scene_T_model: Mat4, cfg: IcpConfig) -> tuple[float, float]:
+def _fit_quality(
+    scene: PointCloud, model: PointCloud, scene_T_model: Mat4, cfg: IcpConfig
+) -> tuple[float, float]:
     """The fraction of depth points on the CAD surface (nearest model point within correspondence[0],
     point-to-plane residual within correspondence[-1]) and the point-to-plane RMSE of those (m).
     (open3d's fitness and inlier_rmse are point-to-point: set by the model's grid more than by the fit.)"""

@@ -34,9 +34,10 @@ from __future__ import annotations
 import hashlib
 import json
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -51,6 +52,9 @@ from insertkit.tracker.geometry import project_world
 from insertkit.tracker.keypoints import catalog, parse_module
 from insertkit.tracker.nets import KeypointNet, decode, dequantize_state, load_trunk, to_input
 from insertkit.transforms import Mat4, inv
+
+if TYPE_CHECKING:
+    from insertkit.tracker.result import TrackResult
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 TRUNK_FILE = "keypoint_trunk.pt"
@@ -121,7 +125,7 @@ class FineBias:
     weights_sha256: str
     table: dict[str, dict[str, tuple[NDArray[np.float64], float]]]
 
-    def offsets(self, camera: str, names) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def offsets(self, camera: str, names: Sequence[str]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(N, 2) offsets to subtract (0 for types not in the table) and (N,) RMS (NaN where absent)."""
         cam = self.table.get(camera, {})
         off = np.zeros((len(names), 2))
@@ -284,7 +288,13 @@ class LearnedDetector:
         self.fine_updates = 0
 
     # --- passes ---------------------------------------------------------------------------------
-    def _detection(self, camera: str, dets, uv: NDArray[np.float64], sigma: float) -> Detection:
+    def _detection(
+        self,
+        camera: str,
+        dets: Sequence[tuple[int, float, float, float]],
+        uv: NDArray[np.float64],
+        sigma: float,
+    ) -> Detection:
         """Keypoints inside the image only (a peak's offset can point just past the border)."""
         cam = self.cameras[camera]
         ok = (
@@ -400,7 +410,7 @@ class LearnedDetector:
 
     # --- the Detector protocol ------------------------------------------------------------------
     def detect(
-        self, images: Mapping[str, NDArray[np.uint8]], world_T_tcp: Mat4, prior
+        self, images: Mapping[str, NDArray[np.uint8]], world_T_tcp: Mat4, prior: TrackResult | None
     ) -> dict[str, Detection]:
         if self.focus is not None and prior is not None and prior.ok and self.focus[0] in prior.components:
             module, port = self.focus

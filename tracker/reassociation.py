@@ -4,7 +4,7 @@ reprojection errors that gate them."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 
@@ -44,7 +44,9 @@ class Association:
     model_index: int
 
 
-def prediction_table(values: gtsam.Values, slots: Mapping[int, Slot]):
+def prediction_table(
+    values: gtsam.Values, slots: Mapping[int, Slot]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.uint64], NDArray[np.uint64], NDArray[np.float64]]:
     """Every model point of the board and the present components: (type_id, model_index, pose_key,
     pt_key, world point), in catalogue order (board points first per type, then per slot)."""
     tables = _model_tables()
@@ -122,7 +124,10 @@ def associate(
 
 
 def residuals(
-    assocs, values: gtsam.Values, wTc: Mapping[str, Mat4], cameras: Mapping[str, CameraModel]
+    assocs: Sequence[Association],
+    values: gtsam.Values,
+    wTc: Mapping[str, Mat4],
+    cameras: Mapping[str, CameraModel],
 ) -> NDArray[np.float64]:
     """Reprojection error (px) of each association under ``values``."""
     out = np.full(len(assocs), np.inf)

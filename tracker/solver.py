@@ -9,7 +9,11 @@ from insertkit.tracker.config import TrackerConfig
 
 
 def lm(
-    structure, projections, values: gtsam.Values, config: TrackerConfig, relative_tol: float | None = None
+    structure: gtsam.NonlinearFactorGraph,
+    projections: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    config: TrackerConfig,
+    relative_tol: float | None = None,
 ) -> gtsam.Values:
     """Levenberg-Marquardt over the structure (priors, rail constraints) and one round's projections."""
     graph = gtsam.NonlinearFactorGraph(structure)

@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from insertkit.calib.camera import CameraModel
 from insertkit.tracker import graph as G  # noqa: N812
 from insertkit.tracker.association import (
+    BoardHypothesis,
     Instance,
     Lifted,
     ambiguous_rivals,
@@ -152,14 +153,18 @@ class Tracker:
         graph.add(self.factors.rail_prior(s.kind, s.rail))
         graph.add(self.factors.rail_constraint(s.kind, s.rail))
 
-    def _add_points(self, assocs, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+    def _add_points(
+        self, assocs: list[Association], graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
+    ) -> None:
         for a in assocs:
             if a.pt_key not in self.points:
                 self.points.add(a.pt_key)
                 graph.add(self.factors.point_prior(a.type_id, a.model_index))
                 values.insert(a.pt_key, catalog()[a.type_id].model[a.model_index])
 
-    def _projection_graph(self, assocs, wTc, made: dict | None = None) -> gtsam.NonlinearFactorGraph:
+    def _projection_graph(
+        self, assocs: list[Association], wTc: Mapping[str, Mat4], made: dict | None = None
+    ) -> gtsam.NonlinearFactorGraph:
         """The projection factors of ``assocs``; ``made`` (``assoc_key`` -> factor) keeps the factors built
         for earlier rounds of the same frame, which re-associate mostly the same detections."""
         g = gtsam.NonlinearFactorGraph()
@@ -186,7 +191,9 @@ class Tracker:
         return s
 
     # --- first frame ----------------------------------------------------------------------------
-    def _cold_start(self, dets, wTc, timings) -> TrackResult:
+    def _cold_start(
+        self, dets: Mapping[str, Detection], wTc: Mapping[str, Mat4], timings: dict[str, float]
+    ) -> TrackResult:
         c = self.config
         ta = time.perf_counter()
         lifted = lift(dets, self.cameras, wTc, c.board_z, c.plane_gate)
@@ -257,7 +264,7 @@ class Tracker:
         self.values = self.isam.calculateEstimate()
         return self._result(dets, assocs, n_det, n_rej, wTc, timings)
 
-    def _plane_associations(self, lifted: Lifted, hyp) -> list[Association]:
+    def _plane_associations(self, lifted: Lifted, hyp: BoardHypothesis) -> list[Association]:
         out = []
         for k, j in hyp.board_members.items():
             out.append(from_lifted(lifted, k, G.B_KEY, j))
@@ -267,7 +274,9 @@ class Tracker:
                 out.append(from_lifted(lifted, int(k), G.comp_key(s), 0))
         return out
 
-    def _drop_cross_view(self, lifted: Lifted, assocs: list[Association], wTc) -> list[Association]:
+    def _drop_cross_view(
+        self, lifted: Lifted, assocs: list[Association], wTc: Mapping[str, Mat4]
+    ) -> list[Association]:
         """Triangulate each keypoint seen in 3+ views; drop a view that disagrees (``association.py``)."""
         names = lifted.camera_names
         index = {(names[lifted.cam[k]], int(lifted.det[k])): k for k in range(len(lifted.cam))}
@@ -282,7 +291,9 @@ class Tracker:
         return [a for a in assocs if index[(a.camera, a.det)] not in bad]
 
     # --- later frames ---------------------------------------------------------------------------
-    def _incremental(self, dets, wTc, timings) -> TrackResult:
+    def _incremental(
+        self, dets: Mapping[str, Detection], wTc: Mapping[str, Mat4], timings: dict[str, float]
+    ) -> TrackResult:
         c = self.config
         ta = time.perf_counter()
         values = self.values
@@ -317,7 +328,15 @@ class Tracker:
         n_det = sum(len(d) for d in dets.values())
         return self._result(dets, assocs, n_det, n_rej, wTc, timings)
 
-    def _discover(self, dets, wTc, assocs, values, new_graph, new_values) -> list[Association]:
+    def _discover(
+        self,
+        dets: Mapping[str, Detection],
+        wTc: Mapping[str, Mat4],
+        assocs: list[Association],
+        values: gtsam.Values,
+        new_graph: gtsam.NonlinearFactorGraph,
+        new_values: gtsam.Values,
+    ) -> list[Association]:
         """Components not in the state yet: RANSAC over the detections nothing else explained."""
         c = self.config
         used = {(a.camera, a.det) for a in assocs}
@@ -351,7 +370,7 @@ class Tracker:
         return out
 
     # --- results --------------------------------------------------------------------------------
-    def _failed(self, dets, reason: str, n_det: int) -> TrackResult:
+    def _failed(self, dets: Mapping[str, Detection], reason: str, n_det: int) -> TrackResult:
         used = tuple(n for n, d in dets.items() if len(d))
         missing = tuple(n for n in self.cameras if n not in used)
         return TrackResult(
@@ -370,7 +389,15 @@ class Tracker:
             if a.pose_key == key
         ]
 
-    def _result(self, dets, assocs, n_det, n_rej, wTc, timings) -> TrackResult:
+    def _result(
+        self,
+        dets: Mapping[str, Detection],
+        assocs: list[Association],
+        n_det: int,
+        n_rej: int,
+        wTc: Mapping[str, Mat4],
+        timings: dict[str, float],
+    ) -> TrackResult:
         self._last_assocs = list(assocs)
         tc = time.perf_counter()
         values = self.values

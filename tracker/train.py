@@ -48,7 +48,9 @@ class TrainConfig:
     bf16: bool | None = None
 
 
-def build_targets(samples: list[Sample], n_types: int, size: int, sigma: float):
+def build_targets(
+    samples: list[Sample], n_types: int, size: int, sigma: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Heatmaps (B, T, h, w), offsets (B, T, 2, h, w) and the offset mask (B, T, h, w)."""
     h = w = size // STRIDE
     B = len(samples)

@@ -9,6 +9,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import yaml
@@ -19,6 +20,9 @@ from insertkit.calib.synth.extras import PLATE_BODY, CameraMountError, CharucoPl
 from insertkit.calib.synth.truth import truth_dict
 from insertkit.calib.target import CharucoTarget
 from insertkit.transforms import Mat4, inv, make_T, rot_x, so3_exp
+
+if TYPE_CHECKING:
+    from insertkit.sim.workcell import Workcell
 
 _OPT_FLIP = np.diag([1.0, -1.0, -1.0])
 
@@ -51,7 +55,7 @@ class SimCapture:
     attempts: int
 
 
-def _truth_cameras(cell, scale_sizes: dict[str, tuple[int, int]]) -> dict[str, CameraModel]:
+def _truth_cameras(cell: Workcell, scale_sizes: dict[str, tuple[int, int]]) -> dict[str, CameraModel]:
     import mujoco
 
     m, d = cell.model, cell.data
@@ -87,7 +91,9 @@ def _visible(
     return True
 
 
-def _sample_tcp(rng, opt: SimCaptureOptions, world_T_target: Mat4, home_R: np.ndarray, closeup: bool) -> Mat4:
+def _sample_tcp(
+    rng: np.random.Generator, opt: SimCaptureOptions, world_T_target: Mat4, home_R: np.ndarray, closeup: bool
+) -> Mat4:
     W, H = opt.target.size_m
     aim_t = np.array(
         [

@@ -6,11 +6,13 @@ from __future__ import annotations
 import hashlib
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from insertkit.atomic import atomic_write
 from insertkit.calib.target import CharucoTarget
@@ -20,7 +22,7 @@ PLATE_BODY = "calib_target"
 _OPT_FLIP = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV optical frame <-> MuJoCo camera frame
 
 
-def _fmt(values) -> str:
+def _fmt(values: ArrayLike) -> str:
     return " ".join(f"{float(v):.12g}" for v in np.ravel(values))
 
 
@@ -153,7 +155,7 @@ class CameraMountError:
     @staticmethod
     def sample(
         rng: np.random.Generator,
-        cameras,
+        cameras: Iterable[str],
         rot_deg: float = 0.5,
         trans_m: float = 0.002,
         fovy_rel: float = 0.004,

@@ -15,6 +15,7 @@ Training only: it reads the true port pose and grasp. A deployed policy never ru
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,6 +23,9 @@ from numpy.typing import NDArray
 from insertkit.geometry_ctrl.actions import delta_action
 from insertkit.geometry_ctrl.standoff import DescentProfile, descent_standoffs, standoff_tcp_target
 from insertkit.transforms import Mat4
+
+if TYPE_CHECKING:
+    from insertkit.api import SimulatedCell
 
 
 @dataclass(frozen=True)
@@ -41,7 +45,7 @@ class PrivilegedExpert:
         self.plan: list[float] = []
         self.k = 0
 
-    def start(self, cell, policy_dt: float) -> None:
+    def start(self, cell: SimulatedCell, policy_dt: float) -> None:
         """Plan from the cell's current true tip pose."""
         c = self.config
         tip = cell.tip_in_port()
@@ -57,7 +61,9 @@ class PrivilegedExpert:
         plan += descent_standoffs(max(s0, final + 1e-6), final, E, policy_dt, c.profile)
         self.plan, self.k = plan or [final], 0
 
-    def act(self, cell, world_T_cmd: Mat4, action_scale: tuple[float, float]) -> NDArray[np.float64]:
+    def act(
+        self, cell: SimulatedCell, world_T_cmd: Mat4, action_scale: tuple[float, float]
+    ) -> NDArray[np.float64]:
         """The env action toward the next planned standoff on the true axis."""
         s = self.plan[min(self.k, len(self.plan) - 1)]
         self.k += 1

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +27,9 @@ from insertkit.scoring import tier3_score
 from insertkit.sim.env import LastMileConfig, LastMileEnv
 from insertkit.sim.trace import scoring_trace
 from insertkit.transforms import Mat4, make_T, so3_exp, translation
+
+if TYPE_CHECKING:
+    from insertkit.sim.workcell import Workcell
 
 
 def episode_seed(seed: int, episode: int, salt: int = 0) -> int:
@@ -79,7 +82,7 @@ def estimated_axis(
     return tcp_T_tip, world_T_port, np.diag([pos**2] * 3 + [rot**2] * 3)
 
 
-def tier3_of(cell) -> tuple[float, str]:
+def tier3_of(cell: Workcell) -> tuple[float, str]:
     """The challenge's Tier 3 of the cell's current state, as if the policy returned success now."""
     result = tier3_score(scoring_trace(cell, success=True, policy_ok=True, duration=cell.time))
     return result.score, result.kind
@@ -211,7 +214,9 @@ class Rollout:
     def close(self) -> None:
         self.env.close()
 
-    def _inputs(self, feat: Featurizer, obs, truth: Mat4, use_features: bool) -> dict[str, Any]:
+    def _inputs(
+        self, feat: Featurizer, obs: Mapping[str, Any], truth: Mat4, use_features: bool
+    ) -> dict[str, Any]:
         features = None
         if use_features and feat.kind.images and self.features_fn is not None:
             features = self.features_fn(obs["images"])

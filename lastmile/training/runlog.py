@@ -7,10 +7,13 @@ import csv
 import io
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from insertkit.atomic import atomic_write
 from insertkit.errors import InsertkitError
+
+if TYPE_CHECKING:
+    from torch.utils.tensorboard import SummaryWriter
 
 
 class RunLogError(InsertkitError, ValueError):
@@ -60,7 +63,7 @@ def append_csv(path: Path, row: Mapping[str, Any]) -> None:
         w.writerow(row)
 
 
-def tensorboard_writer(logdir: Path, purge_step: int | None = None):
+def tensorboard_writer(logdir: Path, purge_step: int | None = None) -> SummaryWriter | None:
     """TensorBoard's writer; `purge_step`: a resumed run drops the events it logged at or after that step."""
     try:
         from torch.utils.tensorboard import SummaryWriter
@@ -69,7 +72,9 @@ def tensorboard_writer(logdir: Path, purge_step: int | None = None):
     return SummaryWriter(str(logdir / "tb"), purge_step=purge_step)
 
 
-def log_scalars(writer, step: int, row: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
+def log_scalars(
+    writer: SummaryWriter | None, step: int, row: Mapping[str, Any], metrics: Mapping[str, float]
+) -> None:
     if writer is None:
         return
     for k in ("tier3", "ret", "steps"):

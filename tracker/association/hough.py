@@ -95,8 +95,12 @@ def _hough_grid(config: TrackerConfig) -> _HoughGrid:
 
 
 def hough_peaks(
-    lifted: Lifted, instances: Sequence[Instance], config: TrackerConfig, top: int = 8, pairs=None
-):
+    lifted: Lifted,
+    instances: Sequence[Instance],
+    config: TrackerConfig,
+    top: int = 8,
+    pairs: tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]] | None = None,
+) -> list[tuple[float, float, NDArray[np.float64]]]:
     """Peaks of the (yaw, x, y) vote array for the board origin (see the package docstring)."""
     g = _hough_grid(config)
     nx, ny, n_yaw = g.nx, g.ny, len(g.yaws)

@@ -42,7 +42,7 @@ def score_hypotheses(
     yaws: NDArray[np.float64],
     origins: NDArray[np.float64],
     config: TrackerConfig,
-    pairs,
+    pairs: tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]],
 ) -> list[BoardHypothesis]:
     """Refine each start (``yaws`` (H,), ``origins`` (H, 2)) on the detections it explains and count
     them, all starts at once (``pairs``: ``board_pairs`` of ``lifted``, made once per frame).
@@ -183,7 +183,9 @@ def assignment(h: BoardHypothesis) -> dict[tuple[str, int | None], frozenset[int
     return {(i.kind, i.rail): frozenset(int(m) for m in i.members) for i in h.instances}
 
 
-def ambiguous_rivals(best: BoardHypothesis, config: TrackerConfig, module: tuple[str, int] | None = None):
+def ambiguous_rivals(
+    best: BoardHypothesis, config: TrackerConfig, module: tuple[str, int] | None = None
+) -> list[BoardHypothesis]:
     """Rivals that explain the detections about as well as ``best`` (within ``ambiguity_margin``
     detections) but put a different component on ``module``'s rail (or, without a module, on any rail)."""
     out = []

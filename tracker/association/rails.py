@@ -108,7 +108,9 @@ def placements(
     return rail, t, psi, ok
 
 
-def place_on_rail(inst: Instance, yaw: float, origin: NDArray[np.float64], config: TrackerConfig):
+def place_on_rail(
+    inst: Instance, yaw: float, origin: NDArray[np.float64], config: TrackerConfig
+) -> tuple[int, float, float, bool]:
     """(rail, t, psi, ok) of an instance under a board pose: its nearest rail of the kind."""
     rail, t, psi, ok = placements([inst], np.array([yaw]), np.asarray(origin, float)[None], config)
     return int(rail[0, 0]), float(t[0, 0]), float(psi[0, 0]), bool(ok[0, 0])

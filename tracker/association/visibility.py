@@ -16,9 +16,10 @@ from insertkit.tracker.association.tables import BOARD_POINTS, BOARD_TYPES, KIND
 from insertkit.tracker.config import TrackerConfig
 from insertkit.tracker.geometry import project_world, rot2
 from insertkit.tracker.keypoints import catalog
-from insertkit.transforms import inv
+from insertkit.transforms import Mat4, inv
 
 if TYPE_CHECKING:
+    from insertkit.calib.camera import CameraModel
     from insertkit.tracker.association.hypotheses import BoardHypothesis
 
 
@@ -29,7 +30,9 @@ def _instance_points(inst: Instance, config: TrackerConfig) -> NDArray[np.float6
     return np.column_stack([m, config.board_z + TABLES.height[idx]])
 
 
-def occluders(instances: Sequence[Instance], views, config: TrackerConfig) -> list[list[NDArray[np.float64]]]:
+def occluders(
+    instances: Sequence[Instance], views: Sequence[tuple[CameraModel, Mat4]], config: TrackerConfig
+) -> list[list[NDArray[np.float64]]]:
     """Per view, the image hull of each found component (dilated): board features behind it are unknown."""
     out = []
     for cam, T in views:
@@ -57,7 +60,11 @@ MISSING_GATE_PX = 24.0  # image margin and detection radius of a board feature c
 
 
 def missing_features(
-    hyps: Sequence[BoardHypothesis], lifted: Lifted, views, hulls, config: TrackerConfig
+    hyps: Sequence[BoardHypothesis],
+    lifted: Lifted,
+    views: Sequence[tuple[CameraModel, Mat4]],
+    hulls: Sequence[Sequence[NDArray[np.float64]]],
+    config: TrackerConfig,
 ) -> list[int]:
     """Per hypothesis, the board features it puts in plain view (inside an image by `MISSING_GATE_PX`,
     off every found component's hull) with no detection of their type within `MISSING_GATE_PX`; a

@@ -19,6 +19,7 @@ resumed (``generate(..., resume=True)`` skips shards already on disk).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -152,7 +153,11 @@ def scene_samples(trial_seed: int, config: DatasetConfig) -> list[Sample]:
 
 
 def generate(
-    out: Path, shards: int, seed: int, config: DatasetConfig | None = None, progress=None
+    out: Path,
+    shards: int,
+    seed: int,
+    config: DatasetConfig | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[Path]:
     """Shards ``out/shard_XXXXX.npz``; shard k uses trial seeds ``seed * 100003 + k * trials + i``."""
     config = config or DatasetConfig()

@@ -14,10 +14,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from insertkit.board.config import random_trial_set
+from insertkit.board.config import Trial, random_trial_set
 from insertkit.calib.camera import CameraModel
 from insertkit.tracker.config import TrackerConfig
 from insertkit.tracker.diagnose import estimate_fields
@@ -25,10 +26,14 @@ from insertkit.tracker.errors import UnknownTargetError
 from insertkit.tracker.icp import IcpConfig, refine_port
 from insertkit.tracker.oracle import OracleConfig, OracleDetector, visible_projection
 from insertkit.tracker.scene import scene_keypoints
-from insertkit.tracker.synth.scenes import jittered, make_cell, render_views, standoff_tcp, teleport
+from insertkit.tracker.synth.scenes import Views, jittered, make_cell, render_views, standoff_tcp, teleport
 from insertkit.tracker.tracker import Tracker
 from insertkit.tracker.validation import ValidationSet
 from insertkit.transforms import pose_to_dict
+
+if TYPE_CHECKING:
+    from insertkit.sim.workcell import Workcell
+    from insertkit.tracker.learned import LearnedDetector
 
 
 @dataclass
@@ -45,7 +50,7 @@ def run_set(
     cameras: dict[str, CameraModel],
     detector: str,
     config: TrackerConfig | None = None,
-    learned=None,
+    learned: LearnedDetector | None = None,
     drop_camera: str | None = None,
     progress: Callable[[int, dict], None] | None = None,
     icp: IcpConfig | None = None,
@@ -144,7 +149,15 @@ def run_set(
     return records, overlay
 
 
-def _overlay(cell, trial, tracker: Tracker, views, cameras, module: str, detector: str) -> OverlayData | None:
+def _overlay(
+    cell: Workcell,
+    trial: Trial,
+    tracker: Tracker,
+    views: Views,
+    cameras: dict[str, CameraModel],
+    module: str,
+    detector: str,
+) -> OverlayData | None:
     cam_name = (
         "center"
         if "center" in (tracker.last_detections or {})

@@ -147,7 +147,9 @@ def episode_arrays(
 ) -> dict[str, NDArray]:
     """One episode's shard arrays from its tapped frames (features in batches of 32)."""
 
-    def batched(fn, images: NDArray[np.uint8]) -> NDArray[np.float32]:
+    def batched(
+        fn: Callable[[NDArray[np.uint8]], NDArray[np.float32]], images: NDArray[np.uint8]
+    ) -> NDArray[np.float32]:
         return np.concatenate([fn(images[i : i + 32]) for i in range(0, len(images), 32)])
 
     tips = np.stack([f["tip_in_port"] for f in frames])

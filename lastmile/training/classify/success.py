@@ -280,7 +280,7 @@ class SuccessRewardEnv(_Watched):
             )
         super().__init__(env, detector)
 
-    def step(self, action: Any):
+    def step(self, action: Any) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         obs, reward, _, truncated, info = self.env.step(action)
         cfg = self.env.config
         reward -= terminal_bonus(info["insertion"], cfg)  # the simulator's event pays nothing here
