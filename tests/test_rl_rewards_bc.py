@@ -243,3 +243,39 @@ def test_an_own_actor_encoder_keeps_the_critics_updates_off_the_actors_mean():
                 clone.act_batch(obs, deterministic=True), agent.act_batch(obs, deterministic=True)
             )
     assert drift[True] == 0.0 and drift[False] > 1e-4, drift
+
+
+def test_a_moved_anchor_is_the_actor_it_was_set_from_on_its_own_encoder():
+    """`set_anchor` later in a run (the trainer's `anchor_to_best` ratchet) holds the actor as it acts
+    then: on its own frozen encoder, not the shared one the critics moved since, and through a round trip."""
+    from insertkit.lastmile.rl.sac import SACAgent, SACConfig
+
+    rng = np.random.default_rng(3)
+    B = 64
+    obs = {"s": torch.from_numpy(rng.standard_normal((B, 3)).astype(np.float32))}
+    batch = {
+        "obs": obs,
+        "next_obs": {"s": torch.from_numpy(rng.standard_normal((B, 3)).astype(np.float32))},
+        "action": torch.from_numpy(rng.uniform(-1, 1, (B, 2)).astype(np.float32)),
+        "reward": torch.from_numpy(rng.standard_normal(B).astype(np.float32)),
+        "terminated": torch.zeros(B, dtype=torch.bool),
+        "source": torch.ones(B, dtype=torch.int8),
+    }
+    cfg = SACConfig(
+        actor_hidden=(32,), critic_hidden=(32,), num_critics=2, actor_own_encoder=True, anchor_weight=1.0
+    )
+    agent = SACAgent(StateEncoder([StateKey("s", 3)], out_dim=8, hidden=(16,)), 2, cfg, seed=0)
+    agent.set_anchor()
+    agent.freeze_actor_encoder()
+    first = agent.anchor_policy(obs)[0].clone()
+    for _ in range(30):  # the critics move the shared encoder, the actor its head
+        agent.critic_step(batch)
+        agent.actor_step(batch)
+    now = torch.from_numpy(agent.act_batch(obs, deterministic=True))
+    assert float((now - first).abs().max()) > 1e-4  # the actor moved away from its first anchor
+    agent.set_anchor()
+    assert torch.allclose(agent.anchor_policy(obs)[0], now, atol=1e-6)
+    clone = SACAgent(StateEncoder([StateKey("s", 3)], out_dim=8, hidden=(16,)), 2, cfg, seed=5)
+    clone.load_state_dict(agent.state_dict())
+    assert torch.equal(clone.anchor_policy(obs)[0], agent.anchor_policy(obs)[0])
+    assert np.array_equal(clone.act_batch(obs, deterministic=True), agent.act_batch(obs, deterministic=True))

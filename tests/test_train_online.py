@@ -18,7 +18,7 @@ from insertkit.lastmile.rl.health import QPeakConfig
 from insertkit.lastmile.rl.replay import ReplayBuffer
 from insertkit.lastmile.training.train import Trainer
 from insertkit.tools.cli import main
-from tests.test_train import tiny
+from tests.test_train import TINY, tiny
 from tests.test_train_prior import demos  # noqa: F401  (demos: the recorded-demonstrations fixture)
 
 
@@ -145,6 +145,59 @@ def test_storage_rule_recovery_share_selection_and_health_in_one_run(demos, tmp_
         saved = json.loads((run / "health.json").read_text())
         assert [w["peak"] for w in saved] == pytest.approx([w["peak"] for w in warned])
         assert "mean Q peaked" in warned[0]["message"]
+
+
+def test_anchor_to_best_needs_the_selection_and_an_anchor():
+    from insertkit.lastmile.training.config import TrainingError
+
+    with pytest.raises(TrainingError, match=r"anchor_to_best.*select_episodes > 0 and sac.anchor_weight > 0"):
+        tiny(anchor_to_best=True, select_episodes=2)
+    with pytest.raises(TrainingError, match="anchor_to_best"):
+        tiny(anchor_to_best=True, sac=dataclasses.replace(TINY, anchor_weight=1.0))
+    tiny(anchor_to_best=True, select_episodes=2, sac=dataclasses.replace(TINY, anchor_weight=1.0))
+
+
+@pytest.mark.slow
+def test_anchor_to_best_moves_the_anchor_to_each_kept_checkpoint(tmp_path):
+    """The ratchet: an anchor event exactly where selection.csv kept a checkpoint after the initial actor,
+    and at the end the anchor acts as deploy_best's actor does."""
+    from insertkit.lastmile.learned import LearnedLastMile
+
+    cfg = tiny(
+        steps=60,
+        max_episode_steps=12,
+        eval_episodes=0,
+        intervene=0.0,
+        select_episodes=1,
+        anchor_to_best=True,
+        sac=dataclasses.replace(TINY, anchor_weight=1.0),
+    )
+    events = []
+    t = Trainer(cfg, tmp_path / "run", progress=lambda e, d: events.append((e, d)))
+    t.run()
+    sel = _rows(tmp_path / "run" / "selection.csv")
+    kept = [int(r["episode"]) for r in sel if r["selected"] == "1" and r["episode"] != "0"]
+    assert [d["episode"] for e, d in events if e == "anchor"] == kept
+    assert kept, sel  # this run's seeds keep a checkpoint after the initial actor: the ratchet moved
+    best = int(
+        max(sel, key=lambda r: (int(r["full"]), float(r["mean_tier3"]), -int(r["episode"])))["episode"]
+    )
+    # The anchor is the initial actor when no checkpoint beat it, else the kept one: deploy_best's either way.
+    actor = LearnedLastMile(tmp_path / "run" / "deploy_best")
+    assert (
+        json.loads((tmp_path / "run" / "deploy_best" / "policy.json").read_text())["provenance"].get(
+            "episode", 0
+        )
+        == best
+    )
+    online = ReplayBuffer.load(latest_checkpoint(tmp_path / "run" / "checkpoints") / "online.npz")
+    state, plug = online.column("obs/state")[:20].copy(), online.column("obs/plug_type")[:20].copy()
+    batch = {"state": torch.from_numpy(state), "plug_type": torch.from_numpy(plug)}
+    held = t.agent.anchor_policy(t.agent.preprocess(batch))[0].numpy()
+    deployed = np.stack(
+        [actor.actor_action({"state": s, "plug_type": p}) for s, p in zip(state, plug, strict=True)]
+    )
+    np.testing.assert_allclose(held, deployed, atol=1e-5)
 
 
 @pytest.mark.slow

@@ -177,6 +177,13 @@ def train(
             help="Held-out trials per checkpoint; the best actor is kept in deploy_best/ (0: none)."
         ),
     ] = 0,
+    anchor_to_best: Annotated[
+        bool,
+        typer.Option(
+            help="With --anchor-weight and --select-episodes: each checkpoint the selection keeps becomes "
+            "the anchor (a ratchet; default: the anchor stays the initial actor)."
+        ),
+    ] = False,
     recovery_fraction: Annotated[
         float,
         typer.Option(
@@ -298,6 +305,7 @@ def train(
             eval_handoff=eval_handoff,
             base=dataclasses.replace(TrainConfig().base, residual_scale=residual_scale),
             select_episodes=select_episodes,
+            anchor_to_best=anchor_to_best,
             recovery_fraction=recovery_fraction,
             failure_starts=failure_starts,
             intervened_to_prior=intervened_to_prior,
@@ -357,6 +365,8 @@ def train(
                 + (" (best so far)" if data["selected"] else "")
                 + f" (privileged: {', '.join(data['privileged'])})"
             )
+        elif event == "anchor":
+            console.print(f"anchor: the actor of episode {data['episode']} (--anchor-to-best)")
         elif event == "eval":
             console.print(
                 f"ladder {data['rung']:>9}: {data['full']}/{data['n']} full, {data['partial']} partial, "

@@ -216,12 +216,14 @@ class SACAgent:
         return self.actor_encoder if self.actor_encoder is not None else self.encoder
 
     def set_anchor(self) -> None:
-        """Freeze a copy of the current encoder and actor as the anchor of `SACConfig.anchor_weight`.
-        The encoder is copied too: the critic loss keeps moving the shared one, and the anchor's head on
+        """Freeze a copy of the actor and the encoder it reads (`policy_encoder`) as the anchor of
+        `SACConfig.anchor_weight`: the anchor's action is the actor's deterministic action now. The
+        encoder is copied too: the critic loss keeps moving the shared one, and the anchor's head on
         moving features would drift with it."""
+        encoder = self.policy_encoder
         self.anchor = nn.ModuleDict(
             {
-                "encoder": copy.deepcopy(self.encoder, memo=_frozen_memo(self.encoder)),
+                "encoder": copy.deepcopy(encoder, memo=_frozen_memo(encoder)),
                 "actor": copy.deepcopy(self.actor),
             }
         )

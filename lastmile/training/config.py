@@ -129,6 +129,10 @@ class TrainConfig:
     # many fresh trials (their own seeds) and the best so far is kept in deploy_best/ (0: none, the last
     # checkpoint's deploy/ is the result).
     select_episodes: int = 0
+    # A ratchet on the anchor (`SACConfig.anchor_weight`): each time the held-out selection keeps a
+    # checkpoint, the anchor moves to that actor, so online updates search near the best actor measured
+    # so far instead of near the warm start forever. False: the anchor stays the initial actor.
+    anchor_to_best: bool = False
     health: QPeakConfig = QPeakConfig()  # the learner-health warning on mean Q peaking and falling
     # The insertion term of the training reward: "sim", the simulator's insertion event; "classifier", the
     # verdict of a learned success classifier (`success_model`, a folder of `insertkit classify success`),
@@ -178,6 +182,11 @@ class TrainConfig:
             raise TrainingError(
                 "TrainConfig.success_model goes with reward='classifier' (--reward classifier "
                 "--success-model DIR, a folder of `insertkit classify success`), and only with it"
+            )
+        if self.anchor_to_best and not (self.select_episodes > 0 and self.sac.anchor_weight > 0):
+            raise TrainingError(
+                "TrainConfig.anchor_to_best moves the anchor to the held-out selection's best actor: it needs "
+                "select_episodes > 0 and sac.anchor_weight > 0 (--select-episodes N --anchor-weight W)"
             )
         if not self.ladder_rungs:
             raise TrainingError("TrainConfig.ladder_rungs is empty; name at least one rung (e.g. axial_base)")

@@ -595,6 +595,9 @@ class Trainer:
         self.export("deploy", agent, stage="trained", episode=run.episode, env_steps=run.env_steps)
         if c.select_episodes:
             run.best = self._select("deploy", run.episode, run.env_steps, run.best)
+            if c.anchor_to_best and run.best["episode"] == run.episode:  # kept: the anchor follows it
+                agent.set_anchor()
+                self.progress("anchor", {"episode": run.episode, "env_steps": run.env_steps})
         extra = {
             "episode": run.episode,
             "env_steps": run.env_steps,
