@@ -8,12 +8,12 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
 from insertkit.errors import UsageError
+from insertkit.tools.console import cli_console, table_console
 
 app = typer.Typer(no_args_is_help=True, help="The AIC bridge: run challenge policies in the embedded cell.")
-console = Console(stderr=False)
+console = cli_console()
 
 
 @app.command("run")
@@ -150,8 +150,8 @@ def run(
         ],
     }
     atomic_write_json(out / "results.json", doc)
-    table_console = console if console.is_terminal else Console(width=110)
+    tables = table_console(console)
     title = f"aic policy {policy}" + (" (ground truth)" if ground_truth else "")
-    table_console.print(summary_table(summary, title))
-    table_console.print(stage_table(summary))
+    tables.print(summary_table(summary, title))
+    tables.print(stage_table(summary))
     console.print(f"total {sum(r.total for r in records):.2f}; wrote {out}/scoring.yaml, results.json, logs/")

@@ -6,16 +6,16 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
 from insertkit.errors import UsageError
+from insertkit.tools.console import cli_console
 from insertkit.tools.options import check_writable
 
 app = typer.Typer(
     no_args_is_help=True,
     help="Camera calibration: intrinsics and tool_T_cam (wrist) or base_T_cam (static) with uncertainty.",
 )
-console = Console()
+console = cli_console()
 
 
 def _cameras(value: str | None) -> tuple[str, ...] | None:

@@ -7,15 +7,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
 
 from insertkit.errors import UsageError
+from insertkit.tools.console import cli_console
 
 if TYPE_CHECKING:
     from insertkit.lastmile.training.classify.record import RecordConfig
 
 app = typer.Typer(no_args_is_help=True, help="The stage and success classifiers (HIL-SERL's two).")
-console = Console(stderr=False)
+console = cli_console()
 JsonOption = Annotated[Path | None, typer.Option("--json", help="Write the summary as JSON.")]
 
 

@@ -16,10 +16,10 @@ from typing import Annotated
 os.environ.setdefault("MUJOCO_GL", "egl")  # must be set before mujoco is imported
 
 import typer
-from rich.console import Console
 
 from insertkit.board.exceptions import InsertkitConfigError
 from insertkit.errors import InsertkitError, UsageError, one_line
+from insertkit.tools.console import cli_console
 from insertkit.tools.episode_cmd import episode
 from insertkit.tools.threads import default_threads, set_torch_threads
 from insertkit.tools.trials import cli_trials
@@ -28,7 +28,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help="Staged conne
 sim_app = typer.Typer(no_args_is_help=True, help="The embedded MuJoCo workcell.")
 app.add_typer(sim_app, name="sim")
 app.command()(episode)  # its own file: the verb with the most options
-console = Console(stderr=False)
+console = cli_console()
 
 
 @app.callback()

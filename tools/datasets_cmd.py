@@ -7,16 +7,16 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from insertkit.resources import Resource, package_root, packaged
+from insertkit.tools.console import cli_console, table_console
 
 app = typer.Typer(
     help="List the packaged data (validation sets, trial configs) that other verbs take by name.",
     invoke_without_command=True,
 )
-console = Console(stderr=False)
+console = cli_console()
 
 # kind -> the option that takes it by name (what the listing tells a user to type)
 USE = {
@@ -69,7 +69,7 @@ def datasets(
 
     items = entries()
     # Piped output (a log file) gets a width that fits the table instead of rich's 80 columns.
-    out = console if console.is_terminal else Console(width=110)
+    out = table_console(console)
     table = Table(title=f"packaged data ({package_root()})")
     for col in ("name", "kind", "description", "contents"):
         table.add_column(col)

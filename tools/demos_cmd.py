@@ -8,15 +8,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
 
 from insertkit.errors import UsageError
+from insertkit.tools.console import cli_console
 
 if TYPE_CHECKING:
     from insertkit.geometry_ctrl.teacher import TeacherConfig
 
 app = typer.Typer(no_args_is_help=True, help="Last-mile demonstrations (privileged teacher).")
-console = Console(stderr=False)
+console = cli_console()
 
 
 @app.command("record")

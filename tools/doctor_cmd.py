@@ -15,15 +15,16 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
+
+from insertkit.tools.console import cli_console, table_console
 
 app = typer.Typer(
     help="List the optional parts (depth ICP, rendering, detector weights, torch CPU, benchmark peers).",
     invoke_without_command=True,
 )
-console = Console(stderr=False)
+console = cli_console()
 
 LIBUSB = "libusb-1.0.so.0"
 LIBUSB_FIX = "apt-get install libusb-1.0-0 (Debian/Ubuntu; .ci/run does it)"
@@ -193,7 +194,7 @@ def doctor(
     from insertkit.atomic import atomic_write_json
 
     checks = run_checks()
-    out = console if console.is_terminal else Console(width=110)
+    out = table_console(console)
     table = Table(title="insertkit doctor")
     for col in ("part", "status", "enables", "found / fix"):
         table.add_column(col)

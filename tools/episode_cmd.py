@@ -11,14 +11,14 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
 from insertkit.errors import InsertkitError, UsageError
+from insertkit.tools.console import cli_console, table_console
 from insertkit.tools.options import check_option_types, check_writable, parse_key_values
 from insertkit.tools.threads import share_threads
 from insertkit.tools.trials import check_file_names, check_trials_and_seed, episode_trials
 
-console = Console(stderr=False)
+console = cli_console()
 
 
 def staged_options(
@@ -365,9 +365,9 @@ def episode(
         else ""
     )
     # Piped output (a log file) gets a width that fits the table instead of rich's 80 columns.
-    table_console = console if console.is_terminal else Console(width=110)
-    table_console.print(summary_table(summary, title))
-    table_console.print(stage_table(summary))
+    tables = table_console(console)
+    tables.print(summary_table(summary, title))
+    tables.print(stage_table(summary))
     for rec in records:
         kind_ = rec.score["tier3_kind"] if rec.score else rec.status
         total = f"{rec.total:6.2f}" if rec.score else "  void"

@@ -7,13 +7,13 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from insertkit.errors import UsageError
+from insertkit.tools.console import cli_console
 
 app = typer.Typer(no_args_is_help=True, help="The tracker: diagnostics and the keypoint network.")
-console = Console()
+console = cli_console()
 
 DEFAULT_DATA = Path("runs/keypoints/data")
 DEFAULT_RUN = Path("runs/keypoints/run")

@@ -8,9 +8,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
 
 from insertkit.errors import UsageError
+from insertkit.tools.console import cli_console
 from insertkit.tools.options import parse_key_values
 
 if TYPE_CHECKING:
@@ -20,7 +20,7 @@ app = typer.Typer(
     help="Train a learned last-mile policy (residual_sac, rlpd, gt_pose, bc_probe).",
     invoke_without_command=True,
 )
-console = Console(stderr=False)
+console = cli_console()
 TRUNK_LEVEL = 2  # the ResNet18-GN's stride-16 map (256 channels): 4 x 4 at 64 px
 TRUNK_POOL = 2
 
