@@ -12,9 +12,9 @@ from rich.console import Console
 TABLE_WIDTH = 110  # columns of a table printed off a terminal
 
 
-def cli_console(stderr: bool = False) -> Console:
-    """A verb module's console: stdout (or stderr), messages not wrapped."""
-    return Console(stderr=stderr, soft_wrap=True)
+def cli_console() -> Console:
+    """A verb module's console: stdout, messages not wrapped."""
+    return Console(soft_wrap=True)
 
 
 def table_console(console: Console) -> Console:
