@@ -27,6 +27,18 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
+def _best_episode(sel):
+    """The episode of selection.csv's best row: most seats, then the higher mean Tier 3, then the earliest."""
+    return int(
+        max(sel, key=lambda r: (int(r["full"]), float(r["mean_tier3"]), -int(r["episode"])))["episode"]
+    )
+
+
+def _deploy_best_episode(run):
+    """The episode deploy_best/ was exported at (0: the initial actor)."""
+    return json.loads((run / "deploy_best" / "policy.json").read_text())["provenance"].get("episode", 0)
+
+
 @pytest.mark.slow
 def test_a_killed_run_resumes_from_the_newest_intact_checkpoint_with_its_logs_cut_back(tmp_path, monkeypatch):
     import insertkit.lastmile.training.train as train_mod
@@ -131,10 +143,9 @@ def test_storage_rule_recovery_share_selection_and_health_in_one_run(demos, tmp_
     assert sel[0]["episode"] == "0" and len(sel) == len([e for e, _ in events if e == "select"]) == 1 + len(
         eps
     )
-    best = max(sel, key=lambda r: (int(r["full"]), float(r["mean_tier3"]), -int(r["episode"])))
-    assert summary["best"]["episode"] == int(best["episode"])
-    stage = json.loads((run / "deploy_best" / "policy.json").read_text())["provenance"]
-    assert stage.get("episode", 0) == int(best["episode"])
+    best = _best_episode(sel)
+    assert summary["best"]["episode"] == best
+    assert _deploy_best_episode(run) == best
     assert "best" in summary["ladder"]  # a rung beside the last checkpoint's
     # Learner health: the run's warnings are exactly what its own mean-Q series gives the monitor.
     mon = QPeakMonitor(health)
@@ -179,17 +190,9 @@ def test_anchor_to_best_moves_the_anchor_to_each_kept_checkpoint(tmp_path):
     kept = [int(r["episode"]) for r in sel if r["selected"] == "1" and r["episode"] != "0"]
     assert [d["episode"] for e, d in events if e == "anchor"] == kept
     assert kept, sel  # this run's seeds keep a checkpoint after the initial actor: the ratchet moved
-    best = int(
-        max(sel, key=lambda r: (int(r["full"]), float(r["mean_tier3"]), -int(r["episode"])))["episode"]
-    )
     # The anchor is the initial actor when no checkpoint beat it, else the kept one: deploy_best's either way.
     actor = LearnedLastMile(tmp_path / "run" / "deploy_best")
-    assert (
-        json.loads((tmp_path / "run" / "deploy_best" / "policy.json").read_text())["provenance"].get(
-            "episode", 0
-        )
-        == best
-    )
+    assert _deploy_best_episode(tmp_path / "run") == _best_episode(sel)
     online = ReplayBuffer.load(latest_checkpoint(tmp_path / "run" / "checkpoints") / "online.npz")
     state, plug = online.column("obs/state")[:20].copy(), online.column("obs/plug_type")[:20].copy()
     batch = {"state": torch.from_numpy(state), "plug_type": torch.from_numpy(plug)}
