@@ -28,7 +28,14 @@ from insertkit.errors import UsageError
 
 CONFIG_ENV = "INSERTKIT_AIC_CONFIG"
 # StagedConfig fields the file may set (the estimators' too: a privileged one fails, there is no truth here).
-PIPELINE_KEYS = ("lastmile", "lastmile_options", "handoff", "time_cap", "estimator", "estimator_options")
+PIPELINE_KEYS: tuple[str, ...] = (
+    "lastmile",
+    "lastmile_options",
+    "handoff",
+    "time_cap",
+    "estimator",
+    "estimator_options",
+)
 PIPELINE_KEYS += ("plug_pose", "plug_pose_options", "retrack", "look_around")
 CELL_KEYS = ("calibration", "move_substeps", "seed")
 
@@ -73,12 +80,12 @@ class StagedPolicy(Policy):
 
         doc = read_config(os.environ.get(CONFIG_ENV))
         self.pipeline = Pipeline(StagedConfig(**{k: doc[k] for k in PIPELINE_KEYS if k in doc}))
-        cameras = {}
+        cameras: dict[str, Any] = {}
         if doc.get("calibration"):
             from insertkit.calib.io import load_calibration
 
             cameras = {"cameras": load_calibration(doc["calibration"]).cameras}
-        self._cell_options = {
+        self._cell_options: dict[str, Any] = {
             "world_T_base": WORLD_T_ROBOT_BASE,
             **cameras,
             **{k: doc[k] for k in ("move_substeps", "seed") if k in doc},

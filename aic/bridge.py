@@ -209,6 +209,7 @@ class CellBridge:
         """The latest 20 Hz Observation (the same object until the next tick, as the node keeps it); its
         images are rendered from the tick's stored state when the policy first reads them."""
         snap = self._snapshot
+        assert snap is not None  # taken in __init__
         if self._observation is not None and self._observed_t == snap.t:
             return self._observation
         self._observation = convert.observation(
@@ -297,5 +298,5 @@ class CellBridge:
             f"{task.cable_name}/{task.plug_name}_link": cell.world_T_tip,
         }
         for (module, port), info in cell.spec.ports.items():
-            frames[f"task_board/{module}/{port}_link"] = lambda T=info.world_T_port: T.copy()
+            frames[f"task_board/{module}/{port}_link"] = info.world_T_port.copy
         return frames

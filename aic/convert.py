@@ -10,7 +10,8 @@ wrench in `ati/tool_link` (raw, untared, what the tool side applies to the senso
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from functools import partial
+from typing import Any, cast
 
 import numpy as np
 
@@ -107,7 +108,7 @@ def image_msg(rgb: np.ndarray, stamp: Any, frame_id: str) -> Any:
 def _lazy_image_class(image_cls: type) -> type:
     """`sensor_msgs/Image` whose `data` is rendered when first read: a policy that never looks at an
     image costs no rendering (the challenge renders in the simulator, beside the policy)."""
-    base = image_cls.data
+    base = cast(Any, image_cls).data
 
     class Image(image_cls):  # same name and module: the policy sees a sensor_msgs/Image
         __slots__ = ("_render",)
@@ -186,7 +187,7 @@ def observation(snap: Any, render: Callable[[str], bytes | np.ndarray], cameras:
         frame = f"{name}_camera/optical"
         cam = cameras[name]
         parts[f"{name}_image"] = lazy_image_msg(
-            lambda name=name: render(name), (int(cam.width), int(cam.height)), stamp, frame
+            partial(render, name), (int(cam.width), int(cam.height)), stamp, frame
         )
         parts[f"{name}_camera_info"] = camera_info_msg(cameras[name], stamp, frame)
     q, dq = snap.qpos[:N_ARM], snap.qvel[:N_ARM]
@@ -241,7 +242,7 @@ def cartesian_command(
     if frame not in (BASE_FRAME, TCP_FRAME):
         raise ValueError(f"header.frame_id {frame!r} must be {BASE_FRAME!r} or {TCP_FRAME!r}")
     w = msg.feedforward_wrench_at_tip
-    common = {
+    common: dict[str, Any] = {
         "stiffness": np.asarray(msg.target_stiffness, dtype=float),
         "damping": np.asarray(msg.target_damping, dtype=float),
         "feedforward": [w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z],
@@ -250,7 +251,9 @@ def cartesian_command(
     if mode == Trajectory.VELOCITY:
         v = msg.velocity
         twist = [v.linear.x, v.linear.y, v.linear.z, v.angular.x, v.angular.y, v.angular.z]
-        return CartesianCommand(mode, twist=twist, twist_in_tcp=frame == TCP_FRAME, **common)
+        return CartesianCommand(
+            mode, twist=np.asarray(twist, dtype=float), twist_in_tcp=frame == TCP_FRAME, **common
+        )
     target = pose_matrix(msg.pose)
     if frame == TCP_FRAME:  # an offset from the current TCP, applied once per header stamp
         if last_tcp_stamp == stamp_key(msg.header.stamp):

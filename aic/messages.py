@@ -50,7 +50,7 @@ _TYPECODES = {
     "int64": "q",
     "uint64": "Q",
 }
-_NUMPY_DTYPES = {
+_NUMPY_DTYPES: dict[str, Any] = {
     "float32": np.float32,
     "float64": np.float64,
     **{k: np.dtype(v) for k, v in _TYPECODES.items()},
@@ -198,7 +198,7 @@ class InterfaceRegistry:
                 name,
                 self.message(f"{package}/{name}") if kind == "msg" else self._compound(package, name),
             )
-        mod.__all__ = names
+        mod.__all__ = names  # type: ignore[attr-defined]  # a fresh ModuleType: __all__ is set here
         self._modules[key] = mod
         return mod
 
@@ -281,7 +281,6 @@ class InterfaceRegistry:
             body = ", ".join(f"{f.name}={_short(getattr(self, f.name))}" for f in fields)
             return f"{module}.{cls_name}({body})"
 
-        @classmethod
         def get_fields_and_field_types(cls: Any) -> dict[str, str]:
             return {f.name: str(f.type) for f in fields}
 
@@ -293,7 +292,7 @@ class InterfaceRegistry:
             "__eq__": equal,
             "__hash__": None,
             "__repr__": describe,
-            "get_fields_and_field_types": get_fields_and_field_types,
+            "get_fields_and_field_types": classmethod(get_fields_and_field_types),
         }
         for f in fields:
             namespace[f.name] = make_property(f)

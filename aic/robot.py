@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -155,7 +155,9 @@ class CallbackCell:
             return rgb.copy()
         import cv2
 
-        return cv2.resize(rgb, (int(width), int(height)), interpolation=cv2.INTER_AREA)
+        return cast(
+            NDArray[np.uint8], cv2.resize(rgb, (int(width), int(height)), interpolation=cv2.INTER_AREA)
+        )
 
     def calibration(self, scale: float = 1.0) -> dict[str, CameraModel]:
         return {n: c.scaled(scale) for n, c in self.config.cameras.items()}

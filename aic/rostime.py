@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 S_TO_NS = 1_000_000_000
 
@@ -117,7 +117,7 @@ def _ns(other: Any, kind: type) -> int:
         raise TypeError(
             f"can compare a {kind.__name__} only with a {kind.__name__}, not {type(other).__name__}"
         )
-    return other.nanoseconds
+    return cast(Any, other).nanoseconds
 
 
 def _msg(msg_class: Any, name: str, sec: int, nsec: int) -> Any:

@@ -18,6 +18,7 @@ import sys
 import types
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 
 from insertkit.aic import rostime, tf
@@ -73,9 +74,9 @@ def module_factories(registry: InterfaceRegistry) -> dict[str, Callable[[], type
         **_tf2_modules(),
     }
     for package, kinds in registry.packages().items():
-        out[package] = lambda package=package: _namespace(package, f"insertkit stand-in for {package}")
+        out[package] = partial(_namespace, package, f"insertkit stand-in for {package}")
         for kind in kinds:
-            out[f"{package}.{kind}"] = lambda package=package, kind=kind: registry.module(package, kind)
+            out[f"{package}.{kind}"] = partial(registry.module, package, kind)
     return out
 
 

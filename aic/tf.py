@@ -48,7 +48,7 @@ class Buffer:
         self._frames: FrameSource = {}
         self._stamp: Callable[[], Any] | None = None
 
-    def _connect(self, frames: FrameSource, stamp: Callable[[], Any]) -> None:
+    def _connect(self, frames: FrameSource, stamp: Callable[[], Any] | None) -> None:
         self._frames, self._stamp = frames, stamp
 
     def all_frames_as_string(self) -> str:

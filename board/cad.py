@@ -8,6 +8,7 @@ tracker's keypoints. Dimensions: ../shared/reference/aic_task_board.md (SI units
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import trimesh
@@ -102,12 +103,13 @@ class Component:
                 meshes.append(trimesh.creation.box(extents=part.size, transform=part.c_T_box))
             else:
                 meshes.append(trimesh.convex.convex_hull(part.vertices))
-        return trimesh.util.concatenate(meshes)
+        return cast(trimesh.Trimesh, trimesh.util.concatenate(meshes))
 
 
 def _box_between(name: str, lo: tuple[float, float, float], hi: tuple[float, float, float], **kw) -> Box:
     lo_a, hi_a = np.asarray(lo), np.asarray(hi)
-    return Box(name, tuple(float(v) for v in hi_a - lo_a), translation(*((lo_a + hi_a) / 2)), **kw)
+    size = cast(tuple[float, float, float], tuple(float(v) for v in hi_a - lo_a))
+    return Box(name, size, translation(*((lo_a + hi_a) / 2)), **kw)
 
 
 def _moved(part: Box, T: Mat4) -> Box:

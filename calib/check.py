@@ -12,6 +12,7 @@ or its mount shifted by more than `max_shift_mm` / `max_rot_deg` at more than 3 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,7 +82,7 @@ class CheckResult:
 
 def check_calibration(
     cal: Calibration,
-    capture: str | CaptureSet,
+    capture: str | os.PathLike[str] | CaptureSet,
     min_views: int = 3,
     min_corners: int = MIN_CORNERS,
     rms_factor: float = 2.0,
@@ -138,11 +139,11 @@ def check_calibration(
     for mount, (problems, guesses) in (groups or {"tool": ([], [])}).items():
         n_views = len({d.view_id for p in problems for d in p.detections})
         if n_views < min_views:
-            skipped = ", ".join(f"{s.camera}/{s.view_id} ({s.reason})" for s in dets.skipped) or "none"
+            skipped_desc = ", ".join(f"{s.camera}/{s.view_id} ({s.reason})" for s in dets.skipped) or "none"
             which = f" of {', '.join(p.name for p in problems)}" if problems else ""
             raise TooFewViewsError(
                 f"{cs.root}: the board was found in {n_views} capture(s){which}, need at least {min_views}; "
-                f"skipped: {skipped}"
+                f"skipped: {skipped_desc}"
             )
         B0 = mean_pose(guesses)
         B, _, _, res_fixed = solve_board_and_mounts(problems, poses[mount], B0, free_mounts=False)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -73,10 +74,13 @@ def detect_image(
 ) -> tuple[NDArray[np.int32], NDArray[np.float64]]:
     """Corner ids (N,) and pixel positions (N, 2) of the board in one image (N may be 0). Chessboards
     and circle grids are found whole or not at all; ids are then the target's point indices."""
-    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    gray = cast(NDArray[np.uint8], cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)) if image.ndim == 3 else image
     if isinstance(target, ChessboardTarget | CircleGridTarget):
-        find = detect_chessboard if isinstance(target, ChessboardTarget) else detect_circle_grid
-        pts = find(gray, target)
+        pts = (
+            detect_chessboard(gray, target)
+            if isinstance(target, ChessboardTarget)
+            else detect_circle_grid(gray, target)
+        )
         if pts is None:
             return np.zeros(0, np.int32), np.zeros((0, 2))
         return np.arange(len(pts), dtype=np.int32), pts
@@ -86,7 +90,7 @@ def detect_image(
         return np.zeros(0, np.int32), np.zeros((0, 2))
     ids, pts = ids.reshape(-1).astype(np.int32), corners.reshape(-1, 2).astype(np.float64)
     if det.getCharucoParameters().minMarkers < 2:
-        keep = _consistent_with_markers(ids, pts, m_corners, m_ids, target)
+        keep = _consistent_with_markers(ids, pts, cast(Any, m_corners), cast(Any, m_ids), target)
         ids, pts = ids[keep], pts[keep]
     return ids, pts
 
@@ -137,9 +141,8 @@ def detect_capture_set(
     progress: Callable[[int], None] | None = None,
 ) -> Detections:
     """Detect the board in every image; a view with fewer than `min_corners` corners is skipped."""
-    charuco = isinstance(cs.target, CharucoTarget)
-    tuned = make_detector(cs.target) if charuco else None
-    default = make_detector(cs.target, tuned=False) if charuco else None
+    tuned = make_detector(cs.target) if isinstance(cs.target, CharucoTarget) else None
+    default = make_detector(cs.target, tuned=False) if isinstance(cs.target, CharucoTarget) else None
     out = Detections()
     for cam in cameras or cs.cameras:
         out.by_camera[cam] = []
@@ -154,13 +157,13 @@ def detect_capture_set(
                     f"{path}: image is {img.shape[1]}x{img.shape[0]} but capture.yaml says camera "
                     f"{cam!r} is {w}x{h}"
                 )
-            ids, pts = detect_image(img, cs.target, default)
+            ids, pts = detect_image(cast(NDArray[np.uint8], img), cs.target, default)
             if tuned is not None:
                 # the tuned detector runs where OpenCV's defaults leave the view unusable (a board partly
                 # seen); elsewhere the default corners, the most precise, are kept (and the time saved)
                 n_default = len(ids)
                 if n_default < min_corners:
-                    ids, pts = detect_image(img, cs.target, tuned)
+                    ids, pts = detect_image(cast(NDArray[np.uint8], img), cs.target, tuned)
                 out.corner_counts[(cam, view.id)] = (n_default, len(ids))
             if progress is not None:
                 progress(1)

@@ -16,7 +16,7 @@ calibration and `cell.render` (a RobotIO member).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,6 +25,15 @@ from insertkit.transforms import Mat4, make_T, quat_wxyz_to_rot
 
 if TYPE_CHECKING:
     from insertkit.api import RobotIO
+
+
+class CameraAttrs(TypedDict):
+    """The MJCF <camera> attributes `FixedCamera.mjcf_attributes` gives."""
+
+    name: str
+    pos: str
+    xyaxes: str
+    fovy: str
 
 
 @dataclass(frozen=True)
@@ -54,7 +63,7 @@ class FixedCamera:
         f = 0.5 * size / np.tan(np.radians(self.fovy_deg) / 2)
         return size / 2 + f * x / -z, size / 2 - f * y / -z
 
-    def mjcf_attributes(self) -> dict[str, str]:
+    def mjcf_attributes(self) -> CameraAttrs:
         """The MJCF <camera> attributes that place it (`sim.world`)."""
         return {
             "name": self.name,

@@ -156,9 +156,10 @@ def detect_circle_grid(gray: NDArray[np.uint8], t: CircleGridTarget) -> NDArray[
         return None
     grid = pts.reshape(t.rows, t.cols, 2).astype(np.float64)
     if t.origin_marker:
-        grid = _marker_first(gray, grid)
-        if grid is None:
+        marked = _marker_first(gray, grid)
+        if marked is None:
             return None
+        grid = marked
     elif not t.asymmetric:
         grid = _right_handed(grid)
     return grid.reshape(-1, 2)

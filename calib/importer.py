@@ -19,6 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 import yaml
+from numpy.typing import NDArray
 
 from insertkit.calib.captureset import SETUPS, CaptureWriter, staged_output_dir
 from insertkit.calib.errors import CaptureSetError, PoseImageMismatchError
@@ -128,7 +129,7 @@ def read_pose_values(path: Path, exclude: tuple[str, ...] = ()) -> dict[str, Any
         if isinstance(d, dict) and set(d) == {"poses"}:
             d = d["poses"]
         if isinstance(d, list):
-            out = {}
+            out: dict[str, Any] = {}
             for i, e in enumerate(d):
                 if not isinstance(e, dict) or "id" not in e or "pose" not in e:
                     raise CaptureSetError(f"{path}: entry [{i}] must be {{id: <image name>, pose: [...]}}")
@@ -212,7 +213,8 @@ def import_capture_set(
     base_T_tcp = {
         i: pose_from_values(raw[i], convention, f"{poses} pose {i!r}", UNITS[translation_unit]) for i in ids
     }
-    imgs, sizes = {}, {}
+    imgs: dict[str, NDArray[Any]] = {}
+    sizes: dict[tuple[int, int], list[str]] = {}
     for i in ids:
         img = cv2.imread(str(files[i]), cv2.IMREAD_COLOR)
         if img is None:

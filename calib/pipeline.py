@@ -140,6 +140,8 @@ def run_calibration(
                 f"camera {c!r}: every OpenCV hand-eye method failed; the robot poses need more rotation "
                 "(tilts of 20-45 deg about different axes)"
             ) from None
+        # best_seed picks a method that succeeded: both of its poses are set
+        assert best.tool_T_cam is not None and best.base_T_target is not None
         k = known.get(c)
         groups.setdefault(setup, []).append(
             CameraProblem(

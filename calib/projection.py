@@ -147,6 +147,7 @@ def project_chain(
     dB[:, :, :3] = -R_ct @ skew(target_points)
     dB[:, :, 3:] = R_ct
     out.d_cal = proj.d_cal
+    assert proj.d_cam is not None  # asked for with jacobians
     out.d_tool_T_cam = proj.d_cam @ dX
     out.d_base_T_target = proj.d_cam @ dB
     return out

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 import gtsam
 import numpy as np
@@ -127,7 +128,7 @@ def _image_factor(
         if jacobians is not None:
             blocks = (cp.d_cal, cp.d_tool_T_cam, cp.d_base_T_target)
             for out_slot, slot in enumerate(free):
-                J = blocks[slot] / sigma
+                J = cast(NDArray[np.float64], blocks[slot]) / sigma  # all three, with jacobians
                 if slot == 0:
                     J[:, :, _SKEW] = 0.0  # skew is not a free parameter
                 J[behind] = 0.0
@@ -139,7 +140,9 @@ def _image_factor(
                 jacobians[out_slot] = Jr.reshape(2 * n_pts, -1)
         return r
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n_pts), [keys[i] for i in free], error)
+    return gtsam.CustomFactor(
+        gtsam.noiseModel.Unit.Create(2 * n_pts), [cast(int, keys[i]) for i in free], error
+    )
 
 
 def _graph(
@@ -250,6 +253,7 @@ def refine(
             "unconstrained; capture more varied views"
         ) from None
     residuals = _residuals(problems, base_T_tcp, values, sigmas, huber_k)
+    assert initial_cost is not None  # set in the first round
     return RefineResult(
         cal9={p.name: _cal(p, values, kK) for p in problems},
         tool_T_cam={c: values.atPose3(kX[c]).matrix().copy() for c in names},
@@ -283,7 +287,7 @@ def _covariance_blocks(
         d = np.sqrt(np.diag(H))
         if not (d > 0).all() or np.linalg.eigvalsh(H / d[:, None] / d[None, :])[0] < 1e-14:
             raise
-        C = np.linalg.inv(H)
+        C = cast(NDArray[np.float64], np.linalg.inv(H))
         dims = values.dims()
         start = np.cumsum([0, *(dims[k] for k in keys)])
         at = {k: slice(start[i], start[i + 1]) for i, k in enumerate(keys)}

@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import io
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO, cast
 
 import numpy as np
 
@@ -16,7 +17,7 @@ from insertkit.calib.camera import DISTORTION_TERMS
 from insertkit.calib.handeye import ALL_METHODS, pose_error
 from insertkit.calib.pipeline import CalibrationRun
 from insertkit.calib.uncertainty import projection_uncertainty
-from insertkit.transforms import inv, make_T, so3_log
+from insertkit.transforms import Mat4, inv, make_T, so3_log
 
 # Weak-data thresholds (documented in docs/calibrate.md).
 MIN_ROTATION_SPAN_DEG = 30.0  # largest angle between two tool orientations
@@ -58,7 +59,8 @@ def chain_vs_pnp(run: CalibrationRun, camera: str) -> dict[str, float]:
     cal = run.calibration
     cam = cal.cameras[camera]
     eth = cam.mount == "base"
-    B = cal.tool_T_target if eth else cal.base_T_target
+    # Both are set where the calibration has cameras of that mount.
+    B = cast(Mat4, cal.tool_T_target if eth else cal.base_T_target)
     poses = {v.id: (inv(v.base_T_tcp) if eth else v.base_T_tcp) for v in run.capture.views}
     dist = np.asarray(cam.dist, dtype=float)
     mm, deg = [], []
@@ -98,7 +100,7 @@ def build_report(run: CalibrationRun) -> dict[str, Any]:
         occupied, ex, ey = _coverage(pts, (cam.width, cam.height))
         unc = projection_uncertainty(cam, cal.covariances[name])
         sig = cal.covariances[name].sigmas()
-        seeds = {}
+        seeds: dict[str, dict[str, Any]] = {}
         for s in run.seeds[name]:
             if s.tool_T_cam is None:
                 seeds[s.method] = {"failed": s.error}
@@ -319,6 +321,10 @@ def report_text(rep: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _bytes_writer(data: bytes) -> Callable[[BinaryIO], object]:
+    return lambda f: f.write(data)
+
+
 def residual_map_png(run: CalibrationRun, camera: str) -> bytes:
     import matplotlib
 
@@ -370,7 +376,5 @@ def write_report(run: CalibrationRun, rep: dict[str, Any], stem: str | os.PathLi
     ]
     for cam in run.calibration.cameras:
         png = residual_map_png(run, cam)
-        paths.append(
-            atomic_write(stem.with_name(f"{stem.name}.residuals_{cam}.png"), lambda f, b=png: f.write(b))
-        )
+        paths.append(atomic_write(stem.with_name(f"{stem.name}.residuals_{cam}.png"), _bytes_writer(png)))
     return paths

@@ -129,7 +129,7 @@ def import_bag(
                 raise CaptureSetError(f"{bag}: no topic {quoted(topic)}; topics: {', '.join(topics)}")
         conns = [c for c in reader.connections if c.topic == image_topic or c.topic in wanted]
         for con, _, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, con.msgtype)
+            msg: Any = reader.deserialize(raw, con.msgtype)
             if con.topic == image_topic:
                 images.append((_stamp(msg), _image_bgr(msg, f"{bag} {image_topic}")))
             elif tf is not None:
@@ -179,6 +179,6 @@ def import_bag(
     sizes = {im.shape[:2] for im in imgs.values()}
     if len(sizes) > 1:
         raise CaptureSetError(f"{bag} {image_topic}: images of different sizes {sorted(sizes)}")
-    source = {"kind": "rosbag", "bag": str(bag), "image_topic": image_topic}
+    source: dict[str, Any] = {"kind": "rosbag", "bag": str(bag), "image_topic": image_topic}
     source.update({"pose_topic": pose_topic} if pose_topic else {"tf": list(tf or ())})
     return write_imported(out, overwrite, target, camera, setup, ids, base_T_tcp, imgs, source)

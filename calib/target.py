@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from functools import cached_property
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -87,7 +87,7 @@ class CharucoTarget:
         """The printable board (grayscale); with no margin the image edges are the board's edges."""
         w = self.squares_x * px_per_square + 2 * margin_px
         h = self.squares_y * px_per_square + 2 * margin_px
-        return self.board().generateImage((w, h), marginSize=margin_px, borderBits=1)
+        return cast(NDArray[np.uint8], self.board().generateImage((w, h), marginSize=margin_px, borderBits=1))
 
     # --- serialization --------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -115,7 +115,10 @@ class CharucoTarget:
 
 
 Target = CharucoTarget | ChessboardTarget | CircleGridTarget
-_GRID_TYPES: dict[str, type] = {"chessboard": ChessboardTarget, "circle_grid": CircleGridTarget}
+_GRID_TYPES: dict[str, type[ChessboardTarget] | type[CircleGridTarget]] = {
+    "chessboard": ChessboardTarget,
+    "circle_grid": CircleGridTarget,
+}
 
 
 def target_from_dict(d: Any, where: str = "target") -> Target:
@@ -139,7 +142,7 @@ def target_from_dict(d: Any, where: str = "target") -> Target:
     for key, f in cls.__dataclass_fields__.items():
         if key not in fields:
             continue
-        typ = {"int": int, "float": float, "bool": bool}[f.type]
+        typ = {"int": int, "float": float, "bool": bool}[cast(str, f.type)]  # postponed annotations: a str
         v = fields[key]
         if typ is bool and not isinstance(v, bool):
             raise TargetDefinitionError(f"{where}.{key}: {quoted(v)} is not true or false")

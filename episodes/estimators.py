@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Protocol, cast
 
 import numpy as np
 
@@ -121,7 +121,9 @@ def plug_pose_estimators() -> dict[str, plugins.PluginSpec]:
 
 
 def plug_pose_estimator_class(name: str) -> type:
-    return plugins.find(plug_pose_estimators(), name, PLUG_POSE_KIND, UnknownEstimatorError).load()
+    return cast(
+        type, plugins.find(plug_pose_estimators(), name, PLUG_POSE_KIND, UnknownEstimatorError).load()
+    )
 
 
 def cli_options(cls: type, values: Mapping[str, Any]) -> dict[str, Any]:

@@ -132,7 +132,7 @@ def batch_key(
     options: dict,
     grasp_noise: bool,
     faults: tuple,
-    trial_list: list,
+    trial_list: Sequence[Any],
     trial_timeout: float | None = None,
 ) -> dict:
     """What decides a batch's records (not where they are written, nor --workers: a parallel run equals a

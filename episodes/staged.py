@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -230,7 +230,7 @@ class StagedPolicy:
             world_T_port, cov = self.port_estimator.estimate(cell)
             tcp_T_tip = self.plug_estimator.estimate(cell)
         else:
-            session.observe(cell, self.port_estimator.frames)
+            session.observe(cell, cast(Any, self.port_estimator).frames)  # a session's estimator has frames
             tcp_T_tip = self.plug_estimator.estimate(cell)  # at the start pose, whatever happens next
             if not session.found and c.look_around:
                 self._look_around(cell, session)
@@ -244,7 +244,7 @@ class StagedPolicy:
         E = cell.entrance_depth()
         true_port = truth.port().world_T_port if truth is not None else None
         if truth is not None:
-            diag["port_estimate"] = _port_error(world_T_port, true_port)
+            diag["port_estimate"] = _port_error(world_T_port, cast(Any, true_port))
             diag["plug_estimate"] = _pose_error(tcp_T_tip, truth.tcp_T_tip_true)
         wall["estimate"] = time.perf_counter() - w0
 
@@ -267,7 +267,7 @@ class StagedPolicy:
             cell.mark_stage("retrack")
             world_T_port, cov = self._retrack(cell, session, world_T_port, cov, true_port)
             if true_port is not None:
-                diag["port_estimate"] = _port_error(world_T_port, true_port)
+                diag["port_estimate"] = _port_error(world_T_port, cast(Any, true_port))
             handoff_T = standoff_tcp_target(world_T_port, tcp_T_tip, E, c.handoff)
             plan = plan_move(
                 plan.world_T_tcp_handoff, handoff_T, c.approach, "retrack", min_time=c.correction_min_time
@@ -286,7 +286,7 @@ class StagedPolicy:
         diag["plan"]["settle_s"] = settled
         wall["approach"] = time.perf_counter() - w0
         if truth is not None:
-            diag["handoff_true"] = _offset_dict(truth.world_T_tip(), true_port, E)
+            diag["handoff_true"] = _offset_dict(truth.world_T_tip(), cast(Any, true_port), E)
         if cell.done:
             diag["wall_s"] = wall
             return True
@@ -425,7 +425,7 @@ class StagedPolicy:
         session.observe(cell, c.retrack_frames)
         info: dict[str, Any] = {"fresh": c.retrack_fresh}
         if true_port is not None:  # the diagnostics' truth, when the cell has an oracle
-            info = {"first": _port_error(world_T_port, true_port), **info}
+            info = {"first": _port_error(world_T_port, cast(Any, true_port)), **info}
         self.diagnostics["retrack"] = info
         if not session.found:
             info["used"], info["why"] = False, "target not found at the hover pose"

@@ -18,7 +18,7 @@ other draws of the episode are unchanged and the same seed gives the same start.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import mujoco
 import numpy as np
@@ -73,9 +73,11 @@ def press_on_face(cell: RobotIO, truth: Oracle, start: StartOffset, setup: Press
     the mouth plane along the true axis and hold. Returns the commanded TCP target the last mile starts
     from."""
     port, E, tcp_T_tip = truth.port().world_T_port, cell.entrance_depth(), truth.tcp_T_tip_true
-    lateral = tuple(float(v) for v in start.lateral)
+    assert start.lateral is not None  # an S1 start (the caller checks)
+    standoff = float(cast(float, start.standoff))  # S1 starts set it (lastmile.training.scenarios)
+    lateral = cast(tuple[float, float], tuple(float(v) for v in start.lateral))
     above = standoff_tcp_target(port, tcp_T_tip, E, 0.005, lateral)
-    placed = standoff_tcp_target(port, tcp_T_tip, E, float(start.standoff), lateral)
+    placed = standoff_tcp_target(port, tcp_T_tip, E, standoff, lateral)
     commanded = cell.world_T_tcp()
     for goal, min_time in ((above, 1.0), (placed, 0.5)):  # slow over the last millimetres: no early touch
         for _, target in plan_move(commanded, goal, setup.approach, "lastmile", min_time).targets(
@@ -93,7 +95,7 @@ def press_on_face(cell: RobotIO, truth: Oracle, start: StartOffset, setup: Press
     target = placed
     for k in range(1, n + 1):
         target = placed.copy()
-        target[:3, 3] += axis * (float(start.standoff) + start.press) * k / n
+        target[:3, 3] += axis * (standoff + start.press) * k / n
         cell.move(target, setup.press_gains, setup.policy_dt)
     cell.move(target, setup.press_gains, setup.hold_s)
     return target

@@ -35,7 +35,7 @@ def stage_durations(record: EpisodeRecord) -> dict[str, float]:
 
 
 def _summary(rs: Sequence[EpisodeRecord]) -> dict[str, Any]:
-    scored = [r for r in rs if r.score]
+    scored: list[Any] = [r for r in rs if r.score]  # records with a score dict
     kinds = [r.score["tier3_kind"] for r in scored]
 
     def mean(key: str) -> float:

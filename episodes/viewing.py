@@ -31,7 +31,8 @@ from insertkit.transforms import Mat4, make_T, rot_z
 def nominal_world_T_board() -> Mat4:
     """The middle of the board's randomization range (board/limits.py)."""
     return make_T(
-        rot_z(float(np.mean(BOARD_YAW_RANGE))), (np.mean(BOARD_X_RANGE), np.mean(BOARD_Y_RANGE), BOARD_Z)
+        rot_z(float(np.mean(BOARD_YAW_RANGE))),
+        np.array([np.mean(BOARD_X_RANGE), np.mean(BOARD_Y_RANGE), BOARD_Z]),
     )
 
 

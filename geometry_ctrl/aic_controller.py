@@ -165,6 +165,7 @@ class AicController:
             return
         self.mode = TargetMode(mode)
         self._prev_err = None
+        assert self._joint_law is not None  # set in __post_init__
         self._joint_law.reset()
         if mode == TargetMode.CARTESIAN:
             self.base_T_ref = self.kin.fk(q)
@@ -175,6 +176,7 @@ class AicController:
     def command_cartesian(self, cmd: CartesianCommand) -> None:
         self.cartesian = cmd
         if cmd.trajectory == Trajectory.POSITION:
+            assert cmd.base_T_target is not None  # __post_init__ checks a position command's target
             self.base_T_ref = cmd.base_T_target.copy()
 
     def command_joint(self, target: JointTarget) -> None:
@@ -184,6 +186,7 @@ class AicController:
         self, q: NDArray[np.float64], dq: NDArray[np.float64], wrench_sensed_tcp: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         if self.mode == TargetMode.JOINT and self.joint is not None:
+            assert self._joint_law is not None  # set in __post_init__
             return self._joint_law.torque(q, dq, self.joint)
         return self._cartesian_torque(q, dq, wrench_sensed_tcp)
 
@@ -194,6 +197,7 @@ class AicController:
         if cmd is None or self.base_T_ref is None:
             self.hold(q)
             cmd = self.cartesian
+        assert cmd is not None and self.base_T_ref is not None  # hold() sets both
         if cmd.trajectory == Trajectory.VELOCITY:
             self.base_T_ref = integrate_pose(
                 self.base_T_ref, clamp_twist(cmd.twist), self.dt, cmd.twist_in_tcp
@@ -201,6 +205,7 @@ class AicController:
         if self._K is None:
             self._K, self._D = cmd.stiffness.copy(), cmd.damping.copy()
         else:
+            assert self._D is not None  # set with _K
             self._K += GAIN_SMOOTHING * (cmd.stiffness - self._K)
             self._D += GAIN_SMOOTHING * (cmd.damping - self._D)
         ff_max, rate = np.asarray(MAX_FEEDFORWARD_WRENCH), np.asarray(FEEDFORWARD_WRENCH_RATE) * self.dt

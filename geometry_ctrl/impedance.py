@@ -64,6 +64,7 @@ class CartesianImpedance:
         if self._K is None:
             self._K, self._D = K_cmd.copy(), D_cmd.copy()
         else:
+            assert self._D is not None  # set with _K
             self._K += GAIN_SMOOTHING * (K_cmd - self._K)
             self._D += GAIN_SMOOTHING * (D_cmd - self._D)
         base_T_tcp, J = self.kin.fk_and_jacobian(q)

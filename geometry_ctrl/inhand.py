@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -128,9 +129,9 @@ def edge_distance(image: NDArray[np.uint8], low: int = 20, high: int = 60, cap: 
     """Distance (px, capped) from every pixel to the nearest Canny edge of the grey image or of any
     colour channel."""
     img = cv2.GaussianBlur(np.asarray(image), (3, 3), 0)
-    edges = cv2.Canny(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), low, high)
+    edges = cast(NDArray[np.uint8], cv2.Canny(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), low, high))
     for ch in range(3):
-        edges |= cv2.Canny(np.ascontiguousarray(img[..., ch]), low, high)
+        edges |= cast(NDArray[np.uint8], cv2.Canny(np.ascontiguousarray(img[..., ch]), low, high))
     dist = cv2.distanceTransform(255 - edges, cv2.DIST_L2, 5)
     return np.minimum(dist, cap).astype(np.float64)
 

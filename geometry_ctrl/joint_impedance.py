@@ -66,6 +66,7 @@ class JointImpedance:
         if self._K is None:
             self._K, self._D = target.stiffness.copy(), target.damping.copy()
         else:
+            assert self._D is not None  # set with _K
             self._K += GAIN_SMOOTHING * (target.stiffness - self._K)
             self._D += GAIN_SMOOTHING * (target.damping - self._D)
         limit = np.asarray(MAX_FEEDFORWARD_TORQUE)

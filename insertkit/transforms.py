@@ -70,9 +70,9 @@ def rot_to_quat_wxyz(R: ArrayLike) -> NDArray[np.float64]:
     else:
         s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
         q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
+    qa = np.asarray(q)
+    qa /= np.linalg.norm(qa)
+    return qa if qa[0] >= 0 else -qa
 
 
 def quat_wxyz_to_rot(q: ArrayLike) -> NDArray[np.float64]:

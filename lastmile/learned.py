@@ -48,7 +48,7 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -308,7 +308,7 @@ class DeployActor(nn.Module):
     def act(self, obs: dict[str, Tensor]) -> Tensor:
         z = self.encoder(obs)
         if self.head_kind == "sac":
-            return self.head.deterministic(z)
+            return cast(Any, self.head).deterministic(z)
         mean = self.head(z).chunk(2, dim=-1)[0]
         return mean.clamp(-1.0, 1.0)
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -304,7 +304,7 @@ class LastMileEnv(gym.Env):
         except SimulationUnstableError as e:
             self._aborted = str(e)
             info = {**self._last_info, "aborted": self._aborted}
-            return self._copy_obs(self._last_obs), -cfg.step_cost, False, True, info
+            return cast(dict[str, Any], self._copy_obs(self._last_obs)), -cfg.step_cost, False, True, info
         self._steps += 1
         obs, info = self._observe()
         phi = info["potential"]
@@ -394,6 +394,7 @@ class LastMileEnv(gym.Env):
         """Drive the command from the placed standoff to `press` past the mouth plane along the true port
         axis (F/T tared before, so it reads the contact), then hold."""
         cell = self._cell
+        assert cell is not None and self._target is not None  # placed at the handoff
         axis = cell.port().world_T_port[:3, 2]
         start = self._target.copy()
         n = max(1, round(duration / self.config.policy_dt))
@@ -406,6 +407,7 @@ class LastMileEnv(gym.Env):
         self._start_standoff = -press
 
     def _insertion(self) -> str:
+        assert self._cell is not None  # after reset()
         return insertion_of(self._cell.event, self._cell.task).value
 
     def _observe(self) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -429,6 +431,7 @@ class LastMileEnv(gym.Env):
     def _info(self, fault: bool) -> dict[str, Any]:
         """The privileged labels of the step (reward, termination, diagnostics): the cell's Oracle."""
         cell = self._cell
+        assert cell is not None  # after reset()
         tip_in_port = cell.tip_in_port()
         E = cell.entrance_depth()
         info: dict[str, Any] = {

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, TypedDict
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -87,7 +87,25 @@ def _fmt(values: ArrayLike) -> str:
     return " ".join(f"{float(v):.9g}" for v in np.ravel(values))
 
 
-def _pose_attrs(T: Mat4) -> dict[str, str]:
+class _PoseAttrs(TypedDict):
+    pos: str
+    quat: str
+
+
+class _ContactAttrs(TypedDict):
+    contype: str
+    conaffinity: str
+    group: str
+
+
+def _child(parent: ET.Element, path: str) -> ET.Element:
+    """`parent.find(path)` where the UR5e MJCF always has it."""
+    found = parent.find(path)
+    assert found is not None, path
+    return found
+
+
+def _pose_attrs(T: Mat4) -> _PoseAttrs:
     return {"pos": _fmt(T[:3, 3]), "quat": _fmt(rot_to_quat_wxyz(T[:3, :3]))}
 
 
@@ -136,7 +154,11 @@ def _gripper(flange: ET.Element, plug_type: str, tcp_T_tip: Mat4, meshes: ET.Ele
         ft, "inertial", pos=f"0 0 {FT_THICKNESS / 2}", mass=f"{FT_MASS}", diaginertia="1.5e-4 1.5e-4 2.5e-4"
     )
     ET.SubElement(ft, "site", name="ft_site", pos="0 0 0", size="0.002", group="4")
-    robot = {"contype": str(ROBOT_CONTYPE), "conaffinity": str(ROBOT_CONAFFINITY), "group": "1"}
+    robot: _ContactAttrs = {
+        "contype": str(ROBOT_CONTYPE),
+        "conaffinity": str(ROBOT_CONAFFINITY),
+        "group": "1",
+    }
     ET.SubElement(
         ft,
         "geom",
@@ -248,7 +270,11 @@ def _board(world: ET.Element, trial: Trial, meshes: ET.Element) -> dict[tuple[st
 
 
 def _enclosure(world: ET.Element) -> None:
-    attrs = {"contype": str(WORLD_CONTYPE), "conaffinity": str(WORLD_CONAFFINITY), "group": "0"}
+    attrs: _ContactAttrs = {
+        "contype": str(WORLD_CONTYPE),
+        "conaffinity": str(WORLD_CONAFFINITY),
+        "group": "0",
+    }
     ET.SubElement(
         world,
         "geom",
@@ -296,7 +322,7 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
     ur5e = ur5e_mjcf_path()
     root = ET.parse(ur5e).getroot()
     root.set("model", "insertkit_workcell")
-    root.find("compiler").set("meshdir", str(ur5e.parent / "assets"))
+    _child(root, "compiler").set("meshdir", str(ur5e.parent / "assets"))
     for tag in ("actuator", "keyframe", "option"):
         for el in root.findall(tag):
             root.remove(el)
@@ -322,7 +348,7 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
         visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.5 0.5 0.5", specular="0.1 0.1 0.1"
     )
 
-    default = root.find("default")
+    default = _child(root, "default")
     ET.SubElement(
         default,
         "geom",
@@ -331,17 +357,17 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
         friction="0.3 0.005 0.0001",
         margin="0",
     )
-    ur_default = default.find("default")
-    ur_default.find("joint").set("damping", f"{options.joint_damping}")
+    ur_default = _child(default, "default")
+    _child(ur_default, "joint").set("damping", f"{options.joint_damping}")
     # Arm collision capsules belong to the robot for contact filtering and off-limit checks.
     for cls in ur_default.iter("default"):
         if cls.get("class") == "collision":
-            cls.find("geom").set("contype", str(ROBOT_CONTYPE))
-            cls.find("geom").set("conaffinity", str(ROBOT_CONAFFINITY))
+            _child(cls, "geom").set("contype", str(ROBOT_CONTYPE))
+            _child(cls, "geom").set("conaffinity", str(ROBOT_CONAFFINITY))
     plug_default = ET.SubElement(default, "default", {"class": "plug"})
     ET.SubElement(plug_default, "geom", contype=str(WORLD_CONTYPE), conaffinity=str(WORLD_CONAFFINITY))
 
-    asset = root.find("asset")
+    asset = _child(root, "asset")
     if not options.arm_meshes:
         _drop_arm_meshes(root, asset)
     ET.SubElement(
@@ -357,7 +383,7 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
     )
     ET.SubElement(asset, "material", name="floor", texture="floor_tex", texrepeat="8 8")
 
-    world = root.find("worldbody")
+    world = _child(root, "worldbody")
     for light in world.findall("light"):
         world.remove(light)
     ET.SubElement(
@@ -391,7 +417,7 @@ def build_world(trial: Trial, tcp_T_tip: Mat4, options: WorldOptions | None = No
     # The global observer (HIL-SERL's third camera): fixed in the cell, a side view of the whole board
     # range (BOARD_X_RANGE x BOARD_Y_RANGE), looking across it from -y and slightly down.
     ET.SubElement(world, "camera", **SIDE_CAMERA.mjcf_attributes())
-    base = world.find("body")
+    base = _child(world, "body")
     world.remove(base)
     base.set("quat", "1 0 0 0")
     mount = ET.SubElement(world, "body", name="base_link", **_pose_attrs(WORLD_T_ROBOT_BASE))

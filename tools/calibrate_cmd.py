@@ -277,8 +277,10 @@ def import_(
     if bag is not None:
         from insertkit.calib.rosbag import import_bag
 
+        assert image_topic is not None  # checked above
         res = import_bag(bag, image_topic, t, out, pose_topic, tf, camera, setup, overwrite, max_dt)
     else:
+        assert images is not None and poses is not None and convention is not None  # checked above
         res = import_capture_set(
             images,
             poses,

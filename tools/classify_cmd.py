@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any, cast
 
 import typer
 
@@ -40,7 +40,7 @@ def _record_config(
         recipes=tuple(r.strip() for r in recipes.split(",") if r.strip()),
         handoff=handoff,
         max_steps=max_steps,
-        **views,
+        **cast(dict[str, Any], views),
     )
 
 

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import shlex
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -55,6 +56,7 @@ def record(
         raise UsageError(f"--handoff {handoff}: use a standoff in [0, 0.1] m (e.g. 0.04 or 0.01)")
     if image_size < 8 or shard_size < 1:
         raise UsageError("--image-size must be >= 8 and --shard-size >= 1")
+    make: Callable[..., Any]
     if policy == "teacher":
         # Come down the axis from above the cut, so every kept segment starts on the axis.
         teacher_cfg = TeacherConfig(approach_height=max(TeacherConfig().approach_height, handoff + 0.005))

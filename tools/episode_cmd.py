@@ -8,7 +8,7 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, cast
 
 import typer
 
@@ -63,7 +63,7 @@ def staged_options(
         "port_noise_deg": port_noise_deg,
         "tracker_detector": tracker_detector,
     }
-    est_opts = estimators.cli_options(cls, values)  # each estimator takes the values it reads
+    est_opts = estimators.cli_options(cast(type, cls), values)  # each estimator takes the values it reads
     out = {
         "handoff": handoff,
         "estimator": estimator,
@@ -80,7 +80,14 @@ def staged_options(
 
 # Options the staged pipeline alone reads (an episode policy such as the teacher ignores them), and those
 # that only shape random trials (a --config's trials are the file's).
-STAGED_ONLY = ("handoff", "estimator", "plug_pose", "port_noise_mm", "port_noise_deg", "tracker_detector")
+STAGED_ONLY: tuple[str, ...] = (
+    "handoff",
+    "estimator",
+    "plug_pose",
+    "port_noise_mm",
+    "port_noise_deg",
+    "tracker_detector",
+)
 STAGED_ONLY += ("time_cap", "retrack", "start")
 RANDOM_ONLY = ("trials", "plug")
 
@@ -319,6 +326,7 @@ def episode(
     trial_list = episode_trials(config, trials, seed, plug)
     if arrays is not None:
         check_file_names(trial_list, "--arrays")
+    done: dict[int, Any]
     journal, done = None, {}
     if json_path is not None:
         batch = batch_key(policy, seed, options, grasp_noise, faults, trial_list, trial_timeout)
@@ -328,7 +336,10 @@ def episode(
     def tick(res: StagedResult):
         rec = res.record
         if arrays is not None:  # before the journal line: a journalled trial has its arrays
-            atomic_write(arrays / f"{rec.trial}.npz", lambda f: np.savez_compressed(f, **rec.arrays))
+            atomic_write(
+                arrays / f"{rec.trial}.npz",
+                lambda f: np.savez_compressed(f, **cast(dict[str, Any], rec.arrays)),
+            )
         if journal is not None:
             journal.append(journal_entry(res, rec.seed - seed))
         bar.update(1)

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, cast
 
 import typer
 from rich.table import Table
@@ -129,7 +130,9 @@ def diagnose(
                 vset.oracle,
                 outlier_fraction=vset.oracle.outlier_fraction if outliers is None else outliers,
                 sigma_px=vset.oracle.sigma_px if sigma_px is None else sigma_px,
-                outlier_px=vset.oracle.outlier_px if outlier_px is None else tuple(outlier_px),
+                outlier_px=vset.oracle.outlier_px
+                if outlier_px is None
+                else cast(tuple[float, float], tuple(outlier_px)),
             ),
         )
     from insertkit.calib.camera import nominal_rig
@@ -168,7 +171,7 @@ def diagnose(
     if refined is None:
         table.add_column("median", justify="right")
         table.add_column("p90", justify="right")
-        rows = summary_rows(summary)
+        rows: Sequence[tuple[str, ...]] = summary_rows(summary)
     else:
         for col in ("tracker median", "tracker p90", "+ ICP median", "+ ICP p90"):
             table.add_column(col, justify="right")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -379,7 +379,7 @@ def train(
         elif event == "eval_handoff":
             console.print(f"ladder: {data['now']} handoffs (this folder's last ladder ran {data['was']})")
 
-    operator = None
+    operator: Any = None  # a SpaceMouseSource or a KeyboardSource
     if teleop == "spacemouse":
         from insertkit.lastmile.training.spacemouse import SpaceMouseError, SpaceMouseSource, hid_reader
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from insertkit.errors import UsageError, quoted
 
@@ -54,7 +54,7 @@ def episode_trials(config: str | None, n: int, seed: int, plug: str) -> Sequence
     return [random_trial(rng, ("sfp", "sc")[i % 2], name=f"trial_{i + 1}") for i in range(n)]
 
 
-def check_file_names(trial_list: list, flag: str) -> None:
+def check_file_names(trial_list: Sequence[Any], flag: str) -> None:
     """A trial's name becomes a file name in `flag`'s folder, so it must not reach outside it."""
     for t in trial_list:
         name = str(t.name)

@@ -70,7 +70,11 @@ class Detection:
         return cls(camera, (), np.zeros((0, 2)), np.zeros(0), np.ones(0))
 
     def subset(self, keep: NDArray[np.bool_] | Iterable[int]) -> Detection:
-        idx = np.flatnonzero(keep) if np.asarray(keep).dtype == bool else np.asarray(list(keep), int)
+        idx = (
+            np.flatnonzero(np.asarray(keep))
+            if np.asarray(keep).dtype == bool
+            else np.asarray(list(keep), int)
+        )
         return Detection(
             self.camera,
             tuple(self.names[i] for i in idx),

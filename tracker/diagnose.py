@@ -44,7 +44,7 @@ def pose_errors(est: Mat4, true: Mat4) -> dict[str, float]:
 
 def wrong_port(est: Mat4, target: tuple[str, str], true_ports: Mapping[tuple[str, str], Mat4]) -> bool:
     d = {k: np.linalg.norm(est[:3, 3] - T[:3, 3]) for k, T in true_ports.items()}
-    return min(d, key=d.get) != tuple(target)
+    return min(d, key=lambda k: d[k]) != tuple(target)
 
 
 def estimate_fields(

@@ -38,6 +38,7 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, cast
 
 import torch
 
@@ -310,12 +311,12 @@ def _convert(prepared: torch.nn.Module) -> torch.nn.Module:
     torch.backends.quantized.engine = quantized_engine()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        gm = convert_fx(prepared).eval()
+        gm = convert_fx(cast(torch.fx.GraphModule, prepared)).eval()
     _fuse_group_norms(gm)
     return gm
 
 
-def _activation_observers(prepared: torch.nn.Module) -> dict[str, torch.nn.Module]:
+def _activation_observers(prepared: torch.nn.Module) -> dict[str, Any]:
     return {n: m for n, m in prepared.named_modules() if n.startswith("activation_post_process")}
 
 
@@ -393,7 +394,8 @@ def build_engine(net: KeypointNet, precision: str, reason: str, ranges: dict | N
         assert ranges is not None
         return Engine(precision, reason, traced(int8_module(net, ranges)))
     dtype = torch.bfloat16 if precision == "bfloat16" else torch.float32
-    module = copy.deepcopy(net).eval().to(dtype=dtype, memory_format=torch.channels_last)
+    # Module.to takes memory_format (torch's overloads omit it)
+    module = copy.deepcopy(net).eval().to(dtype=dtype, memory_format=torch.channels_last)  # type: ignore[call-overload]
     return Engine(precision, reason, _Raw(module).eval())
 
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Protocol, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -70,7 +70,7 @@ def truth_of(cell: RobotIO, who: str) -> Oracle:
 def trial_stream(cell: RobotIO, key: int) -> np.random.Generator:
     """A generator for one estimator in one trial: seeded by the cell's seed and `key`, independent of
     the cell's own stream (sensor noise), so adding an estimator changes nothing else."""
-    entropy = cell.rng.bit_generator.seed_seq.entropy
+    entropy = cast(np.random.SeedSequence, cell.rng.bit_generator.seed_seq).entropy
     return np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(int(key),)))
 
 
@@ -241,7 +241,9 @@ class TrackerSession:
             world_T_tcp = cell.world_T_tcp()
             live = live_cameras(cell, self.cams)  # a dropped camera's view is left out
             if self._oracle is None:
-                obs = {n: cell.render(n, self.cams[n].width, self.cams[n].height) for n in live}
+                obs: dict[str, Any] = {
+                    n: cell.render(n, self.cams[n].width, self.cams[n].height) for n in live
+                }
             else:
                 board = truth_of(cell, "tracker detector 'oracle'").trial.board
                 obs = self._oracle.detect(board, world_T_tcp, self._rng)
@@ -284,7 +286,7 @@ def port_estimators() -> dict[str, plugins.PluginSpec]:
 
 
 def port_estimator_class(name: str) -> type:
-    return plugins.find(port_estimators(), name, PORT_KIND, UnknownEstimatorError).load()
+    return cast(type, plugins.find(port_estimators(), name, PORT_KIND, UnknownEstimatorError).load())
 
 
 def port_estimator(name: str, **kwargs: Any) -> PortEstimator:

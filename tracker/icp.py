@@ -23,7 +23,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -183,7 +183,7 @@ def refine_port(
     # world_T_c @ inv(scene_T_model)
     refined = world_T_c @ inv(scene_T_model) @ region.c_T_port
     delta = inv(world_T_port) @ refined
-    stats = {
+    stats: dict[str, Any] = {
         "n_points": n,
         "fitness": fitness,
         "rmse_m": rmse,

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,7 +70,7 @@ def _rail_end_points() -> dict[str, NDArray[np.float64]]:
     out: dict[str, list[NDArray[np.float64]]] = {}
     for kind, n in (("nic", len(cad.NIC_RAIL_Y)), ("sc", len(cad.SC_RAIL_Y))):
         for i in range(n):
-            box = parts[f"{kind}_rail_{i}"]
+            box = cast(cad.Box, parts[f"{kind}_rail_{i}"])  # rails are boxes
             c = box.c_T_box[:3, 3]
             sx, sy, sz = box.size
             top = c[2] + sz / 2

@@ -37,7 +37,7 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -306,9 +306,9 @@ class LearnedDetector:
         idx = np.flatnonzero(ok)
         return Detection(
             camera,
-            tuple(self.names[dets[i][0]] for i in idx),
+            tuple(self.names[dets[int(i)][0]] for i in idx),
             uv[idx],
-            np.array([dets[i][3] for i in idx]),
+            np.array([dets[int(i)][3] for i in idx]),
             np.full(len(idx), sigma),
         )
 
@@ -323,7 +323,7 @@ class LearnedDetector:
     def coarse(self, images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Detection]:
         s = self.config.coarse_scale
         names = list(images)
-        small = []
+        small: list[Any] = []
         for n in names:
             h, w = images[n].shape[:2]
             small.append(cv2.resize(images[n], (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA))

@@ -15,6 +15,7 @@ Input images are RGB uint8 converted by :func:`to_input` (mean 0.5, scale 0.25 p
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, cast
 
 import torch
 import torch.nn.functional as F  # noqa: N812
@@ -83,6 +84,10 @@ class ResNet18GN(nn.Module):
 
 
 class KeypointNet(nn.Module):
+    # Set by `tracker.learned.load_net` (the weights it read).
+    weights_path: Path
+    weights_sha256: str
+
     def __init__(self, n_types: int, neck: int = 64) -> None:
         super().__init__()
         self.n_types = n_types
@@ -94,7 +99,7 @@ class KeypointNet(nn.Module):
         self.head = nn.Sequential(
             nn.Conv2d(neck, neck, 3, 1, 1), nn.ReLU(inplace=True), nn.Conv2d(neck, 3 * n_types, 1)
         )
-        nn.init.constant_(self.head[-1].bias[:n_types], -4.6)  # heatmaps start near p = 0.01
+        nn.init.constant_(cast(Any, self.head[-1]).bias[:n_types], -4.6)  # heatmaps start near p = 0.01
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.split(self.forward_raw(x))

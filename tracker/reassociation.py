@@ -7,6 +7,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -50,7 +51,7 @@ def prediction_table(
     """Every model point of the board and the present components: (type_id, model_index, pose_key,
     pt_key, world point), in catalogue order (board points first per type, then per slot)."""
     tables = _model_tables()
-    parts = []
+    parts: list[tuple[Any, ...]] = []
     wTb = G.world_T_board(values)
     bt = tables["board"]
     parts.append((bt[0], bt[1], np.full(len(bt[0]), G.B_KEY, np.uint64), bt[2], bt[3], wTb, bt[4]))

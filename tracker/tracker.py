@@ -20,7 +20,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import gtsam
 import numpy as np
@@ -124,7 +124,7 @@ class Tracker:
         if world_T_tcp.shape != (4, 4) or not np.all(np.isfinite(world_T_tcp)):
             raise CalibrationMismatchError("world_T_tcp must be a finite 4x4 pose")
         timings: dict[str, float] = {}
-        obs = dict(observation)
+        obs: dict[str, Any] = dict(observation)
         if obs and not all(isinstance(v, Detection) for v in obs.values()):
             if self.detector is None:
                 raise TypeError("update() got images but the tracker has no detector; pass detections")
@@ -182,6 +182,7 @@ class Tracker:
         return g
 
     def _initial_slot_values(self, inst: Instance, wTb: Mat4, values: gtsam.Values) -> int:
+        assert inst.rail is not None  # a hypothesis' instances are on rails
         s = G.slot_of(inst.kind, inst.rail)
         lim = self.config.limits.for_rail(KIND_RAILS[inst.kind][inst.rail])
         t = float(np.clip(inst.t, lim.min_translation, lim.max_translation))
@@ -225,6 +226,7 @@ class Tracker:
         values.insert(G.B_KEY, gtsam.Pose3(inv(wTb)))
         self.slots = {}
         for inst in hyp.instances:
+            assert inst.rail is not None  # a hypothesis' instances are on rails
             self.slots[G.slot_of(inst.kind, inst.rail)] = Slot(inst.kind, inst.rail)
             self._initial_slot_values(inst, wTb, values)
         assocs = self._plane_associations(lifted, hyp)
@@ -269,6 +271,7 @@ class Tracker:
         for k, j in hyp.board_members.items():
             out.append(from_lifted(lifted, k, G.B_KEY, j))
         for inst in hyp.instances:
+            assert inst.rail is not None  # a hypothesis' instances are on rails
             s = G.slot_of(inst.kind, inst.rail)
             for k in inst.members:
                 out.append(from_lifted(lifted, int(k), G.comp_key(s), 0))
@@ -312,6 +315,7 @@ class Tracker:
         self._add_points(assocs, new_graph, pts_values)
         new_values.insert(pts_values)
         new_graph.push_back(self._projection_graph(assocs, wTc))
+        assert self.isam is not None  # initialized
         try:
             self.isam.update(new_graph, new_values)
             for _ in range(c.isam_extra_updates):
@@ -412,6 +416,7 @@ class Tracker:
         counts: dict[int, int] = {}
         for a in assocs:
             counts[a.pose_key] = counts.get(a.pose_key, 0) + 1
+        assert self.isam is not None  # both solves set it first
         comps, wTb, board_cov = estimates(self.isam, values, self.slots, counts)
         res = residuals(assocs, values, wTc, self.cameras) if assocs else np.zeros(0)
         timings["covariance"] = time.perf_counter() - tc

@@ -185,7 +185,8 @@ def train(
     paths = sorted(data_dir.glob("shard_*.npz"))
     data = ShardData(paths, cfg.val_shards)
     n_types = len(catalog())
-    net = KeypointNet(n_types).to(memory_format=torch.channels_last)
+    # Module.to takes memory_format (torch's overloads omit it)
+    net = KeypointNet(n_types).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import cast
 
 import yaml
 
@@ -75,7 +76,7 @@ def load_set(path: str | os.PathLike[str]) -> ValidationSet:
         oracle = OracleNoise(
             float(o.get("sigma_px", 0.5)),
             float(o.get("outlier_fraction", 0.0)),
-            tuple(float(v) for v in o.get("outlier_px", (8.0, 80.0))),
+            cast(tuple[float, float], tuple(float(v) for v in o.get("outlier_px", (8.0, 80.0)))),
             float(o.get("dropout", 0.0)),
         )
         vs = ValidationSet(

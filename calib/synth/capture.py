@@ -156,7 +156,8 @@ def capture_sim(
     home_R = home_tcp[:3, :3]
     base_T_world = inv(WORLD_T_ROBOT_BASE)
     plate_n = world_T_target[:3, 2]
-    attempts, accepted = 0, []
+    attempts = 0
+    accepted: list[np.ndarray] = []
     while len(accepted) < opt.n_views and attempts < 60 * opt.n_views:
         attempts += 1
         closeup = rng.uniform() < opt.closeup_fraction

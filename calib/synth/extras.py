@@ -9,6 +9,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
@@ -122,9 +123,10 @@ class CharucoPlate:
         T = self.pose
         parent = worldbody
         if self.parent:
-            parent = next((b for b in worldbody.iter("body") if b.get("name") == self.parent), None)
-            if parent is None:
+            found = next((b for b in worldbody.iter("body") if b.get("name") == self.parent), None)
+            if found is None:
                 raise ValueError(f"plate parent body {self.parent!r} is not in the world")
+            parent = found
         body = ET.SubElement(
             parent, "body", name=n, pos=_fmt(T[:3, 3]), quat=_fmt(rot_to_quat_wxyz(T[:3, :3]))
         )
@@ -145,12 +147,23 @@ class CharucoPlate:
             )  # fmt: skip
 
 
+# A camera's pose error: rotation vector, translation.
+_PoseDelta = tuple[float, float, float, float, float, float]
+
+
+def _attr(el: ET.Element, key: str) -> str:
+    """An attribute the world's wrist cameras always have (`sim.world._cameras`)."""
+    value = el.get(key)
+    assert value is not None, key
+    return value
+
+
 @dataclass(frozen=True)
 class CameraMountError:
     """Moves named wrist cameras by a small pose error (rotation vector and translation, in the camera's
     optical frame) and scales their vertical field of view: a cell whose cameras are not at nominal."""
 
-    errors: tuple[tuple[str, tuple[float, float, float, float, float, float], float], ...]
+    errors: tuple[tuple[str, _PoseDelta, float], ...]
 
     @staticmethod
     def sample(
@@ -160,11 +173,12 @@ class CameraMountError:
         trans_m: float = 0.002,
         fovy_rel: float = 0.004,
     ):
-        errs = []
+        errs: list[tuple[str, _PoseDelta, float]] = []
         for name in cameras:
             r = rng.normal(0.0, np.deg2rad(rot_deg), 3)
             t = rng.normal(0.0, trans_m, 3)
-            errs.append((name, (*map(float, r), *map(float, t)), float(1.0 + rng.normal(0.0, fovy_rel))))
+            delta = cast(_PoseDelta, (*map(float, r), *map(float, t)))
+            errs.append((name, delta, float(1.0 + rng.normal(0.0, fovy_rel))))
         return CameraMountError(tuple(errs))
 
     def __call__(self, worldbody: ET.Element, asset: ET.Element) -> None:
@@ -172,16 +186,16 @@ class CameraMountError:
         for name, delta, fovy_scale in self.errors:
             el = by_name.get(name)
             if el is None:
-                raise ValueError(f"camera {name!r} is not in the world; cameras: {sorted(by_name)}")
+                raise ValueError(f"camera {name!r} is not in the world; cameras: {sorted(by_name, key=str)}")
             parent_T_mj = make_T(
-                quat_wxyz_to_rot([float(v) for v in el.get("quat").split()]),
-                [float(v) for v in el.get("pos").split()],
+                quat_wxyz_to_rot([float(v) for v in _attr(el, "quat").split()]),
+                [float(v) for v in _attr(el, "pos").split()],
             )
             d = make_T(so3_exp(delta[:3]), delta[3:])
             new = parent_T_mj @ _OPT_FLIP @ d @ _OPT_FLIP
             el.set("pos", _fmt(new[:3, 3]))
             el.set("quat", _fmt(rot_to_quat_wxyz(new[:3, :3])))
-            el.set("fovy", f"{float(el.get('fovy')) * fovy_scale:.12g}")
+            el.set("fovy", f"{float(_attr(el, 'fovy')) * fovy_scale:.12g}")
 
 
 @dataclass(frozen=True)

@@ -108,7 +108,8 @@ def capture_eye_to_hand(
     world_T_target = make_T(dd.xmat[pb].reshape(3, 3), dd.xpos[pb])
     tool_T_target = inv(cell.world_T_tcp()) @ world_T_target
     lo, hi = m.jnt_range[:6, 0], m.jnt_range[:6, 1]
-    accepted, attempts = [], 0
+    accepted: list[np.ndarray] = []
+    attempts = 0
     while len(accepted) < opt.n_views and attempts < 80 * opt.n_views:
         attempts += 1
         tilt = np.deg2rad(opt.max_tilt_deg) * np.sqrt(rng.uniform())

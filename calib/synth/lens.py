@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import shutil
 from pathlib import Path
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -44,7 +45,7 @@ def distort_capture_set(
             raise ValueError(f"{src}: no images of camera {camera!r}")
         maps = None  # one camera, one lens: the maps are computed once
         for p in sorted(folder.glob(f"*{IMAGE_EXT}")):
-            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            img = cast(NDArray[Any], cv2.imread(str(p), cv2.IMREAD_UNCHANGED))  # globbed: it exists
             if maps is None:
                 maps = lens_maps((img.shape[1], img.shape[0]), K, dist)
             cv2.imwrite(str(p), cv2.remap(img, *maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))

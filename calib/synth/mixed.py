@@ -14,9 +14,11 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from insertkit.calib.captureset import CaptureWriter, load_capture_set, staged_output_dir
 from insertkit.calib.synth.capture import SimCaptureOptions, capture_sim
@@ -55,7 +57,10 @@ def capture_mixed(
                 for v in cs.views:
                     images = {c: _blank(sizes[c]) for c in sizes}
                     for c in cs.cameras:
-                        images[c] = cv2.imread(str(cs.image_path(c, v.id)), cv2.IMREAD_COLOR)[..., ::-1]
+                        bgr = cast(
+                            NDArray[np.uint8], cv2.imread(str(cs.image_path(c, v.id)), cv2.IMREAD_COLOR)
+                        )
+                        images[c] = bgr[..., ::-1]
                     writer.add(prefix + v.id, v.base_T_tcp, images)
             writer.write_meta({"source": {"kind": "sim-mixed", "seed": int(seed)}})
             for name, src in (("eye_in_hand", wrist_dir), ("eye_to_hand", static_dir)):

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -91,7 +91,7 @@ class GaussianBCPolicy(nn.Module):
         super().__init__()
         self.config = cfg = config or BCConfig()
         self.encoder = encoder
-        self.head = mlp(int(encoder.out_dim), cfg.hidden, 2 * action_dim)
+        self.head = mlp(int(cast(Any, encoder).out_dim), cfg.hidden, 2 * action_dim)
 
     def forward(self, obs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
         pre = getattr(self.encoder, "preprocess", None)

@@ -153,6 +153,7 @@ def load_checkpoint(directory: str | os.PathLike[str], agent: SACAgent) -> Check
     `extra`, and a note per damaged newer checkpoint skipped on the way. A checkpoint of an agent with
     another configuration is an error, not damage."""
     path = Path(directory)
+    notes: list[str]
     if (path / "state.json").is_file():
         candidates, notes = [path], []
     else:

@@ -66,7 +66,8 @@ class QPeakMonitor:
     """Feed one mean Q per episode; `update` returns a `QPeak` the first time a peak has fallen away."""
 
     def __init__(self, config: QPeakConfig = QPeakConfig()) -> None:
-        self.config, self.series = config, []
+        self.config = config
+        self.series: list[float] = []
         self.warned_peak: float | None = None
 
     def update(self, q_mean: float) -> QPeak | None:

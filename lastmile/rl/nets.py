@@ -22,6 +22,7 @@ import math
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Any, cast
 
 import torch
 import torch.nn.functional as F  # noqa: N812  (torch's convention)
@@ -85,6 +86,9 @@ class TanhGaussianActor(nn.Module):
     """pi(a | z): an MLP gives mean and log-std (clamped) of u, and a = center + half * tanh(u).
 
     Bounds `low`/`high` default to [-1, 1] per dimension (the env's action space)."""
+
+    center: Tensor  # buffers (register_buffer)
+    half_range: Tensor
 
     def __init__(
         self,
@@ -224,6 +228,9 @@ class VisualEncoder(nn.Module):
     `obs[feature_key]` (B, V, C, h, w), e.g. float16 features stored in a replay buffer, is used when
     present; otherwise `obs[image_key]` (B, V, H, W, 3) uint8 goes through the trunk."""
 
+    mean: Tensor  # buffers (register_buffer)
+    std: Tensor
+
     def __init__(
         self,
         trunk: nn.Module,
@@ -247,7 +254,8 @@ class VisualEncoder(nn.Module):
             ViewHead(trunk_channels, view_channels, groups, pool) for _ in range(n_heads)
         )
         self.project = nn.Sequential(
-            nn.Linear(self.heads[0].out_dim * self.n_views, latent_dim), nn.LayerNorm(latent_dim)
+            nn.Linear(cast(ViewHead, self.heads[0]).out_dim * self.n_views, latent_dim),
+            nn.LayerNorm(latent_dim),
         )
         self.out_dim = int(latent_dim)
         self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32).view(1, 3, 1, 1))
@@ -305,13 +313,13 @@ class ObservationEncoder(nn.Module):
         if not parts:
             raise ValueError("ObservationEncoder needs at least one part")
         self.parts = nn.ModuleDict(dict(parts))
-        self.out_dim = sum(int(p.out_dim) for p in self.parts.values())
+        self.out_dim = sum(int(cast(Any, p).out_dim) for p in self.parts.values())
 
     def preprocess(self, obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
         out = dict(obs)
         for p in self.parts.values():
             if hasattr(p, "preprocess"):
-                out = p.preprocess(out)
+                out = cast(Any, p).preprocess(out)
         return out
 
     def forward(self, obs: Mapping[str, Tensor]) -> Tensor:

@@ -17,7 +17,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import spaces
@@ -205,7 +205,7 @@ class ReplayBuffer:
         }
         arrays = {k: v[: self._size] for k, v in self._arrays.items()}
         arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode("utf-8"), np.uint8)
-        return atomic_write(path, lambda f: np.savez(f, **arrays))
+        return atomic_write(path, lambda f: np.savez(f, **cast(dict[str, Any], arrays)))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> ReplayBuffer:

@@ -30,7 +30,7 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -160,7 +160,7 @@ class SACAgent:
     ) -> None:
         self.config = cfg = config or SACConfig()
         self.action_dim = int(action_dim)
-        latent = int(encoder.out_dim)
+        latent = int(cast(Any, encoder).out_dim)
         self.encoder = encoder
         with seeded(seed):
             self.actor = TanhGaussianActor(
@@ -235,7 +235,7 @@ class SACAgent:
         """The anchor's (deterministic action, pre-squash log-std) for a preprocessed batch."""
         assert self.anchor is not None
         mean, log_std = self.anchor["actor"](self.anchor["encoder"](obs))
-        return self.anchor["actor"].squash(mean), log_std
+        return cast(Any, self.anchor["actor"]).squash(mean), log_std
 
     @torch.no_grad()
     def sync_targets(self) -> None:
@@ -426,10 +426,12 @@ class SACAgent:
         self.anchor = None
         if state.get("anchor") is not None:
             self.set_anchor()
+            assert self.anchor is not None  # set_anchor() sets it
             self.anchor.load_state_dict(state["anchor"])
         self.actor_encoder = None
         if state.get("actor_encoder") is not None:
             self.freeze_actor_encoder()
+            assert self.actor_encoder is not None  # freeze_actor_encoder() sets it
             self.actor_encoder.load_state_dict(state["actor_encoder"])
 
 

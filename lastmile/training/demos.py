@@ -30,7 +30,7 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -285,7 +285,7 @@ def _shard_arrays(episodes: Sequence[tuple[int, DemoEpisode]]) -> dict[str, NDAr
 
 def write_shard(path: Path, episodes: Sequence[tuple[int, DemoEpisode]]) -> dict[str, Any]:
     arrays = _shard_arrays(episodes)
-    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+    atomic_write(path, lambda f: np.savez_compressed(f, **cast(dict[str, Any], arrays)))
     return {
         "file": path.name,
         "episodes": [i for i, _ in episodes],

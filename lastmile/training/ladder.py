@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -205,6 +205,7 @@ def _privileged_rung(
     seed: int,
 ) -> dict[str, Any]:
     """A rung from the last-mile env's simulated handoff."""
+    takeover: Callable[[], Takeover]
     takeover, after = ExpertTakeover, None
     if name in DEPLOY_DIRS:
         deployed = LearnedLastMile(logdir / DEPLOY_DIRS[name])
@@ -286,7 +287,7 @@ def select_checkpoint(
         labels = {}
     append_csv(path, {**score, "selected": int(better), **labels})
     progress("select", {**score, "selected": better, "privileged": list(LADDER_PRIVILEGED)})
-    return score if better else best
+    return score if better else cast(dict[str, Any], best)  # not better: there is a best
 
 
 def _header(path: Path) -> list[str]:

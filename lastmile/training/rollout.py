@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,12 +44,13 @@ def training_handoff(
     geometry would have believed (the port on that estimate's axis). No ground truth beyond that."""
     cell, cfg = env.cell, env.config
     assert cell is not None
-    world_T_tcp = env.commanded_world_T_tcp
+    world_T_tcp, placed_tcp_T_tip = env.commanded_world_T_tcp, env.placed_tcp_T_tip
+    assert world_T_tcp is not None and placed_tcp_T_tip is not None  # the env has a cell
     E = cell.entrance_depth()
     # The grasp the arm was placed by: the truth, unless a scenario misoriented the plug unbeknownst
     # to the estimate (S2); the standoff: the config's, or a scenario's start (S1 presses past the face).
     tcp_T_tip, world_T_port, cov = estimated_axis(
-        world_T_tcp, env.placed_tcp_T_tip, env.start_standoff, E, rng, inhand_noise
+        world_T_tcp, placed_tcp_T_tip, env.start_standoff, E, rng, inhand_noise
     )
     return Handoff(
         standoff=env.start_standoff,
@@ -60,7 +61,7 @@ def training_handoff(
         entrance_depth=E,
         plug_type=cell.plug_type,
         policy_dt=cfg.policy_dt,
-        action_scale=tuple(cfg.action_scale),
+        action_scale=cast(tuple[float, float], tuple(cfg.action_scale)),
         gains=cfg.gains,
     )
 
@@ -149,10 +150,13 @@ class ExpertTakeover:
 
     def start(self, env: LastMileEnv, handoff: Handoff) -> None:
         self.expert = PrivilegedExpert()
+        assert env.cell is not None  # after reset()
         self.expert.start(env.cell, env.config.policy_dt)
 
     def act(self, env: LastMileEnv, obs: Mapping[str, Any]) -> NDArray[np.float64]:
-        return self.expert.act(env.cell, env.commanded_world_T_tcp, env.config.action_scale)
+        world_T_cmd = env.commanded_world_T_tcp
+        assert env.cell is not None and world_T_cmd is not None  # after reset()
+        return self.expert.act(env.cell, world_T_cmd, env.config.action_scale)
 
     def sync(self, world_T_cmd: Mat4) -> None:
         pass  # it reads the env's command every step
@@ -259,6 +263,7 @@ class Rollout:
             options = {"start": scenario_start(scenario, np.random.default_rng([seed, index, 13]))}
         obs, info = self.env.reset(seed=episode_seed(seed, index), options=options)
         cell = self.env.cell
+        assert cell is not None  # after reset()
         handoff = training_handoff(self.env, rng, self.inhand_noise)
         featurizer.reset(handoff)
         truth = cell.port().world_T_port if port_truth else handoff.world_T_port
@@ -283,6 +288,7 @@ class Rollout:
             took = a_env is not None
             if took:
                 a_actor = featurizer.to_actor_action(a_env)
+                assert expert is not None  # it acted
                 if expert.actor_bounded:
                     a_env = featurizer.compose(a_actor)
             else:
@@ -290,8 +296,11 @@ class Rollout:
                 a_env = featurizer.compose(a_actor)
             mask.append(took)
             if teacher is not None:
-                teacher.sync(self.env.commanded_world_T_tcp)
+                world_T_cmd = self.env.commanded_world_T_tcp
+                assert world_T_cmd is not None  # after reset()
+                teacher.sync(world_T_cmd)
                 a_actor = featurizer.to_actor_action(teacher.act(self.env, obs))
+            assert a_env is not None  # the takeover's or the actor's
             obs, reward, terminated, truncated, info = self.env.step(a_env)
             featurizer.advance(a_env)
             ret += reward

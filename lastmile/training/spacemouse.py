@@ -55,11 +55,11 @@ def parse_report(report: bytes, state: SpaceMouseState) -> None:
     elif rid in (0x01, 0x02):
         if len(body) < 6:
             raise SpaceMouseError(f"SpaceMouse report 0x{rid:02x} has {len(body)} bytes, 6 or 12 expected")
-        vals = np.array(struct.unpack("<3h", body[:6]), float)
+        axes = np.array(struct.unpack("<3h", body[:6]), float)
         if rid == 0x01:
-            state.translation = vals
+            state.translation = axes
         else:
-            state.rotation = vals
+            state.rotation = axes
     elif rid == 0x03:
         state.buttons = int.from_bytes(body[:2].ljust(2, b"\0"), "little")
 

@@ -51,7 +51,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -253,7 +253,7 @@ class Trainer:
         )
         self.feature_shape: tuple[int, ...] | None = None
         if kind.images:
-            vision = self.encoder.parts["vision"]
+            vision = cast(VisualEncoder, self.encoder.parts["vision"])
             with torch.no_grad():
                 f = vision.features(torch.zeros(1, 3, c.image_size, c.image_size, 3, dtype=torch.uint8))
             self.feature_shape = tuple(int(s) for s in f.shape[1:])
@@ -265,13 +265,17 @@ class Trainer:
         if c.reward == "classifier":  # the learned verdict in place of the insertion event (and its done)
             from insertkit.lastmile.training.classify.success import SuccessDetector, SuccessRewardEnv
 
-            self.rollout.env = SuccessRewardEnv(self.rollout.env, SuccessDetector(c.success_model))
+            assert c.success_model is not None  # TrainConfig checks it goes with reward='classifier'
+            # A stand-in with LastMileEnv's interface (classify.success), not a subclass.
+            self.rollout.env = SuccessRewardEnv(  # type: ignore[assignment]
+                self.rollout.env, SuccessDetector(c.success_model)
+            )
         self.prior = self._load_prior(prior)
 
     # trunk features of one observation's images, float16 like the buffers
     @torch.no_grad()
     def _features(self, images: NDArray[np.uint8]) -> NDArray[np.float16]:
-        vision = self.encoder.parts["vision"]
+        vision = cast(VisualEncoder, self.encoder.parts["vision"])
         return vision.features(torch.from_numpy(np.asarray(images)[None]))[0].numpy().astype(np.float16)
 
     def _load_prior(self, prior: str | os.PathLike[str] | None) -> ReplayBuffer | None:
@@ -299,7 +303,7 @@ class Trainer:
                 c.kind,
                 c.base,
                 c.is_residual,
-                tuple(c.env_config().action_scale),
+                cast(tuple[float, float], tuple(c.env_config().action_scale)),
                 self._features if c.kind.images else None,
                 self.feature_shape,
                 c.inhand_noise if c.prior_estimate else None,
@@ -337,7 +341,7 @@ class Trainer:
             self.rollout,
             Featurizer(c.kind, c.base, c.is_residual),
             self._plugin(c.prior_policy),
-            self.prior,
+            cast(ReplayBuffer, self.prior),  # asserted above (read when called, as before)
             c.dagger,
             c.warm_start,
             c.batch_size,
@@ -385,7 +389,7 @@ class Trainer:
     ) -> Path:
         c = self.config
         if agent is not None:
-            encoder, head, head_kind = agent.policy_encoder, agent.actor, "sac"
+            encoder, head, head_kind = agent.policy_encoder, cast(nn.Module, agent.actor), "sac"
         else:
             assert bc is not None
             encoder, head, head_kind = bc.encoder, BCHead(bc.head), "bc"
@@ -398,7 +402,7 @@ class Trainer:
             c.is_residual,
             c.base,
             c.image_size,
-            tuple(c.env_config().action_scale),
+            cast(tuple[float, float], tuple(c.env_config().action_scale)),
             {"policy": c.policy, "seed": c.seed, **prov},
             stage_embedder=self.stage_model.embedder if self.stage_model is not None else None,
             global_view=self.stage_model.view if self.stage_model is not None else None,
@@ -463,7 +467,11 @@ class Trainer:
         if writer is not None:
             writer.close()
         self.agent = agent
-        out = {"episodes": run.episode, "env_steps": run.env_steps, "anneal_steps": self.anneal_steps}
+        out: dict[str, Any] = {
+            "episodes": run.episode,
+            "env_steps": run.env_steps,
+            "anneal_steps": self.anneal_steps,
+        }
         if run.best is not None:
             out["best"] = run.best
         if run.health:
@@ -518,6 +526,7 @@ class Trainer:
             self.prior = ck.buffers["prior"]
         online, recovery = ck.buffers["online"], ck.buffers.get("recovery")
         run = SacRun(online, recovery, self._sampler(online, recovery), monitor=QPeakMonitor(c.health))
+        assert ck.sampler_state is not None  # _checkpoint saves run.sampler
         run.sampler.load_state_dict(ck.sampler_state)
         run.episode, run.env_steps = int(ck.extra["episode"]), int(ck.extra["env_steps"])
         run.best = ck.extra.get("best")
@@ -533,7 +542,11 @@ class Trainer:
                 for r in csv.DictReader(f):
                     self._health(run, float(r["q_mean"]), quiet=True)
         run.health = [h for h in ck.extra.get("health", [])]
-        resume = {"episode": run.episode, "env_steps": run.env_steps, "anneal_steps": self.anneal_steps}
+        resume: dict[str, Any] = {
+            "episode": run.episode,
+            "env_steps": run.env_steps,
+            "anneal_steps": self.anneal_steps,
+        }
         if self.anneal_steps != c.steps:
             resume["note"] = (
                 f"--steps {c.steps} differs from the {self.anneal_steps} this run started with: the "
@@ -643,7 +656,7 @@ class Trainer:
             True,
             c.base,
             c.image_size,
-            tuple(c.env_config().action_scale),
+            cast(tuple[float, float], tuple(c.env_config().action_scale)),
             {"policy": kind.name, "seed": c.seed, "stage": "axial_base"},
         )
 

@@ -125,7 +125,7 @@ def hough_peaks(
     # instances voting in each box, each once however many of its votes fall there: a bit per instance
     # (eight at a time) marks the bins it votes in, and a box holds the bits of its four bins
     for start in range(0, len(instances), 8):
-        hit = np.zeros(size, np.uint8)
+        hit: NDArray[np.uint8] = np.zeros(size, np.uint8)
         for bit, inst in enumerate(instances[start : start + 8]):
             psi = wrap_angle(inst.phi - g.yaws)
             yi = np.flatnonzero(np.abs(psi) <= yaw_limit(inst.kind, config) + config.yaw_margin)

@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
@@ -71,7 +72,10 @@ def _crop(image: NDArray[np.uint8], scale: float, center: NDArray[np.float64], s
     Returns the crop and (x0, y0) of its top-left pixel in the scaled image."""
     if scale != 1.0:
         h, w = image.shape[:2]
-        image = cv2.resize(image, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
+        image = cast(
+            NDArray[np.uint8],
+            cv2.resize(image, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA),
+        )
     h, w = image.shape[:2]
     cs = (center + 0.5) * scale - 0.5
     x0 = int(np.clip(round(cs[0] - size / 2), 0, max(0, w - size)))
@@ -140,6 +144,7 @@ def scene_samples(trial_seed: int, config: DatasetConfig) -> list[Sample]:
                 except Exception:  # unreachable pose: skip it
                     continue
             views = render_views(cell, depth=True)
+            assert views.depth is not None  # rendered with depth
             for name in CAMERA_NAMES:
                 cam = cell.spec.cameras[name]
                 uv, vis = visible_projection(cam, views.world_T_tcp, scene.world_p, views.depth[name])

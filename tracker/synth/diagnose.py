@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -61,7 +61,10 @@ def run_set(
     config = config or TrackerConfig()
     o = vset.oracle
     oracle = OracleDetector(
-        cameras, OracleConfig(o.sigma_px, o.outlier_fraction, tuple(o.outlier_px), o.dropout)
+        cameras,
+        OracleConfig(
+            o.sigma_px, o.outlier_fraction, cast(tuple[float, float], tuple(o.outlier_px)), o.dropout
+        ),
     )
     trials = random_trial_set(vset.seed, vset.n, None if vset.plug == "mixed" else vset.plug).trials
     records: list[dict] = []
@@ -96,7 +99,7 @@ def run_set(
                 result = tracker.update(obs, world_T_tcp)
                 lat.append(result.latency_s * 1e3)
                 degraded += int(result.degraded)
-            rec = {
+            rec: dict[str, Any] = {
                 "trial": trial.name,
                 "config_index": i,
                 "target": {"module": module, "port": port},
@@ -165,6 +168,8 @@ def _overlay(
     )
     if cam_name is None:
         return None
+    # cam_name is one of the tracker's detections; the first view is rendered with depth
+    assert tracker.last_detections is not None and views.depth is not None
     det = tracker.last_detections[cam_name]
     scene = scene_keypoints(trial.board)
     uv, vis = visible_projection(cameras[cam_name], views.world_T_tcp, scene.world_p, views.depth[cam_name])

@@ -41,6 +41,9 @@ class FitConfig:
 class Head(nn.Module):
     """Standardise -> Linear(in, hidden) -> ReLU [the embedding] -> Linear(hidden, classes)."""
 
+    mean: torch.Tensor  # buffers (register_buffer)
+    std: torch.Tensor
+
     def __init__(self, in_dim: int, classes: int, hidden: int, seed: int) -> None:
         super().__init__()
         with seeded(seed):

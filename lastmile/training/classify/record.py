@@ -24,7 +24,7 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -111,6 +111,7 @@ class _FrameTap:
     def _keep(self, obs: Mapping[str, Any], info: Mapping[str, Any]) -> None:
         k = len(self.frames)
         cell = self.env.cell
+        assert cell is not None  # observations come after reset()
         frame = {
             "wrist": np.asarray(obs["images"], np.uint8).copy(),
             "ft": np.nan_to_num(np.asarray(obs["ft"], np.float32)),
@@ -123,6 +124,7 @@ class _FrameTap:
         self.frames.append(frame)
 
     def _global(self, obs: Mapping[str, Any]) -> NDArray[np.uint8]:
+        assert self.env.cell is not None  # observations come after reset()
         return render_global(self.env.cell, obs["tcp_pose"], self.view)
 
     def reset(self, **kwargs: Any):
@@ -137,6 +139,10 @@ class _FrameTap:
         if (terminated or truncated) and self.frames[-1]["global"] is None:  # the final view, always
             self.frames[-1]["global"] = self._global(obs)
         return obs, reward, terminated, truncated, info
+
+
+def _npz_writer(arrays: Mapping[str, Any]) -> Callable[[BinaryIO], None]:
+    return lambda f: np.savez_compressed(f, **arrays)
 
 
 def episode_arrays(
@@ -200,7 +206,7 @@ def record_episodes(
     root.mkdir(parents=True, exist_ok=True)
     wrist = wrist or FrameFeatures(WRIST_TRUNK, 3)
     global_ = global_ or FrameFeatures(GLOBAL_TRUNK, 1)
-    fresh = {
+    fresh: dict[str, Any] = {
         "format": FORMAT,
         "version": VERSION,
         "config": config.to_json(),
@@ -233,13 +239,14 @@ def record_episodes(
     tap = _FrameTap(
         runner.rollout.env, GlobalView(config.global_size, config.global_zoom), config.global_every
     )
-    runner.rollout.env = tap
+    # A stand-in passing LastMileEnv's interface through (__getattr__), not a subclass.
+    runner.rollout.env = tap  # type: ignore[assignment]
     try:
         for i in range(done, config.episodes):
             recipe, res = runner.episode(i)
             arrays = episode_arrays(tap.frames, wrist, global_, config)
             name = f"episode-{i:06d}.npz"
-            atomic_write(root / name, lambda f, a=arrays: np.savez_compressed(f, **a))
+            atomic_write(root / name, _npz_writer(arrays))
             row = {
                 "file": name,
                 "index": i,

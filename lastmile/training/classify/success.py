@@ -132,7 +132,7 @@ def evaluate_success(
     simulator's insertion event: the reward each would give (the bonus or none) on the same episodes."""
     x, y, ep_of = success_frames(data, episodes, config.ft_window, (config.seat_depth, config.seat_lateral))
     said = predict_proba(head, x)[:, 1] > config.threshold
-    rows = []
+    rows: list[dict[str, Any]] = []
     for k in episodes:
         sel = ep_of == int(k)
         fired = first_verdict(said[sel], config.confirm)
@@ -148,9 +148,9 @@ def evaluate_success(
             }
         )
     seated = np.array([r["seated"] for r in rows])
-    fired = np.array([r["fired"] for r in rows])
+    fired_episodes = np.array([r["fired"] for r in rows])
     leads = [r["lead_steps"] for r in rows if r["seated"] and r["fired"]]
-    episode_pr = precision_recall(seated, fired)
+    episode_pr = precision_recall(seated, fired_episodes)
     return {
         "validation_episodes": [int(k) for k in episodes],
         "frames": precision_recall(y, said),
@@ -325,8 +325,9 @@ def evaluate_online(
     would pay. A verdict while the true tip is not at the seat is a premature bonus."""
     runner = RecipeRunner(config)
     watch = _Watch(runner.rollout.env, detector, config.seat_tolerance)
-    runner.rollout.env = watch
-    rows = []
+    # A stand-in passing LastMileEnv's interface through, not a subclass.
+    runner.rollout.env = watch  # type: ignore[assignment]
+    rows: list[dict[str, Any]] = []
     try:
         for i in range(config.episodes):
             recipe, res = runner.episode(i)
