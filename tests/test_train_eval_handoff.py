@@ -137,3 +137,57 @@ def test_the_checkpoint_selection_is_labelled_privileged_and_an_older_selection_
     select_checkpoint(cfg, run, trainer.rollout, "deploy", 9, 99, None, lambda e, d: None)
     new = (run / "selection.csv").read_text().splitlines()
     assert new[0] == old[0] and len(new) == len(old) + 1 and new[-1].startswith("9,99,")
+
+
+def test_a_deploy_selection_runs_its_checkpoints_through_the_staged_pipeline(tmp_path):
+    """`select_handoff="deploy"`: each checkpoint's held-out trials run in the staged pipeline (the tracker,
+    the wrist-image plug pose), so the row, the event and ladder.json read no ground truth, and the trials
+    are the env's boards of the selection's stream; without the pipeline handed in, the error names the
+    field and the way out."""
+    from insertkit.lastmile.training.config import SELECT_SEED_OFFSET
+
+    cfg = tiny(
+        steps=1,
+        max_episode_steps=10,
+        warmup_steps=100,
+        eval_episodes=0,
+        select_episodes=1,
+        select_handoff="deploy",
+    )
+    with pytest.raises(TrainingError, match=r"select_handoff 'deploy'.*StagedRungs.*'privileged'"):
+        Trainer(cfg, tmp_path / "nostaged")
+    with pytest.raises(TrainingError, match="select_handoff 'truth' is not known"):
+        TrainConfig(select_handoff="truth")
+    run, events = tmp_path / "run", []
+    trainer = Trainer(cfg, run, staged=StagedRungs(), progress=lambda e, d: events.append((e, d)))
+    # The selection's board is the env's first board of the selection stream, as a privileged one would be.
+    seed = cfg.seed + SELECT_SEED_OFFSET
+    trainer.rollout.env.reset(seed=episode_seed(seed, 0))
+    assert trainer.rollout.env.cell.trial.board == ladder_trials(cfg, seed, 1)[0].board
+    lad = trainer.run()["ladder"]
+    selects = [d for e, d in events if e == "select"]
+    assert len(selects) == 2 and all(d["privileged"] == [] for d in selects)  # initial, then the checkpoint
+    assert [d["done"] for e, d in events if e == "eval_episode" and d["rung"] == "select"] == [1, 1]
+    assert lad["selection"] == {"eval_handoff": "deploy", "privileged": []}
+    rows = (run / "selection.csv").read_text().splitlines()
+    assert rows[0].split(",")[-1] == "privileged" and all(r.endswith(",") for r in rows[1:])
+
+
+def test_the_cli_selects_from_staged_handoffs_at_every_checkpoint_it_is_told(tmp_path, capsys):
+    """`--select-handoff deploy --checkpoint-every 1`: a selection per episode, each through the staged
+    pipeline and printed so; a handoff the trainer does not know is one line and exit 2."""
+    run = tmp_path / "run"
+    args = [
+        "train", "--policy", "residual_sac", "--handoff", "0.01", "--steps", "20", "--max-episode-steps", "10",
+        "--utd", "1", "--critics", "2", "--batch", "8", "--image-size", "16", "--eval-episodes", "0",
+        "--intervene", "0", "--select-episodes", "1", "--logdir", str(run),
+    ]  # fmt: skip
+    main([*args, "--select-handoff", "deploy", "--checkpoint-every", "1"])
+    out = " ".join(capsys.readouterr().out.split())
+    rows = (run / "selection.csv").read_text().splitlines()[1:]
+    assert [r.split(",")[0] for r in rows] == ["0", "1", "2"]  # the initial actor, then every episode
+    assert out.count("(staged, deploy inputs)") == 3 and "privileged: port truth" not in out
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--select-handoff", "truth", "--logdir", str(tmp_path / "other")])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and "\n" not in err and "select_handoff" in err and "privileged" in err

@@ -177,6 +177,17 @@ def train(
             help="Held-out trials per checkpoint; the best actor is kept in deploy_best/ (0: none)."
         ),
     ] = 0,
+    checkpoint_every: Annotated[
+        int,
+        typer.Option(help="Online episodes between checkpoints (and held-out selections, and anchor moves)."),
+    ] = 10,
+    select_handoff: Annotated[
+        str,
+        typer.Option(
+            help="The selection's handoffs: privileged (the env's, fast) or deploy (the staged pipeline "
+            "with the tracker, as the actor is deployed)."
+        ),
+    ] = "privileged",
     anchor_to_best: Annotated[
         bool,
         typer.Option(
@@ -305,6 +316,8 @@ def train(
             eval_handoff=eval_handoff,
             base=dataclasses.replace(TrainConfig().base, residual_scale=residual_scale),
             select_episodes=select_episodes,
+            select_handoff=select_handoff,
+            checkpoint_every=checkpoint_every,
             anchor_to_best=anchor_to_best,
             recovery_fraction=recovery_fraction,
             failure_starts=failure_starts,
@@ -363,7 +376,11 @@ def train(
                 f"held-out at episode {data['episode']}: {data['full']}/{data['n']} full, mean Tier 3 "
                 f"{data['mean_tier3']:.1f}"
                 + (" (best so far)" if data["selected"] else "")
-                + f" (privileged: {', '.join(data['privileged'])})"
+                + (
+                    f" (privileged: {', '.join(data['privileged'])})"
+                    if data["privileged"]
+                    else " (staged, deploy inputs)"
+                )
             )
         elif event == "anchor":
             console.print(f"anchor: the actor of episode {data['episode']} (--anchor-to-best)")
@@ -397,7 +414,7 @@ def train(
         except TeleopError as e:
             raise UsageError(str(e)) from None
     staged = None
-    if config.eval_handoff == "deploy":
+    if "deploy" in (config.eval_handoff, config.select_handoff):
         from insertkit.episodes.rungs import StagedRungs
 
         staged = StagedRungs()

@@ -45,8 +45,8 @@ LADDER_HANDOFF = (
 )
 # Where the ladder's episodes start (`TrainConfig.eval_handoff`): "deploy", the staged pipeline with the
 # deployable estimators (what `insertkit episode --policy NAME` runs); "privileged", the last-mile env's
-# simulated handoff above (fast, but it reads the truth). The held-out selection at every checkpoint runs
-# privileged handoffs either way: a staged episode costs 2-3 times a simulated one.
+# simulated handoff above (fast, but it reads the truth). The held-out selection at every checkpoint has
+# its own choice (`TrainConfig.select_handoff`), privileged by default: a staged episode costs more.
 EVAL_HANDOFFS = ("deploy", "privileged")
 
 
@@ -129,6 +129,11 @@ class TrainConfig:
     # many fresh trials (their own seeds) and the best so far is kept in deploy_best/ (0: none, the last
     # checkpoint's deploy/ is the result).
     select_episodes: int = 0
+    # Where the selection's trials start (EVAL_HANDOFFS): "privileged", the env's simulated handoff; or
+    # "deploy", the staged pipeline with the deployable estimators, so the checkpoint kept is the one that
+    # seats from the handoffs it will be deployed from (a privileged pick need not be: the tracker's errors
+    # are not the simulated noise).
+    select_handoff: str = "privileged"
     # A ratchet on the anchor (`SACConfig.anchor_weight`): each time the held-out selection keeps a
     # checkpoint, the anchor moves to that actor, so online updates search near the best actor measured
     # so far instead of near the warm start forever. False: the anchor stays the initial actor.
@@ -169,6 +174,11 @@ class TrainConfig:
         if self.eval_handoff not in EVAL_HANDOFFS:
             raise TrainingError(
                 f"TrainConfig.eval_handoff {self.eval_handoff!r} is not known; use one of {', '.join(EVAL_HANDOFFS)}"
+            )
+        if self.select_handoff not in EVAL_HANDOFFS:
+            raise TrainingError(
+                f"TrainConfig.select_handoff {self.select_handoff!r} is not known; use one of "
+                f"{', '.join(EVAL_HANDOFFS)}"
             )
         if self.intervene_on not in ("steps", "stall"):
             raise TrainingError(

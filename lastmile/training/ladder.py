@@ -6,8 +6,9 @@ on the same fresh trials, from one of two handoffs (`TrainConfig.eval_handoff`):
   (episodes), so the trainer is handed it (`StagedRungs`, e.g. `insertkit.episodes.rungs.StagedRungs`);
 - `privileged`: from the last-mile env's handoff, simulated from the true port and grasp plus noise.
 
-Every rung is labelled with the ground truth it read. `evaluate_actor` is also the held-out evaluation
-that selects the trainer's best checkpoint, from privileged handoffs whatever the ladder's.
+Every rung is labelled with the ground truth it read. `select_checkpoint` is the held-out evaluation
+that selects the trainer's best checkpoint, from the handoffs of `TrainConfig.select_handoff`
+(privileged by default, whatever the ladder's; `deploy`: the staged pipeline, as a rung).
 """
 
 from __future__ import annotations
@@ -126,25 +127,30 @@ def plugin_options(config: TrainConfig, name: str) -> tuple[tuple[str, Any], ...
     return config.prior_options if name == config.prior_policy else ()
 
 
-def ladder_trials(config: TrainConfig, seed: int) -> tuple[Trial, ...]:
-    """The boards of the env's episodes 0..eval_episodes-1 of stream `seed` (its first draw after
-    `reset(seed=episode_seed(seed, i))`; the env redraws a board whose handoff is out of reach), so a
+def ladder_trials(config: TrainConfig, seed: int, n: int | None = None) -> tuple[Trial, ...]:
+    """The boards of the env's episodes 0..n-1 (default `eval_episodes`) of stream `seed` (its first draw
+    after `reset(seed=episode_seed(seed, i))`; the env redraws a board whose handoff is out of reach), so a
     staged rung runs the boards a privileged rung runs."""
     plug = config.env_config().plug_type
+    count = config.eval_episodes if n is None else n
     return tuple(
         random_trial(np.random.default_rng(episode_seed(seed, i)), plug, name=f"eval_{i}")
-        for i in range(config.eval_episodes)
+        for i in range(count)
     )
 
 
 def check_staged(config: TrainConfig, staged: StagedRungs | None) -> None:
-    """A deploy ladder with episodes needs the staged pipeline handed in."""
-    if config.eval_handoff == "deploy" and config.eval_episodes and staged is None:
-        raise TrainingError(
-            "TrainConfig.eval_handoff 'deploy' runs the ladder through the staged pipeline: pass "
-            "Trainer(..., staged=insertkit.episodes.rungs.StagedRungs()) (the CLI does), or eval_handoff "
-            "'privileged'"
-        )
+    """A deploy ladder with episodes, or a deploy selection, needs the staged pipeline handed in."""
+    for field, episodes in (
+        ("eval_handoff", config.eval_episodes),
+        ("select_handoff", config.select_episodes),
+    ):
+        if getattr(config, field) == "deploy" and episodes and staged is None:
+            raise TrainingError(
+                f"TrainConfig.{field} 'deploy' runs its trials through the staged pipeline: pass "
+                "Trainer(..., staged=insertkit.episodes.rungs.StagedRungs()) (the CLI does), or "
+                f"{field} 'privileged'"
+            )
 
 
 def evaluate_ladder(
@@ -169,8 +175,13 @@ def evaluate_ladder(
         "privileged": [] if deploy else list(LADDER_PRIVILEGED),
         "handoff": DEPLOY_HANDOFF if deploy else LADDER_HANDOFF,
     }
-    if c.select_episodes:  # the checkpoint evaluations: always privileged handoffs (train.py)
-        out["selection"] = {"eval_handoff": "privileged", "privileged": list(LADDER_PRIVILEGED)}
+    if c.select_episodes:  # the checkpoint evaluations' handoffs (`select_checkpoint`)
+        out["selection"] = {
+            "eval_handoff": c.select_handoff,
+            "privileged": _selection_privileged(logdir)
+            if c.select_handoff == "deploy"
+            else list(LADDER_PRIVILEGED),
+        }
     if c.eval_episodes == 0:
         return out
     rungs = list(c.ladder_rungs)
@@ -235,17 +246,20 @@ def _staged_rung(
     trials: tuple[Trial, ...],
     seed: int,
     progress: Callable[[str, dict[str, Any]], None],
+    label: str | None = None,
 ) -> dict[str, Any]:
-    """A rung through the staged pipeline: the plugin's time cap is the env's episode length."""
+    """A rung through the staged pipeline: the plugin's time cap is the env's episode length. `label`
+    names it in progress and errors (default: the rung)."""
     lastmile, options = staged_plugin(c, logdir, name)
     time_cap = c.max_episode_steps * c.env_config().policy_dt
-    req = RungRequest(name, lastmile, options, trials, seed, c.handoff, time_cap, c.image_size)
-    run = staged(req, lambda done: progress("eval_episode", {"rung": name, "done": done, "n": len(trials)}))
+    shown = label or name
+    req = RungRequest(shown, lastmile, options, trials, seed, c.handoff, time_cap, c.image_size)
+    run = staged(req, lambda done: progress("eval_episode", {"rung": shown, "done": done, "n": len(trials)}))
     aborted = [e.abort_reason for e in run.episodes if e.abort_reason is not None]
     if run.episodes and len(aborted) == len(run.episodes):  # a broken setup, not a policy's failure
         raise TrainingError(
-            f"ladder rung {name!r}: every staged episode aborted ({aborted[0]}); fix that, or evaluate with "
-            "--eval-handoff privileged"
+            f"ladder rung {shown!r}: every staged episode aborted ({aborted[0]}); fix that, or evaluate with "
+            "privileged handoffs (--eval-handoff / --select-handoff privileged)"
         )
     return {
         **ladder_row(run.episodes),  # type: ignore[arg-type]  # the fields ladder_row reads
@@ -266,28 +280,50 @@ def select_checkpoint(
     env_steps: int,
     best: dict[str, Any] | None,
     progress: Callable[[str, dict[str, Any]], None],
+    staged: StagedRungs | None = None,
 ) -> dict[str, Any]:
     """The held-out evaluation of the deterministic actor in `logdir/deploy` (`select_episodes` trials of
-    their own seeds); kept in deploy_best/ if it seats more (ties: a higher mean Tier 3) than `best`, the
-    best so far, which this returns updated. Each evaluation is a row of selection.csv."""
+    their own seeds, from `select_handoff`'s handoffs: privileged, or the staged pipeline through
+    `staged`); kept in deploy_best/ if it seats more (ties: a higher mean Tier 3) than `best`, the best so
+    far, which this returns updated. Each evaluation is a row of selection.csv."""
     c = config
-    actor = LearnedLastMile(logdir / deploy)
-    results = evaluate_actor(
-        rollout, actor.actor_action, actor.featurizer, range(c.select_episodes), c.seed + SELECT_SEED_OFFSET
-    )
-    row = ladder_row(results)
+    seed = c.seed + SELECT_SEED_OFFSET
+    if c.select_handoff == "deploy":
+        check_staged(c, staged)
+        assert staged is not None
+        rung = {folder: name for name, folder in DEPLOY_DIRS.items()}[deploy]
+        trials = ladder_trials(c, seed, c.select_episodes)
+        row = _staged_rung(c, logdir, rung, staged, trials, seed, progress, label="select")
+        privileged = list(row["privileged"])
+    else:
+        actor = LearnedLastMile(logdir / deploy)
+        results = evaluate_actor(
+            rollout, actor.actor_action, actor.featurizer, range(c.select_episodes), seed
+        )
+        row = ladder_row(results)
+        privileged = list(LADDER_PRIVILEGED)  # its handoffs are simulated from the truth
     score = {"episode": episode, "env_steps": env_steps, "full": row["full"], "n": row["n"]}
     score["mean_tier3"] = row["mean_tier3"]
     better = best is None or (score["full"], score["mean_tier3"]) > (best["full"], best["mean_tier3"])
     if better:
         copy_tree(logdir / deploy, logdir / BEST_DEPLOY)
-    labels = {"privileged": "; ".join(LADDER_PRIVILEGED)}  # its handoffs are simulated from the truth
+    labels = {"privileged": "; ".join(privileged)}
     path = logdir / SELECTION_CSV
     if path.exists() and "privileged" not in _header(path):  # a run resumed from before the column
         labels = {}
     append_csv(path, {**score, "selected": int(better), **labels})
-    progress("select", {**score, "selected": better, "privileged": list(LADDER_PRIVILEGED)})
+    progress("select", {**score, "selected": better, "privileged": privileged})
     return score if better else cast(dict[str, Any], best)  # not better: there is a best
+
+
+def _selection_privileged(logdir: Path) -> list[str]:
+    """The ground truth a deploy selection's staged episodes read, from selection.csv's rows."""
+    path = logdir / SELECTION_CSV
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        seen = {lab for r in csv.DictReader(f) for lab in (r.get("privileged") or "").split("; ") if lab}
+    return [lab for lab in LADDER_PRIVILEGED if lab in seen] + sorted(seen - set(LADDER_PRIVILEGED))
 
 
 def _header(path: Path) -> list[str]:

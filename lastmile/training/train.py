@@ -27,8 +27,8 @@ One `Trainer.run()`:
    writes `ladder.json` and `curves.png`. By default (`eval_handoff="deploy"`) each rung runs in the
    staged pipeline with the deployable estimators (`staged`, handed in: the pipeline is a higher layer);
    `eval_handoff="privileged"` runs them from the env's handoff, simulated from the true port and grasp
-   plus noise, and labels every rung so. The held-out selection at checkpoints is always privileged
-   (labelled too): a staged episode costs 2-3 simulated ones.
+   plus noise, and labels every rung so. The held-out selection at checkpoints runs privileged handoffs
+   by default (labelled too), or with `select_handoff="deploy"` the staged pipeline, like a rung.
 
 The prior is cached in `prior.npz`, keyed by everything it is built from (`prior.json`: the demonstration
 folder's contents or the recording policy and its options, the trunk's weights, the featurizer, the
@@ -591,7 +591,15 @@ class Trainer:
         self, deploy: str, episode: int, env_steps: int, best: dict[str, Any] | None
     ) -> dict[str, Any]:
         return select_checkpoint(
-            self.config, self.logdir, self.rollout, deploy, episode, env_steps, best, self.progress
+            self.config,
+            self.logdir,
+            self.rollout,
+            deploy,
+            episode,
+            env_steps,
+            best,
+            self.progress,
+            self.staged,
         )
 
     def _health(self, run: SacRun, q_mean: float, quiet: bool = False) -> None:
