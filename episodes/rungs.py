@@ -52,8 +52,11 @@ class StagedRungs:
             if rec.score is None:
                 episodes.append(RungEpisode(rec.plug_type, 0.0, rec.status, rec.abort_reason or rec.status))
             else:
+                score = rec.score
                 episodes.append(
-                    RungEpisode(rec.plug_type, float(rec.score["tier3"]), rec.score["tier3_kind"])
+                    RungEpisode(
+                        rec.plug_type, float(score["tier3"]), score["tier3_kind"], total=float(score["total"])
+                    )
                 )
         # What the pipelines recorded they ran (one pipeline per rung: the first trial that got that far).
         pipeline = next((r.diagnostics["pipeline"] for r in results if "pipeline" in r.diagnostics), None)

@@ -167,10 +167,13 @@ def test_a_deploy_selection_runs_its_checkpoints_through_the_staged_pipeline(tmp
     lad = trainer.run()["ladder"]
     selects = [d for e, d in events if e == "select"]
     assert len(selects) == 2 and all(d["privileged"] == [] for d in selects)  # initial, then the checkpoint
+    # Ties go to the challenge's total (Tier 3 saturates at 75 for a seat): it is in every row.
+    assert all(0 < d["mean_total"] <= 100 for d in selects)
     assert [d["done"] for e, d in events if e == "eval_episode" and d["rung"] == "select"] == [1, 1]
     assert lad["selection"] == {"eval_handoff": "deploy", "privileged": []}
     rows = (run / "selection.csv").read_text().splitlines()
     assert rows[0].split(",")[-1] == "privileged" and all(r.endswith(",") for r in rows[1:])
+    assert "mean_total" in rows[0].split(",")
 
 
 def test_the_cli_selects_from_staged_handoffs_at_every_checkpoint_it_is_told(tmp_path, capsys):
@@ -187,6 +190,7 @@ def test_the_cli_selects_from_staged_handoffs_at_every_checkpoint_it_is_told(tmp
     rows = (run / "selection.csv").read_text().splitlines()[1:]
     assert [r.split(",")[0] for r in rows] == ["0", "1", "2"]  # the initial actor, then every episode
     assert out.count("(staged, deploy inputs)") == 3 and "privileged: port truth" not in out
+    assert out.count(", mean total ") == 3
     with pytest.raises(SystemExit) as e:
         main([*args, "--select-handoff", "truth", "--logdir", str(tmp_path / "other")])
     err = capsys.readouterr().err.strip()

@@ -375,6 +375,7 @@ def train(
             console.print(
                 f"held-out at episode {data['episode']}: {data['full']}/{data['n']} full, mean Tier 3 "
                 f"{data['mean_tier3']:.1f}"
+                + (f", mean total {data['mean_total']:.2f}" if "mean_total" in data else "")
                 + (" (best so far)" if data["selected"] else "")
                 + (
                     f" (privileged: {', '.join(data['privileged'])})"

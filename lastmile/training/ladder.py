@@ -81,6 +81,7 @@ class RungEpisode:
     tier3: float
     tier3_kind: str
     abort_reason: str | None = None
+    total: float = 0.0  # the challenge's total (Tier 1 + 2 + 3); 0 without a score
 
 
 @dataclass(frozen=True)
@@ -263,6 +264,7 @@ def _staged_rung(
         )
     return {
         **ladder_row(run.episodes),  # type: ignore[arg-type]  # the fields ladder_row reads
+        "mean_total": float(np.mean([e.total for e in run.episodes])) if run.episodes else 0.0,
         "aborted": len(aborted),
         "eval_handoff": "deploy",
         "lastmile": lastmile,
@@ -285,7 +287,9 @@ def select_checkpoint(
     """The held-out evaluation of the deterministic actor in `logdir/deploy` (`select_episodes` trials of
     their own seeds, from `select_handoff`'s handoffs: privileged, or the staged pipeline through
     `staged`); kept in deploy_best/ if it seats more (ties: a higher mean Tier 3) than `best`, the best so
-    far, which this returns updated. Each evaluation is a row of selection.csv."""
+    far, which this returns updated; from the staged pipeline, ties go to the higher mean total (the
+    challenge's score: Tier 3 alone saturates there, a seated trial scores 75). Each evaluation is a row of
+    selection.csv."""
     c = config
     seed = c.seed + SELECT_SEED_OFFSET
     if c.select_handoff == "deploy":
@@ -304,7 +308,11 @@ def select_checkpoint(
         privileged = list(LADDER_PRIVILEGED)  # its handoffs are simulated from the truth
     score = {"episode": episode, "env_steps": env_steps, "full": row["full"], "n": row["n"]}
     score["mean_tier3"] = row["mean_tier3"]
-    better = best is None or (score["full"], score["mean_tier3"]) > (best["full"], best["mean_tier3"])
+    tie = "mean_tier3"
+    if c.select_handoff == "deploy":
+        score["mean_total"] = row["mean_total"]
+        tie = "mean_total"
+    better = best is None or (score["full"], score[tie]) > (best["full"], best[tie])
     if better:
         copy_tree(logdir / deploy, logdir / BEST_DEPLOY)
     labels = {"privileged": "; ".join(privileged)}
