@@ -157,7 +157,7 @@ def evaluate_success(
         "episodes": episode_pr,
         "reward": {
             # the same episodes' terminal reward: the classifier's bonus against the simulator's event
-            "agreement": float(np.mean(seated == fired)),
+            "agreement": float(np.mean(seated == fired_episodes)),
             "false_positives": episode_pr["fp"],
             "false_negatives": episode_pr["fn"],
             "seated_episodes": int(seated.sum()),
