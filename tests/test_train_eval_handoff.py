@@ -22,6 +22,11 @@ from tests.test_train import tiny
 PRIVILEGED = ["port truth", "plug truth"]
 
 
+def selection_cfg(**kw):
+    """One online episode, no ladder, one held-out selection trial per checkpoint."""
+    return tiny(steps=1, max_episode_steps=10, warmup_steps=100, eval_episodes=0, select_episodes=1, **kw)
+
+
 def deploy_cfg(**kw):
     return tiny(**{"eval_handoff": "deploy", "eval_episodes": 1, "steps": 1, **kw})
 
@@ -114,14 +119,7 @@ def test_the_checkpoint_selection_is_labelled_privileged_and_an_older_selection_
     and ladder.json say so; a selection.csv from before the column takes rows without it."""
     from insertkit.lastmile.training.ladder import select_checkpoint
 
-    cfg = tiny(
-        steps=1,
-        max_episode_steps=10,
-        warmup_steps=100,
-        eval_episodes=0,
-        select_episodes=1,
-        eval_handoff="deploy",
-    )
+    cfg = selection_cfg(eval_handoff="deploy")
     run = tmp_path / "run"
     events = []
     trainer = Trainer(cfg, run, progress=lambda e, d: events.append((e, d)))  # no episodes: no staged needed
@@ -146,14 +144,7 @@ def test_a_deploy_selection_runs_its_checkpoints_through_the_staged_pipeline(tmp
     field and the way out."""
     from insertkit.lastmile.training.config import SELECT_SEED_OFFSET
 
-    cfg = tiny(
-        steps=1,
-        max_episode_steps=10,
-        warmup_steps=100,
-        eval_episodes=0,
-        select_episodes=1,
-        select_handoff="deploy",
-    )
+    cfg = selection_cfg(select_handoff="deploy")
     with pytest.raises(TrainingError, match=r"select_handoff 'deploy'.*StagedRungs.*'privileged'"):
         Trainer(cfg, tmp_path / "nostaged")
     with pytest.raises(TrainingError, match="select_handoff 'truth' is not known"):

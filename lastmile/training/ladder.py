@@ -201,10 +201,7 @@ def evaluate_ladder(
         out[name] = row
         progress("eval", {"rung": name, **row})
     if deploy:  # a privileged-by-design plugin (gt_pose) on a deploy ladder
-        seen = {lab for name in rungs for lab in out[name]["privileged"]}
-        out["privileged"] = [lab for lab in LADDER_PRIVILEGED if lab in seen] + sorted(
-            seen - set(LADDER_PRIVILEGED)
-        )
+        out["privileged"] = _ordered_labels({lab for name in rungs for lab in out[name]["privileged"]})
     return out
 
 
@@ -331,6 +328,11 @@ def _selection_privileged(logdir: Path) -> list[str]:
         return []
     with path.open(newline="") as f:
         seen = {lab for r in csv.DictReader(f) for lab in (r.get("privileged") or "").split("; ") if lab}
+    return _ordered_labels(seen)
+
+
+def _ordered_labels(seen: set[str]) -> list[str]:
+    """Privileged labels in LADDER_PRIVILEGED's order, any others after them, sorted."""
     return [lab for lab in LADDER_PRIVILEGED if lab in seen] + sorted(seen - set(LADDER_PRIVILEGED))
 
 
