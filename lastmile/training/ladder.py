@@ -295,20 +295,17 @@ def select_checkpoint(
         rung = {folder: name for name, folder in DEPLOY_DIRS.items()}[deploy]
         trials = ladder_trials(c, seed, c.select_episodes)
         row = _staged_rung(c, logdir, rung, staged, trials, seed, progress, label="select")
-        privileged = list(row["privileged"])
+        privileged, tie = list(row["privileged"]), "mean_total"
     else:
         actor = LearnedLastMile(logdir / deploy)
         results = evaluate_actor(
             rollout, actor.actor_action, actor.featurizer, range(c.select_episodes), seed
         )
         row = ladder_row(results)
-        privileged = list(LADDER_PRIVILEGED)  # its handoffs are simulated from the truth
+        privileged, tie = list(LADDER_PRIVILEGED), "mean_tier3"  # handoffs simulated from the truth
     score = {"episode": episode, "env_steps": env_steps, "full": row["full"], "n": row["n"]}
     score["mean_tier3"] = row["mean_tier3"]
-    tie = "mean_tier3"
-    if c.select_handoff == "deploy":
-        score["mean_total"] = row["mean_total"]
-        tie = "mean_total"
+    score[tie] = row[tie]  # the tie-break (staged: the mean total, a column of its own)
     better = best is None or (score["full"], score[tie]) > (best["full"], best[tie])
     if better:
         copy_tree(logdir / deploy, logdir / BEST_DEPLOY)

@@ -303,7 +303,7 @@ class Trainer:
                 c.kind,
                 c.base,
                 c.is_residual,
-                cast(tuple[float, float], tuple(c.env_config().action_scale)),
+                c.env_config().action_scale,
                 self._features if c.kind.images else None,
                 self.feature_shape,
                 c.inhand_noise if c.prior_estimate else None,
@@ -402,7 +402,7 @@ class Trainer:
             c.is_residual,
             c.base,
             c.image_size,
-            cast(tuple[float, float], tuple(c.env_config().action_scale)),
+            c.env_config().action_scale,
             {"policy": c.policy, "seed": c.seed, **prov},
             stage_embedder=self.stage_model.embedder if self.stage_model is not None else None,
             global_view=self.stage_model.view if self.stage_model is not None else None,
@@ -664,7 +664,7 @@ class Trainer:
             True,
             c.base,
             c.image_size,
-            cast(tuple[float, float], tuple(c.env_config().action_scale)),
+            c.env_config().action_scale,
             {"policy": kind.name, "seed": c.seed, "stage": "axial_base"},
         )
 
