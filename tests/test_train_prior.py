@@ -209,3 +209,36 @@ def test_the_cached_prior_is_keyed_by_its_inputs(demos, tmp_path, monkeypatch):
     ]
     assert len(built) == 5  # the same weights twice: one build; other weights: another
     assert np.array_equal(feats[0], feats[1]) and not np.array_equal(feats[0], feats[2])
+
+
+def test_cached_prior_rebuilds_stale_inputs_and_refuses_beside_a_run(tmp_path):
+    """Same inputs: the cache, no build. Other inputs: rebuilt and reported (`prior_stale` names the
+    field). Other inputs beside a run's checkpoints: an error naming the fix, and the cache untouched."""
+    from insertkit.lastmile.rl.checkpoint import save_checkpoint
+    from insertkit.lastmile.training.prior import PriorError, cached_prior
+    from tests.test_rl_resume import make_agent, make_prior
+
+    events, builds = [], []
+
+    def build(seed):
+        def _build():
+            builds.append(seed)
+            return make_prior(np.random.default_rng(seed))
+
+        return _build
+
+    def report(event, data):
+        events.append((event, data))
+
+    first = cached_prior(tmp_path, {"seed": 0}, build(0), report)
+    again = cached_prior(tmp_path, {"seed": 0}, build(0), report)
+    assert builds == [0] and np.array_equal(first.column("action"), again.column("action"))
+    assert [e for e, _ in events] == ["prior"] and events[0][1]["transitions"] == len(first)
+    other = cached_prior(tmp_path, {"seed": 1}, build(1), report)
+    assert builds == [0, 1] and not np.array_equal(other.column("action"), first.column("action"))
+    assert events[1] == ("prior_stale", {"changed": ["seed"], "key": events[1][1]["key"]})
+    save_checkpoint(tmp_path / "checkpoints", make_agent(False, seed=0), {"online": other})
+    key_before = (tmp_path / "prior.json").read_text()
+    with pytest.raises(PriorError, match=r"trained on another prior \(seed differ\).*fresh --logdir"):
+        cached_prior(tmp_path, {"seed": 2}, build(2), report)
+    assert builds == [0, 1] and (tmp_path / "prior.json").read_text() == key_before

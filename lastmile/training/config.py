@@ -224,6 +224,27 @@ class TrainConfig:
         return json.loads(json.dumps(dataclasses.asdict(self), default=str))
 
 
+def check_prior_inputs(config: TrainConfig, demos_given: bool) -> None:
+    """What needs a prior has one, and only one source of it (`--prior DIR` or `--expert-prior N`)."""
+    c, kind = config, config.kind
+    has_prior = demos_given or c.expert_prior > 0
+    if c.warm_start.enabled and (kind.learner == "bc" or not has_prior):
+        raise TrainingError(
+            "a warm start (--pretrain-actor/--critic-warmup) needs a SAC policy and a prior to learn from: "
+            "--prior DIR or --expert-prior N"
+        )
+    if c.dagger.rounds and (kind.learner == "bc" or not has_prior):
+        raise TrainingError(
+            "DAgger rounds (--dagger-rounds) need a SAC policy and a prior to start from: --expert-prior N"
+        )
+    if demos_given and c.expert_prior > 0:
+        raise TrainingError("pass --prior DIR or --expert-prior N, not both")
+    if kind.learner == "bc" and not has_prior:
+        raise TrainingError(
+            "--policy bc_probe clones demonstrations: pass --prior DIR (insertkit demos record)"
+        )
+
+
 def check_same_run(config: TrainConfig, logdir: Path) -> None:
     """A run folder resumes only the run that made it: the settings that shape the learning must match."""
     path = logdir / "config.json"

@@ -20,6 +20,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ from insertkit.api import OBSERVATION_KEYS, PLUG_TYPE_OF_INDEX, Handoff
 from insertkit.atomic import atomic_write_json
 from insertkit.errors import InsertkitError
 from insertkit.lastmile.learned import GT_DIM, STAGE_DIM, STATE_DIM, BaseConfig, Featurizer, PolicyKind
+from insertkit.lastmile.rl.checkpoint import latest_checkpoint
 from insertkit.lastmile.rl.replay import FieldSpec, ReplayBuffer
 from insertkit.lastmile.training.demos import DemoSet
 from insertkit.lastmile.training.rewards import label_transitions
@@ -320,6 +322,35 @@ def save_cached_prior(
     atomic_write_json(root / PRIOR_KEY_FILE, {"key": prior_cache_key(inputs), "inputs": _canonical(inputs)})
 
 
+def cached_prior(
+    logdir: str | os.PathLike[str],
+    inputs: Mapping[str, Any],
+    build: Callable[[], ReplayBuffer],
+    progress: Callable[[str, dict[str, Any]], None],
+) -> ReplayBuffer:
+    """The prior `logdir` caches for exactly `inputs`, or `build()`'s, then cached there.
+
+    A cache from other inputs is rebuilt, never reused (the `prior_stale` event names what differs),
+    except beside a run's checkpoints: resuming a run on another prior would mix two runs, so that is
+    an error naming the fix. `progress("prior", ...)` reports a build's size and time."""
+    root = Path(logdir)
+    cached, changed = load_cached_prior(root, inputs)
+    if cached is not None:
+        return cached
+    if changed and latest_checkpoint(root / "checkpoints") is not None:
+        raise PriorError(
+            f"{root} holds a run trained on another prior ({', '.join(changed)} differ); resume it "
+            "with the same --prior/--expert-prior inputs and trunk, or use a fresh --logdir"
+        )
+    if changed:
+        progress("prior_stale", {"changed": changed, "key": prior_cache_key(inputs)})
+    t0 = time.perf_counter()
+    buf = build()
+    save_cached_prior(root, buf, inputs)
+    progress("prior", {"transitions": len(buf), "seconds": time.perf_counter() - t0})
+    return buf
+
+
 def episode_ids_of(buffer: ReplayBuffer) -> NDArray[np.int64]:
     """Episode index per prior row, from the start-relative pose resetting to zero (rows are in order)."""
     rel = buffer.column("obs/state")[:, 6:12]
@@ -333,6 +364,7 @@ __all__ = [
     "PRIOR_CACHE_VERSION",
     "PriorError",
     "add_transitions",
+    "cached_prior",
     "demo_identity",
     "episode_ids_of",
     "load_cached_prior",

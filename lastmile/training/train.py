@@ -47,7 +47,6 @@ import csv
 import dataclasses
 import json
 import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -92,6 +91,7 @@ from insertkit.lastmile.training.config import (
     WARM_START_JSON,
     TrainConfig,
     TrainingError,
+    check_prior_inputs,
     check_same_run,
 )
 from insertkit.lastmile.training.dagger import dagger
@@ -104,13 +104,11 @@ from insertkit.lastmile.training.ladder import (
     select_checkpoint,
 )
 from insertkit.lastmile.training.prior import (
-    load_cached_prior,
+    cached_prior,
     obs_specs,
-    prior_cache_key,
     prior_from_demos,
     prior_inputs,
     recorded_prior,
-    save_cached_prior,
     store_transitions,
 )
 from insertkit.lastmile.training.recovery import copy_recovery
@@ -208,22 +206,7 @@ class Trainer:
         self.anneal_steps = c.steps
         kind = c.kind
         check_same_run(c, self.logdir)
-        has_prior = prior is not None or c.expert_prior > 0
-        if c.warm_start.enabled and (kind.learner == "bc" or not has_prior):
-            raise TrainingError(
-                "a warm start (--pretrain-actor/--critic-warmup) needs a SAC policy and a prior to learn from: "
-                "--prior DIR or --expert-prior N"
-            )
-        if c.dagger.rounds and (kind.learner == "bc" or not has_prior):
-            raise TrainingError(
-                "DAgger rounds (--dagger-rounds) need a SAC policy and a prior to start from: --expert-prior N"
-            )
-        if prior is not None and c.expert_prior > 0:
-            raise TrainingError("pass --prior DIR or --expert-prior N, not both")
-        if kind.learner == "bc" and not has_prior:
-            raise TrainingError(
-                "--policy bc_probe clones demonstrations: pass --prior DIR (insertkit demos record)"
-            )
+        check_prior_inputs(c, prior is not None)
         plugins = (
             ("prior_policy", [c.prior_policy]),
             ("takeover", [c.takeover]),
@@ -284,22 +267,14 @@ class Trainer:
             return None
         stage_sha = self.stage_model.sha256() if self.stage_model is not None else None
         inputs = prior_inputs(c, prior, self.feature_shape, self.trunk, stage_sha)
-        cached, changed = load_cached_prior(self.logdir, inputs)
-        if cached is not None:
-            return cached
-        if changed and latest_checkpoint(self.logdir / "checkpoints") is not None:
-            raise TrainingError(
-                f"{self.logdir} holds a run trained on another prior ({', '.join(changed)} differ); resume it "
-                "with the same --prior/--expert-prior inputs and trunk, or use a fresh --logdir"
-            )
-        if changed:  # a stale cache from other inputs: rebuilt, never reused
-            self.progress("prior_stale", {"changed": changed, "key": prior_cache_key(inputs)})
-        t0 = time.perf_counter()
         if prior is None:
-            buf = self._expert_prior()
-        else:
-            buf = prior_from_demos(
-                prior,
+            return cached_prior(self.logdir, inputs, self._expert_prior, self.progress)
+        demos = prior
+        return cached_prior(
+            self.logdir,
+            inputs,
+            lambda: prior_from_demos(
+                demos,
                 c.kind,
                 c.base,
                 c.is_residual,
@@ -308,10 +283,9 @@ class Trainer:
                 self.feature_shape,
                 c.inhand_noise if c.prior_estimate else None,
                 c.seed,
-            )
-        save_cached_prior(self.logdir, buf, inputs)
-        self.progress("prior", {"transitions": len(buf), "seconds": time.perf_counter() - t0})
-        return buf
+            ),
+            self.progress,
+        )
 
     def _expert_prior(self) -> ReplayBuffer:
         c = self.config

@@ -107,7 +107,7 @@ def save_stage_model(
 
 class StageEmbedder(nn.Module):
     """(B, g, g, 3) uint8 global views -> (B, 256) stage embeddings: the frozen trunk and the head's first
-    layer as one module, so a deployed actor holds its stage model (`lastmile.learned.DeployActorGlobal`)."""
+    layer as one module, so a deployed actor holds its stage model (`lastmile.deployed.DeployActorGlobal`)."""
 
     def __init__(self, features: FrameFeatures, head: Head) -> None:
         super().__init__()
