@@ -7,6 +7,8 @@ inside (`DeployActorGlobal`: trunk, head, stop-gradient) and reads the raw view 
 stores only the view's 256-d embedding (`stage`).
 """
 
+from __future__ import annotations
+
 import json
 import os
 import warnings

@@ -14,6 +14,8 @@ since the pipeline's own estimate compared with itself is a zero correction inpu
 its global view (`LearnedLastMile.global_view`, from `policy.json`) gets it rendered by the executor.
 """
 
+from __future__ import annotations
+
 import os
 import warnings
 from collections.abc import Mapping

@@ -24,6 +24,8 @@ accumulate instead of being undone. `Featurizer` turns one observation into the 
 same way in training, in the prior and deployed.
 """
 
+from __future__ import annotations
+
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
