@@ -348,6 +348,9 @@ def test_deployed_actor_matches_the_agent_and_runs_as_a_plugin(tmp_path, capsys)
         (["--expert-prior", "1", "--prior-option", "follow_gain"], "KEY=VALUE"),
         (["--rungs", "geometric,nonesuch"], "ladder_rungs"),
         (["--residual-scale", "0"], "--residual-scale"),
+        (["--inhand-noise", "0.0003"], "--inhand-noise"),
+        (["--inhand-noise", "0.0003,x"], "2 comma-separated numbers"),
+        (["--handoff-noise", "-0.001"], "handoff_noise"),
     ],
 )
 def test_train_cli_bad_input_is_one_line_and_exit_2(args, needle, tmp_path, capsys):

@@ -169,15 +169,19 @@ def test_a_deploy_selection_runs_its_checkpoints_through_the_staged_pipeline(tmp
 
 def test_the_cli_selects_from_staged_handoffs_at_every_checkpoint_it_is_told(tmp_path, capsys):
     """`--select-handoff deploy --checkpoint-every 1`: a selection per episode, each through the staged
-    pipeline and printed so; a handoff the trainer does not know is one line and exit 2."""
+    pipeline and printed so; the online handoff's noise flags reach the run's config; a handoff the
+    trainer does not know is one line and exit 2."""
     run = tmp_path / "run"
     args = [
         "train", "--policy", "residual_sac", "--handoff", "0.01", "--steps", "20", "--max-episode-steps", "10",
         "--utd", "1", "--critics", "2", "--batch", "8", "--image-size", "16", "--eval-episodes", "0",
         "--intervene", "0", "--select-episodes", "1", "--logdir", str(run),
     ]  # fmt: skip
-    main([*args, "--select-handoff", "deploy", "--checkpoint-every", "1"])
+    noise = ["--handoff-noise", "0.0002", "--inhand-noise", "0.0001,0.002"]  # the deploy's error, say
+    main([*args, "--select-handoff", "deploy", "--checkpoint-every", "1", *noise])
     out = " ".join(capsys.readouterr().out.split())
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["handoff_noise"] == 0.0002 and saved["inhand_noise"] == [0.0001, 0.002]
     rows = (run / "selection.csv").read_text().splitlines()[1:]
     assert [r.split(",")[0] for r in rows] == ["0", "1", "2"]  # the initial actor, then every episode
     assert out.count("(staged, deploy inputs)") == 3 and "privileged: port truth" not in out

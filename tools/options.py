@@ -25,6 +25,19 @@ def parse_key_values(items: Iterable[str], flag: str) -> dict[str, Any]:
     return out
 
 
+def parse_floats(value: str, flag: str, n: int) -> tuple[float, ...]:
+    """(0.0003, 0.005) from "0.0003,0.005"; UsageError (one line) when it is not `n` numbers."""
+    parts = [v.strip() for v in value.split(",")]
+    try:
+        out = tuple(float(v) for v in parts)
+    except ValueError:
+        out = ()
+    if len(out) != n:
+        example = ",".join(["0.001"] * n)
+        raise UsageError(f"{flag} {value!r}: write {n} comma-separated numbers, e.g. {flag} {example}")
+    return out
+
+
 def check_option_types(made: Any, options: dict[str, Any], flag: str) -> None:
     """UsageError (one line) when a value's kind differs from its default's: `follow_gain=abc` for a float
     would construct, then fail in every trial. The default is the constructor's keyword, else the field of

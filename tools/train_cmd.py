@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, cast
 
 import typer
 
 from insertkit.errors import UsageError
 from insertkit.tools.console import cli_console
-from insertkit.tools.options import parse_key_values
+from insertkit.tools.options import parse_floats, parse_key_values
 
 if TYPE_CHECKING:
     from insertkit.lastmile.rl.nets import TrunkLevel
@@ -39,6 +39,20 @@ def tracker_trunk() -> tuple[TrunkLevel, int]:
 def train(
     policy: Annotated[str, typer.Option(help="residual_sac, rlpd, gt_pose or bc_probe.")] = "rlpd",
     handoff: Annotated[float, typer.Option(help="Standoff before the port mouth at the start, m.")] = 0.04,
+    handoff_noise: Annotated[
+        float,
+        typer.Option(
+            help="Sigma of the online handoff's lateral error per port-frame axis, m (the tracker's error: "
+            "`insertkit episode --json` reports it as handoff_stats)."
+        ),
+    ] = 0.0005,
+    inhand_noise: Annotated[
+        str,
+        typer.Option(
+            help="Sigma of the online in-hand estimate's error, 'METRES,RADIANS' (the wrist-image plug pose's "
+            "error: plug_err in handoff_stats)."
+        ),
+    ] = "0.0003,0.005",
     steps: Annotated[
         int, typer.Option(help="Online env steps (SAC kinds) or gradient steps (bc_probe).")
     ] = 3000,
@@ -293,6 +307,8 @@ def train(
         config = TrainConfig(
             policy=policy,
             handoff=handoff,
+            handoff_noise=handoff_noise,
+            inhand_noise=cast(tuple[float, float], parse_floats(inhand_noise, "--inhand-noise", 2)),
             steps=steps,
             seed=seed,
             image_size=image_size,

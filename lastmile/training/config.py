@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -186,6 +187,12 @@ class TrainConfig:
             )
         if not (self.stall_time > 0 and self.stall_distance > 0):
             raise TrainingError("TrainConfig.stall_time and stall_distance must be > 0 (s, m)")
+        noise = (*self.inhand_noise, self.handoff_noise)
+        if len(self.inhand_noise) != 2 or not all(math.isfinite(v) and v >= 0 for v in noise):
+            raise TrainingError(
+                f"TrainConfig.inhand_noise {self.inhand_noise!r} and handoff_noise {self.handoff_noise!r}: "
+                "use finite sigmas >= 0, (m, rad) and m (--inhand-noise 0.0003,0.005 --handoff-noise 0.0005)"
+            )
         if self.reward not in ("sim", "classifier"):
             raise TrainingError(f"TrainConfig.reward {self.reward!r} is not known; use sim or classifier")
         if (self.reward == "classifier") != (self.success_model is not None):
