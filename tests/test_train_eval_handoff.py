@@ -155,33 +155,40 @@ def test_a_deploy_selection_runs_its_checkpoints_through_the_staged_pipeline(tmp
     seed = cfg.seed + SELECT_SEED_OFFSET
     trainer.rollout.env.reset(seed=episode_seed(seed, 0))
     assert trainer.rollout.env.cell.trial.board == ladder_trials(cfg, seed, 1)[0].board
-    lad = trainer.run()["ladder"]
+    out = trainer.run()
+    lad = out["ladder"]
     selects = [d for e, d in events if e == "select"]
     assert len(selects) == 2 and all(d["privileged"] == [] for d in selects)  # initial, then the checkpoint
+    assert (
+        len(out["best"]["trial_scores"]) == 1 and out["best"]["trial_scores"][0] == out["best"]["mean_total"]
+    )
+    assert [d["margin_se"] for d in selects] == [None, None]  # a first selection; then one trial: no spread
     # Ties go to the challenge's total (Tier 3 saturates at 75 for a seat): it is in every row.
     assert all(0 < d["mean_total"] <= 100 for d in selects)
     assert [d["done"] for e, d in events if e == "eval_episode" and d["rung"] == "select"] == [1, 1]
     assert lad["selection"] == {"eval_handoff": "deploy", "privileged": []}
     rows = (run / "selection.csv").read_text().splitlines()
     assert rows[0].split(",")[-1] == "privileged" and all(r.endswith(",") for r in rows[1:])
-    assert "mean_total" in rows[0].split(",")
+    assert "mean_total" in rows[0].split(",") and "trial_scores" not in rows[0]
 
 
 def test_the_cli_selects_from_staged_handoffs_at_every_checkpoint_it_is_told(tmp_path, capsys):
     """`--select-handoff deploy --checkpoint-every 1`: a selection per episode, each through the staged
-    pipeline and printed so; the online handoff's noise flags reach the run's config; a handoff the
-    trainer does not know is one line and exit 2."""
+    pipeline and printed so, with its paired gain over the best; the online handoff's noise flags and the
+    margin reach the run's config; a handoff the trainer does not know is one line and exit 2."""
     run = tmp_path / "run"
     args = [
         "train", "--policy", "residual_sac", "--handoff", "0.01", "--steps", "20", "--max-episode-steps", "10",
         "--utd", "1", "--critics", "2", "--batch", "8", "--image-size", "16", "--eval-episodes", "0",
-        "--intervene", "0", "--select-episodes", "1", "--logdir", str(run),
+        "--intervene", "0", "--select-episodes", "2", "--logdir", str(run),
     ]  # fmt: skip
     noise = ["--handoff-noise", "0.0002", "--inhand-noise", "0.0001,0.002"]  # the deploy's error, say
-    main([*args, "--select-handoff", "deploy", "--checkpoint-every", "1", *noise])
+    main([*args, "--select-handoff", "deploy", "--checkpoint-every", "1", "--select-margin", "1", *noise])
     out = " ".join(capsys.readouterr().out.split())
+    assert out.count(" SE paired") == 2  # every selection after the first is compared trial by trial
     saved = json.loads((run / "config.json").read_text())
     assert saved["handoff_noise"] == 0.0002 and saved["inhand_noise"] == [0.0001, 0.002]
+    assert saved["select_margin"] == 1.0
     rows = (run / "selection.csv").read_text().splitlines()[1:]
     assert [r.split(",")[0] for r in rows] == ["0", "1", "2"]  # the initial actor, then every episode
     assert out.count("(staged, deploy inputs)") == 3 and "privileged: port truth" not in out
@@ -190,3 +197,25 @@ def test_the_cli_selects_from_staged_handoffs_at_every_checkpoint_it_is_told(tmp
         main([*args, "--select-handoff", "truth", "--logdir", str(tmp_path / "other")])
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and "\n" not in err and "select_handoff" in err and "privileged" in err
+
+
+def test_a_tie_on_seats_needs_a_paired_gain_beyond_the_margin():
+    """The same trials at every checkpoint make the tie-break paired: the gain in standard errors of the
+    per-trial differences decides, and more seats always win."""
+    from insertkit.lastmile.training.ladder import paired_margin_se, wins_selection
+
+    best = {"full": 20, "mean_total": 98.0}
+    assert paired_margin_se([98.1, 97.9, 98.3], [98.0, 98.0, 98.0]) == pytest.approx(0.1 / (0.2 / np.sqrt(3)))
+    assert (
+        paired_margin_se([1.0, 2.0], [0.0, 1.0]) == np.inf and paired_margin_se([1.0, 2.0], [1.0, 2.0]) == 0
+    )
+    assert paired_margin_se([1.0, 2.0], None) is None and paired_margin_se([1.0, 2.0], [1.0]) is None
+    noisy = {"full": 20, "mean_total": 98.004}  # the +0.004 winner of 2026-12-25
+    assert wins_selection(noisy, best, "mean_total", 0.0, 0.05)  # margin 0: any gain, as before
+    assert not wins_selection(noisy, best, "mean_total", 1.0, 0.05)
+    assert wins_selection(noisy, best, "mean_total", 1.0, 1.5)
+    assert wins_selection(noisy, best, "mean_total", 1.0, None)  # no paired trials: the plain comparison
+    assert wins_selection({"full": 21, "mean_total": 90.0}, best, "mean_total", 5.0, -3.0)
+    assert not wins_selection({"full": 19, "mean_total": 99.0}, best, "mean_total", 0.0, 9.0)
+    with pytest.raises(TrainingError, match="select_margin"):
+        TrainConfig(select_margin=-1.0)

@@ -202,6 +202,13 @@ def train(
             "with the tracker, as the actor is deployed)."
         ),
     ] = "privileged",
+    select_margin: Annotated[
+        float,
+        typer.Option(
+            help="A checkpoint that ties the best on seats replaces it only when its paired gain in the "
+            "tie-break, on the same trials, exceeds this many standard errors (0: any gain)."
+        ),
+    ] = 0.0,
     anchor_to_best: Annotated[
         bool,
         typer.Option(
@@ -333,6 +340,7 @@ def train(
             base=dataclasses.replace(TrainConfig().base, residual_scale=residual_scale),
             select_episodes=select_episodes,
             select_handoff=select_handoff,
+            select_margin=select_margin,
             checkpoint_every=checkpoint_every,
             anchor_to_best=anchor_to_best,
             recovery_fraction=recovery_fraction,
@@ -392,6 +400,7 @@ def train(
                 f"held-out at episode {data['episode']}: {data['full']}/{data['n']} full, mean Tier 3 "
                 f"{data['mean_tier3']:.1f}"
                 + (f", mean total {data['mean_total']:.2f}" if "mean_total" in data else "")
+                + (f", {data['margin_se']:+.1f} SE paired" if data.get("margin_se") is not None else "")
                 + (" (best so far)" if data["selected"] else "")
                 + (
                     f" (privileged: {', '.join(data['privileged'])})"

@@ -135,6 +135,11 @@ class TrainConfig:
     # seats from the handoffs it will be deployed from (a privileged pick need not be: the tracker's errors
     # are not the simulated noise).
     select_handoff: str = "privileged"
+    # A tie on seats goes to the challenger only when its paired gain in the tie-break (the mean total
+    # staged, Tier 3 privileged) over the same trials exceeds `select_margin` standard errors of the
+    # per-trial differences. 0: any gain (on 20 trials that picks by noise: a +0.004 winner measured
+    # -0.32 on 100, docs/experiments/2026-12-25-deploy-selection-anchor-sweep.md).
+    select_margin: float = 0.0
     # A ratchet on the anchor (`SACConfig.anchor_weight`): each time the held-out selection keeps a
     # checkpoint, the anchor moves to that actor, so online updates search near the best actor measured
     # so far instead of near the warm start forever. False: the anchor stays the initial actor.
@@ -187,6 +192,11 @@ class TrainConfig:
             )
         if not (self.stall_time > 0 and self.stall_distance > 0):
             raise TrainingError("TrainConfig.stall_time and stall_distance must be > 0 (s, m)")
+        if not (math.isfinite(self.select_margin) and self.select_margin >= 0):
+            raise TrainingError(
+                f"TrainConfig.select_margin {self.select_margin!r}: use a number of standard errors >= 0 "
+                "(--select-margin 1)"
+            )
         noise = (*self.inhand_noise, self.handoff_noise)
         if len(self.inhand_noise) != 2 or not all(math.isfinite(v) and v >= 0 for v in noise):
             raise TrainingError(

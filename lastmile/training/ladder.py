@@ -17,7 +17,7 @@ import csv
 import os
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -236,6 +236,9 @@ def staged_plugin(config: TrainConfig, logdir: Path, name: str) -> tuple[str, tu
     return name, plugin_options(config, name)
 
 
+TRIAL_SCORES = "trial_scores"  # the tie-break's per-trial values of a selection, in trial order
+
+
 def _staged_rung(
     c: TrainConfig,
     logdir: Path,
@@ -262,6 +265,7 @@ def _staged_rung(
     return {
         **ladder_row(run.episodes),  # type: ignore[arg-type]  # the fields ladder_row reads
         "mean_total": float(np.mean([e.total for e in run.episodes])) if run.episodes else 0.0,
+        "trial_totals": [float(e.total) for e in run.episodes],  # per trial, for paired comparisons
         "aborted": len(aborted),
         "eval_handoff": "deploy",
         "lastmile": lastmile,
@@ -295,7 +299,7 @@ def select_checkpoint(
         rung = {folder: name for name, folder in DEPLOY_DIRS.items()}[deploy]
         trials = ladder_trials(c, seed, c.select_episodes)
         row = _staged_rung(c, logdir, rung, staged, trials, seed, progress, label="select")
-        privileged, tie = list(row["privileged"]), "mean_total"
+        privileged, tie, per_trial = list(row["privileged"]), "mean_total", row["trial_totals"]
     else:
         actor = LearnedLastMile(logdir / deploy)
         results = evaluate_actor(
@@ -303,10 +307,12 @@ def select_checkpoint(
         )
         row = ladder_row(results)
         privileged, tie = list(LADDER_PRIVILEGED), "mean_tier3"  # handoffs simulated from the truth
+        per_trial = [float(r.tier3) for r in results]
     score = {"episode": episode, "env_steps": env_steps, "full": row["full"], "n": row["n"]}
     score["mean_tier3"] = row["mean_tier3"]
     score[tie] = row[tie]  # the tie-break (staged: the mean total, a column of its own)
-    better = best is None or (score["full"], score[tie]) > (best["full"], best[tie])
+    margin_se = paired_margin_se(per_trial, best.get(TRIAL_SCORES) if best else None)
+    better = best is None or wins_selection(score, best, tie, c.select_margin, margin_se)
     if better:
         copy_tree(logdir / deploy, logdir / BEST_DEPLOY)
     labels = {"privileged": "; ".join(privileged)}
@@ -314,8 +320,35 @@ def select_checkpoint(
     if path.exists() and "privileged" not in _header(path):  # a run resumed from before the column
         labels = {}
     append_csv(path, {**score, "selected": int(better), **labels})
-    progress("select", {**score, "selected": better, "privileged": privileged})
+    progress("select", {**score, "selected": better, "privileged": privileged, "margin_se": margin_se})
+    score[TRIAL_SCORES] = per_trial  # kept with the best (in the checkpoint's state), not a CSV column
     return score if better else cast(dict[str, Any], best)  # not better: there is a best
+
+
+def paired_margin_se(mine: Sequence[float], theirs: Sequence[float] | None) -> float | None:
+    """The challenger's paired gain over the best on the same trials, in standard errors of the per-trial
+    differences (inf for a gain with no spread; None without comparable trials: a first selection, or a
+    best from a run that kept no per-trial values)."""
+    if theirs is None or len(theirs) != len(mine) or len(mine) < 2:
+        return None
+    d = np.subtract(mine, theirs, dtype=float)
+    se = float(np.std(d, ddof=1) / np.sqrt(d.size))
+    gain = float(d.mean())
+    if se == 0.0:
+        return 0.0 if gain == 0.0 else float(np.copysign(np.inf, gain))
+    return gain / se
+
+
+def wins_selection(
+    score: Mapping[str, Any], best: Mapping[str, Any], tie: str, margin: float, margin_se: float | None
+) -> bool:
+    """More seats win; on a tie, the tie-break's gain must exceed `margin` paired standard errors
+    (`margin_se`, `paired_margin_se`), or with margin 0 (or no paired trials) simply be positive."""
+    if score["full"] != best["full"]:
+        return bool(score["full"] > best["full"])
+    if margin <= 0 or margin_se is None:
+        return bool(score[tie] > best[tie])
+    return margin_se > margin
 
 
 def _selection_privileged(logdir: Path) -> list[str]:
