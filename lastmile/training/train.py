@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import os
 from collections.abc import Callable
@@ -267,24 +268,21 @@ class Trainer:
             return None
         stage_sha = self.stage_model.sha256() if self.stage_model is not None else None
         inputs = prior_inputs(c, prior, self.feature_shape, self.trunk, stage_sha)
-        if prior is None:
-            return cached_prior(self.logdir, inputs, self._expert_prior, self.progress)
-        demos = prior
-        return cached_prior(
-            self.logdir,
-            inputs,
-            lambda: prior_from_demos(
-                demos,
-                c.kind,
-                c.base,
-                c.is_residual,
-                c.env_config().action_scale,
-                self._features if c.kind.images else None,
-                self.feature_shape,
-                c.inhand_noise if c.prior_estimate else None,
-                c.seed,
-            ),
-            self.progress,
+        build = self._expert_prior if prior is None else functools.partial(self._demo_prior, prior)
+        return cached_prior(self.logdir, inputs, build, self.progress)
+
+    def _demo_prior(self, demos: str | os.PathLike[str]) -> ReplayBuffer:
+        c = self.config
+        return prior_from_demos(
+            demos,
+            c.kind,
+            c.base,
+            c.is_residual,
+            c.env_config().action_scale,
+            self._features if c.kind.images else None,
+            self.feature_shape,
+            c.inhand_noise if c.prior_estimate else None,
+            c.seed,
         )
 
     def _expert_prior(self) -> ReplayBuffer:
